@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CELL ?= ur5_trio
-SCENARIO ?= C
+SCENARIO ?= D
 
 RUN_ARGS ?=
 

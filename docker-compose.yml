@@ -58,7 +58,8 @@ services:
   recorder:
     <<: *service
     command: ["python", "-m", "services.recorder.service", "--cell", "${CELL:-ur5_trio}", "--out", "/logs",
-              "--meta", "launcher=docker-compose", "--meta", "scenario=${SCENARIO:-C}", "--meta", "input=udp",
+              "--meta", "launcher=docker-compose", "--meta", "scenario=${SCENARIO:-D}", "--meta", "input=udp",
+              "--meta", "limiter=on",
               "--bus-mode", "client", "--bus-connect", "${ZENOH_ROUTER:-tls/router:7447}",
               "--bus-credentials", "/credentials/recorder"]
     volumes:
@@ -95,7 +96,7 @@ services:
   planner:
     <<: *service
     command: ["python", "-m", "services.planner.service", "--cell", "${CELL:-ur5_trio}", "--scenario",
-              "${SCENARIO:-C}", "--state-timeout", "60.0",
+              "${SCENARIO:-D}", "--state-timeout", "60.0",
               "--bus-mode", "client", "--bus-connect", "${ZENOH_ROUTER:-tls/router:7447}",
               "--bus-credentials", "/credentials/planner"]
     volumes:

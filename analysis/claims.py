@@ -4,6 +4,7 @@ Strict inequalities of the means as measured: a tie (e.g. C equal to B to every 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 from . import paper_values
@@ -47,6 +48,21 @@ def rank_claim(m: dict[str, float | None]) -> Claim:
     )
 
 
+def ranking_claim(m: dict[str, float | None], order: str = "DCBA") -> Claim:
+    """Mean m strictly descending in ``order`` (scenario D's ranking D > C > B > A); the text marks each pair
+    that fails with ✗ and skips scenarios without a run."""
+    present = [(s, m[s]) for s in order if m.get(s) is not None]
+    if len(present) < 2 or order[0] not in dict(present):
+        return Claim(None, f"n/a (no run for {','.join(s for s in order if m.get(s) is None)})")
+    parts, ok, pairs = [f"{present[0][0]} {_num(present[0][1])}"], True, []
+    for (na, a), (nb, b) in itertools.pairwise(present):
+        good = a > b
+        ok &= good
+        parts.append(f"{_rel(a, b)}{'' if good else ' ✗'} {nb} {_num(b)}")
+        pairs.append((na, a, nb, b))
+    return Claim(ok, f"{'✓' if ok else '✗'} " + " ".join(parts) + _tie_note(pairs))
+
+
 def below_a_claim(err: dict[str, float | None], scenario: str) -> Claim:
     """err: scenario -> mean position error [mm]; is scenario's below A's?"""
     x, a = err.get(scenario), err.get("A")
@@ -62,7 +78,10 @@ def check(runs: dict[str, RunResult | None]) -> dict[str, Claim]:
     """runs: scenario -> run (or None)."""
     m = {s: (r.metrics["manipulability"]["mean"] if r else None) for s, r in runs.items()}
     err = {s: (r.metrics["pos_err_mm"]["mean"] if r else None) for s, r in runs.items()}
-    return {"m_C>B>A": rank_claim(m), "pos_B<A": below_a_claim(err, "B"), "pos_C<A": below_a_claim(err, "C")}
+    out = {"m_C>B>A": rank_claim(m), "pos_B<A": below_a_claim(err, "B"), "pos_C<A": below_a_claim(err, "C")}
+    if m.get("D") is not None:
+        out["m_D>C>B>A"] = ranking_claim(m)
+    return out
 
 
 def check_paper(cell: str, trajectory: str) -> dict[str, Claim] | None:

@@ -7,7 +7,7 @@ import math
 import os
 from pathlib import Path
 
-from . import claims, paper_values, selection
+from . import claims, d_report, paper_values, selection
 from .runs import RunResult
 from .selection import Selection
 
@@ -190,19 +190,23 @@ def _claim_cells(result: dict[str, claims.Claim] | None) -> list[str]:
     return [result[k].text for k in ("m_C>B>A", "pos_B<A", "pos_C<A")]
 
 
-def claims_rows(sel: Selection, runs: list[RunResult], reg: str | None) -> list[tuple[str, str, str, list[str]]]:
+def claims_rows(
+    sel: Selection, runs: list[RunResult], reg: str | None, with_d: bool = False
+) -> list[tuple[str, str, str, list[str]]]:
     """(cell, trajectory, formulation, table row) per (cell, trajectory); ``reg`` None means the main
-    tables' formulation."""
+    tables' formulation; ``with_d`` adds the column of scenario D's ranking D > C > B > A."""
     rows = []
     for cell in selection.cells(runs):
         for traj in selection.trajectories(runs):
             r = reg or sel.main_formulation(cell, traj)
             if r is None:
                 continue
-            by_sc = {s: sel.get(cell, traj, s, r) for s in "ABC"}
-            if not any(by_sc.values()):
+            by_sc = {s: sel.get(cell, traj, s, r) for s in "ABCD"}
+            if not any(by_sc[s] for s in "ABC"):
                 continue
-            rows.append((cell, traj, r, [_cell_label(cell), traj, f"`{r}`"] + _claim_cells(claims.check(by_sc))))
+            result = claims.check(by_sc)
+            extra = [result["m_D>C>B>A"].text] if with_d and "m_D>C>B>A" in result else ["—"] if with_d else []
+            rows.append((cell, traj, r, [_cell_label(cell), traj, f"`{r}`"] + _claim_cells(result) + extra))
     return rows
 
 
@@ -216,8 +220,13 @@ CLAIMS_HEADER = [
 ]
 
 
+D_RANK_HEADER = "mean m: D > C > B > A (✗ marks each pair that fails)"
+
+
 def claims_table(sel: Selection, runs: list[RunResult], reg: str | None) -> list[str]:
-    return table(CLAIMS_HEADER, [row for *_, row in claims_rows(sel, runs, reg)])
+    with_d = any(r.scenario == "D" for r in runs)
+    header = CLAIMS_HEADER + ([D_RANK_HEADER] if with_d else [])
+    return table(header, [row for *_, row in claims_rows(sel, runs, reg, with_d)])
 
 
 def claims_section(sel: Selection, runs: list[RunResult]) -> list[str]:
@@ -354,7 +363,7 @@ def frame_time_section(sel: Selection, runs: list[RunResult]) -> list[str]:
 
 
 FIGURE_KINDS = {
-    "bc": "m(q), B vs C",
+    "bc": "m(q), B vs C (and D, pink where they ran)",
     "a": "scenario A: position error and m(q)",
     "b": "m(q), scenario B (no C run to set it against)",
     "c": "m(q), scenario C (no B run to set it against)",
@@ -442,6 +451,7 @@ def render(runs: list[RunResult], plots: PlotLinks, md_dir: Path) -> str:
     lines += results_section(sel, runs)
     lines += tails_section(sel, runs)
     lines += claims_section(sel, runs)
+    lines += d_report.section(sel, runs)
     lines += ablation_section(sel, runs)
     lines += frame_time_section(sel, runs)
     lines += figures_section(plots, md_dir, regs)

@@ -126,3 +126,32 @@ def run_metrics(
     out["manipulability"] = mean_std_min(m) | {"p50": float(np.median(m)) if np.size(m) else float("nan")}
     out["frame_time_ms"] = frame_time_stats_ms(frame_time_us)
     return out
+
+
+def payload_drift_mm(tool_xyz: np.ndarray, target_xyz: np.ndarray) -> np.ndarray:
+    """(N,): per frame, how far the tools' arrangement departs from the targets' [mm]: the largest over the arms
+    of |(p_a - c) - (p*_a - c*)| with c, c* the centroids of the tools and of the targets. A common offset of
+    all tools (the payload lagging as a whole) is not drift; one tool moving against the others is: that is what
+    strains a payload held by several arms."""
+    tool_xyz, target_xyz = np.asarray(tool_xyz, dtype=float), np.asarray(target_xyz, dtype=float)
+    rel = (tool_xyz - tool_xyz.mean(axis=1, keepdims=True)) - (target_xyz - target_xyz.mean(axis=1, keepdims=True))
+    return 1000.0 * np.linalg.norm(rel, axis=-1).max(axis=1)
+
+
+def limit_use(q_arms: list[np.ndarray], t: np.ndarray, limits: list[tuple[np.ndarray, ...]]) -> dict[str, float]:
+    """The largest |derivative| / limit over every joint and frame, for velocity, acceleration and jerk (the
+    report's backward differences, per joint rather than per arm norm): above 1 a command broke a limit.
+
+    ``limits`` holds per arm (v_max, a_max, j_max), each (n_a,)."""
+    t = np.asarray(t, dtype=float)
+    t_of = (lambda i: t[:, i]) if t.ndim == 2 else (lambda i: t)
+    out = {}
+    for key, order in DERIVATIVE_ORDERS.items():
+        worst = float("nan")
+        for i, (q, lim) in enumerate(zip(q_arms, limits)):
+            if len(q) <= order:
+                continue
+            ratio = float(np.max(np.abs(backward_derivative(q, t_of(i), order)) / lim[order - 1]))
+            worst = ratio if not worst >= ratio else worst
+        out[key] = worst
+    return out

@@ -26,8 +26,11 @@ def _label(run: RunResult) -> str:
     return f"{run.cell}, {run.trajectory}, {run.formulation}"
 
 
-def manipulability_b_vs_c(run_b: RunResult, run_c: RunResult, path: Path) -> Path:
-    """One panel per arm: m(q) over planner steps, B dashed, C solid (the paper plots against the time step)."""
+def manipulability_b_vs_c(
+    run_b: RunResult, run_c: RunResult, path: Path, others: tuple[RunResult | None, ...] = ()
+) -> Path:
+    """One panel per arm: m(q) over planner steps, B dashed, C solid (the paper plots against the time step);
+    ``others`` (scenario D, pink) as thin lines of their own colour."""
     arms = run_b.arms
     fig = Figure(figsize=(9, 1.9 * len(arms) + 0.8), layout="constrained")
     axes = fig.subplots(len(arms), 1, sharex=True, squeeze=False)[:, 0]
@@ -37,11 +40,16 @@ def manipulability_b_vs_c(run_b: RunResult, run_c: RunResult, path: Path) -> Pat
         # C wide underneath, B thin and dashed on top: where the two coincide both stay visible
         ax.plot(run_c.series.steps, run_c.series.m[:, j], "-", color=colour, lw=2.2, alpha=0.8, label="C")
         ax.plot(run_b.series.steps, run_b.series.m[:, i], "--", color="black", lw=0.9, label="B")
+        for run, style in zip(others, (("-", "crimson"), (":", "darkviolet"))):
+            if run is not None and arm in run.arms:
+                k = run.arms.index(arm)
+                ax.plot(run.series.steps, run.series.m[:, k], style[0], color=style[1], lw=1.0, label=run.scenario)
         ax.set_ylabel(f"m(q)\n{arm}", fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncols=2)
+        ax.legend(loc="upper right", fontsize=7, ncols=4)
     axes[-1].set_xlabel("time step (frame)")
-    fig.suptitle(f"Manipulability, scenario B vs C: {_label(run_b)}", fontsize=10)
+    shown = ["B", "C"] + [r.scenario for r in others if r is not None]
+    fig.suptitle(f"Manipulability, scenarios {' vs '.join(shown)}: {_label(run_b)}", fontsize=10)
     return _save(fig, path)
 
 

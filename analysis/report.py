@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from services.runtime.mcap_log import LogReadError
 
-from . import claims, markdown, paper_values, plots, selection
+from . import claims, d_report, markdown, paper_values, plots, selection
 from .runs import RunAnalysisError, RunResult, analyze
 from .segments import read_run, runs_of
 from .selection import Selection
@@ -93,7 +93,8 @@ def plot_plan(runs: list[RunResult], out_dir: Path) -> list[tuple[tuple[str, str
                 a, b, c = (sel.get(cell, traj, s, reg) for s in "ABC")
                 stem = f"{cell}_{traj}_" + re.sub(r"[^A-Za-z0-9.]+", "_", reg).strip("_")
                 if b and c:
-                    draw = partial(plots.manipulability_b_vs_c, b, c)
+                    others = (sel.get(cell, traj, "D", reg), sel.get(cell, traj, "pink", reg))
+                    draw = partial(plots.manipulability_b_vs_c, b, c, others=others)
                     plan.append((("bc", cell, traj, reg), out_dir / f"m_BC_{stem}.png", draw))
                 for kind, run in (("b", b), ("c", c)):
                     if run and not (b and c):
@@ -134,8 +135,8 @@ def report_json(runs: list[RunResult]) -> dict:
     for cell in selection.cells(runs):
         for traj in selection.trajectories(runs):
             for reg in selection.formulations(runs):
-                by_sc = {s: sel.get(cell, traj, s, reg) for s in "ABC"}
-                if any(by_sc.values()):
+                by_sc = {s: sel.get(cell, traj, s, reg) for s in "ABCD"}
+                if any(by_sc[s] for s in "ABC"):
                     claim_rows.append(
                         {
                             "cell": cell,
@@ -146,7 +147,12 @@ def report_json(runs: list[RunResult]) -> dict:
                         }
                     )
     units = {k: u for k, (u, _) in paper_values.UNITS.items()} | {"jerk": "rad/s^3", "frame_time_ms": "ms"}
-    return _finite({"runs": [r.to_json() for r in runs], "claims": claim_rows, "units": units})
+    out = {"runs": [r.to_json() for r in runs], "claims": claim_rows, "units": units}
+    targets = d_report.targets(sel, runs)
+    if targets:
+        out["d_targets"] = targets
+        out["limiter"] = d_report.limiter_rows(sel, runs)
+    return _finite(out)
 
 
 def write_outputs(

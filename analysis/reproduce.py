@@ -3,10 +3,14 @@ offline into logs, then the report over all of them.
 
     python -m analysis.reproduce --out out/reproduce [--regularizations rest,previous] [--jobs 2]
 
-Default plan: the paper's 18 runs with each cell's default formulation, then the ablation: the other
+Default plan: the paper's runs with each cell's default formulation, then the ablation: the other
 regularizations, and scenario C with theta_m = 0 (any gain kept). Formulations that can only differ from another
 in scenario C (``anchor`` equals ``rest`` for A and B; a theta_m override changes nothing without the step) run C
-only and show the other formulation's A and B runs, marked as reused.
+only and show the other formulation's A and B runs, marked as reused. Beyond the paper (``--paper-only`` leaves
+it out): scenario D, the default formulation's A, B, C and D again with the acceleration- and jerk-limiter
+(formulation ``..., limited``), and pink with its ManipulabilityTask (``analysis/pink_peer.py``, scenario
+``pink``). Every formulation runs on the paper's three trajectories and on ``teleop_heldout`` (D's held-out
+check).
 
 Writes ``<out>/logs/<cell>_<trajectory>_<scenario>_<regularization>.mcap``, ``<out>/report.md``,
 ``<out>/report.json`` and ``<out>/plots/``. Each worker replays a run and measures its log right away (the
@@ -24,7 +28,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from schemas.cell import CellFileError, load_cell_file
-from schemas.options import REGULARIZATIONS
+from schemas.options import REGULARIZATIONS, RUN_SCENARIOS
 from schemas.ranges import Workers
 from services.runtime.argtypes import ranged
 
@@ -35,7 +39,11 @@ from .selection import Selection
 # The brief's default ablation; any formulation the planner knows can be asked for.
 DEFAULT_REGULARIZATIONS = ("rest", "previous", "anchor")
 # Relative cost of a run, for starting the longest first so two workers finish together.
-FRAMES = {"circle": 4484, "square": 5401, "teleop": 12900}
+FRAMES = {"circle": 4484, "square": 5401, "teleop": 12900, "teleop_heldout": 12844}
+# ... and per scenario, relative to A's (pink's ManipulabilityTask is computed in Python: ~100x a frame of ours)
+SCENARIO_COST = {"C": 2, "D": 3, "pink": 100}
+TRAJECTORIES = (*paper_values.TRAJECTORIES, "teleop_heldout")
+EXTENSION_SCENARIOS = ("D", "pink")
 ARMS = {"ur5_trio": 3, "yumi_pair": 4}
 
 
@@ -45,6 +53,7 @@ class Formulation:
     theta_m: float | None = None  # None: the cell's (the paper's)
     scenarios: tuple[str, ...] = paper_values.SCENARIOS
     ab_from: str | None = None  # regularization whose A and B runs are this one's too (identical by construction)
+    limited: bool = False  # commands through the acceleration- and jerk-limiter
 
 
 # Which formulation's A and B runs stand for another's.
@@ -52,7 +61,7 @@ SAME_AB = {"anchor": "rest"}
 THETA_ABLATION = 0.0
 
 
-def default_plan(regs: list[str]) -> list[Formulation]:
+def default_plan(regs: list[str], extensions: bool = True) -> list[Formulation]:
     plan = []
     for r in regs:
         base = SAME_AB.get(r)
@@ -60,6 +69,9 @@ def default_plan(regs: list[str]) -> list[Formulation]:
     for r in regs:
         if r != "rest":  # with rest, Newton undoes any step: C equals B whatever theta_m
             plan.append(Formulation(r, THETA_ABLATION, ("C",), SAME_AB.get(r, r)))
+    if extensions:
+        plan.append(Formulation(regs[0], scenarios=EXTENSION_SCENARIOS))
+        plan.append(Formulation(regs[0], scenarios=("A", "B", "C", "D"), limited=True))
     return plan
 
 
@@ -70,25 +82,44 @@ class Job:
     scenario: str
     regularization: str
     theta_m: float | None = None
+    limited: bool = False
 
     @property
     def name(self) -> str:
         theta = "" if self.theta_m is None else f"_theta{self.theta_m:g}"
-        return f"{self.cell}_{self.trajectory}_{self.scenario}_{self.regularization}{theta}"
+        limited = "_limited" if self.limited else ""
+        return f"{self.cell}_{self.trajectory}_{self.scenario}_{self.regularization}{theta}{limited}"
 
     @property
     def cost(self) -> int:
-        return FRAMES.get(self.trajectory, 5000) * ARMS.get(self.cell, 3) * (2 if self.scenario == "C" else 1)
+        return FRAMES.get(self.trajectory, 5000) * ARMS.get(self.cell, 3) * SCENARIO_COST.get(self.scenario, 1)
 
 
-def run_job(job: Job, log: Path):
-    """In a worker: replay, then measure the log. Returns (run, replay seconds, measuring seconds)."""
+def run_job(job: Job, log: Path, reuse: bool = False):
+    """In a worker: replay (unless ``reuse`` and the log is there), then measure the log. Returns (run, replay
+    seconds, measuring seconds)."""
     from services.planner.replay import replay  # the planner's import cost is paid in the worker only
 
     t0 = time.perf_counter()
-    # force: the logs are this reproduction's own work files, remade on every run
+    if reuse and log.is_file():
+        run = analyze_path(log)
+        return run, 0.0, time.perf_counter() - t0
+    peer = None
+    if job.scenario == "pink":
+        from .pink_peer import PinkPlanner
+
+        peer = PinkPlanner
     replay(
-        job.trajectory, job.cell, job.scenario, log, job.regularization, progress=False, theta_m=job.theta_m, force=True
+        job.trajectory,
+        job.cell,
+        job.scenario,
+        log,
+        job.regularization,
+        progress=False,
+        theta_m=job.theta_m,
+        limit_commands=job.limited,
+        planner_factory=peer,
+        force=True,  # the logs are this reproduction's own work files, remade on every run
     )
     t1 = time.perf_counter()
     run = analyze_path(log)
@@ -98,7 +129,8 @@ def run_job(job: Job, log: Path):
 def _describe(f: Formulation) -> str:
     theta = "" if f.theta_m is None else f" theta_m={f.theta_m:g}"
     reuse = f" (A, B from {f.ab_from})" if f.ab_from and f.scenarios == ("C",) else ""
-    return f"{f.regularization}{theta} {''.join(f.scenarios)}{reuse}"
+    limited = ", limited" if f.limited else ""
+    return f"{f.regularization}{theta}{limited} {','.join(f.scenarios)}{reuse}"
 
 
 def reused_runs(plan: list[Formulation], results: dict) -> list:
@@ -108,7 +140,12 @@ def reused_runs(plan: list[Formulation], results: dict) -> list:
         if not f.ab_from or "A" in f.scenarios:
             continue
         for job, run in results.items():
-            if job.regularization == f.ab_from and job.theta_m is None and job.scenario in ("A", "B"):
+            if (
+                job.regularization == f.ab_from
+                and job.theta_m is None
+                and not job.limited
+                and job.scenario in ("A", "B")
+            ):
                 note = (
                     f"scenario {job.scenario} of formulation {f.regularization}"
                     f"{'' if f.theta_m is None else f', theta_m={f.theta_m:g}'} is identical by construction "
@@ -183,8 +220,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--jobs", type=ranged(Workers), default=2, help="worker processes (default 2)")
     parser.add_argument("--cells", type=_csv(paper_values.CELLS), default=list(paper_values.CELLS))
-    parser.add_argument("--trajectories", type=_csv(paper_values.TRAJECTORIES), default=list(paper_values.TRAJECTORIES))
-    parser.add_argument("--scenarios", type=_csv(paper_values.SCENARIOS), default=list(paper_values.SCENARIOS))
+    parser.add_argument("--trajectories", type=_csv(TRAJECTORIES), default=list(TRAJECTORIES))
+    parser.add_argument("--scenarios", type=_csv(RUN_SCENARIOS), default=list(RUN_SCENARIOS))
+    parser.add_argument(
+        "--paper-only",
+        action="store_true",
+        help="only the paper's formulations (no D, no limiter, no pink)",
+    )
+    parser.add_argument(
+        "--reuse-logs",
+        action="store_true",
+        help="measure the logs already in <out>/logs instead of replaying them again (a report after a code "
+        "change to the report only)",
+    )
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be at least 1")
@@ -194,9 +242,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"reproduce: error: {e}", file=sys.stderr)
         return 2
 
-    plan = default_plan(regs) if args.regularizations is None else [Formulation(r) for r in regs]
+    if args.regularizations is None:
+        plan = default_plan(regs, extensions=not args.paper_only)
+    else:
+        plan = [Formulation(r) for r in regs]
     jobs = [
-        Job(c, t, s, f.regularization, f.theta_m)
+        Job(c, t, s, f.regularization, f.theta_m, f.limited)
         for f in plan
         for c in args.cells
         for t in args.trajectories
@@ -215,7 +266,10 @@ def main(argv: list[str] | None = None) -> int:
     results, failures = {}, []
     # spawn, not fork: each worker builds its own Pinocchio models instead of inheriting half-initialised state
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_job, j, logs_dir / f"{j.name}.mcap"): j for j in sorted(jobs, key=lambda j: -j.cost)}
+        futures = {
+            pool.submit(run_job, j, logs_dir / f"{j.name}.mcap", args.reuse_logs): j
+            for j in sorted(jobs, key=lambda j: -j.cost)
+        }
         for i, fut in enumerate(as_completed(futures), 1):
             job = futures[fut]
             try:

@@ -61,6 +61,7 @@ class RunResult:
     metrics: dict
     series: RunSeries
     notes: list[str] = field(default_factory=list)
+    limited: bool = False  # the commands went through the acceleration- and jerk-limiter (run metadata)
 
     @property
     def frames(self) -> int:
@@ -68,10 +69,12 @@ class RunResult:
 
     @property
     def formulation(self) -> str:
-        """What the ablation varies: the regularization, and theta_m where a run overrode the cell's."""
+        """What the ablation varies: the regularization, theta_m where a run overrode the cell's, and whether the
+        commands were limited."""
+        limited = ", limited" if self.limited else ""
         if self.theta_m is None or math.isclose(self.theta_m, self.default_theta_m, rel_tol=1e-9, abs_tol=0.0):
-            return self.regularization
-        return f"{self.regularization}, theta_m={self.theta_m:g}"
+            return self.regularization + limited
+        return f"{self.regularization}, theta_m={self.theta_m:g}{limited}"
 
     @property
     def default_formulation(self) -> str:
@@ -181,6 +184,10 @@ def analyze(log_data, path: str | Path) -> RunResult:
         )
     # each derivative needs order + 1 frames; with fewer its statistics stay NaN, which the report prints as n/a
     result_metrics = metrics.run_metrics(t, q_arms, tool_xyz, target_xyz, m, frame_time_us)
+    result_metrics["payload_drift_mm"] = metrics.distribution(metrics.payload_drift_mm(tool_xyz, target_xyz))
+    if cell.has_limits:
+        limits = [(a.velocity, a.acceleration, a.jerk) for a in cell.arms]
+        result_metrics["limit_use"] = metrics.limit_use(q_arms, t, limits)  # type: ignore[arg-type]
     return RunResult(
         path,
         cell.config.name,
@@ -196,6 +203,7 @@ def analyze(log_data, path: str | Path) -> RunResult:
         result_metrics,
         series,
         notes,
+        limited=meta.get("limiter") == "on",
     )
 
 

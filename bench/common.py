@@ -36,6 +36,17 @@ def error_stats(pos_err_m: np.ndarray, rot_err_rad: np.ndarray) -> dict:
     }
 
 
+def motion_stats(cell: CellModel, q: np.ndarray, m: np.ndarray) -> dict:
+    """Mean and minimum m over frames and arms, and the jerk's p99 (backward differences at the frame rate, the
+    norm of each arm's joint jerk, as the report's), of a pass's commanded configurations q (N, nq)."""
+    jerk = np.concatenate([np.linalg.norm(np.diff(q[:, a.q_idx], 3, axis=0) / DT**3, axis=1) for a in cell.arms])
+    return {
+        "m_mean": float(m.mean()),
+        "m_min": float(m.min()),
+        "jerk_p99": float(np.percentile(jerk, 99)) if jerk.size else float("nan"),
+    }
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A port free on 127.0.0.1 right now (TCP by default; socket.SOCK_DGRAM for UDP)."""
     with socket.socket(socket.AF_INET, kind) as s:

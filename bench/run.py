@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.pink_peer import PinkPlanner
 from kinematics.cell_model import CellModel
 from schemas.options import SCENARIOS, Scenario
 from schemas.ranges import Frames, Rounds, TimeoutS
@@ -28,9 +29,20 @@ from .planner_step import run_planner, start_configuration
 
 CELLS = ("ur5_trio", "yumi_pair")
 PAPER_FRAME_MS = 3.58  # paper: ~3 ms IK + 0.58 ms manipulability step per frame
-TARGETS = {"ur5_trio_C_p50_ms": 0.25, "ur5_trio_C_p99_ms": 1.0, "yumi_pair_C_p50_ms": 0.5, "ratio_max": 1.0}
+TARGETS = {
+    "ur5_trio_C_p50_ms": 0.25,
+    "ur5_trio_C_p99_ms": 1.0,
+    "yumi_pair_C_p50_ms": 0.5,
+    "ratio_max": 1.0,
+    # scenario D: its step p50 at most twice B's, and no slower than pink with its ManipulabilityTask
+    "D_over_B_p50_max": 2.0,
+    "D_over_pink_manipulability_p50_max": 1.0,
+}
 PRIMARY_PINK_MODE = "one_solve"
 ROUNDS = 5  # a burst of the shared machine's other work moved single rounds by up to 50 % (YuMi C: 0.17-0.26 ms)
+# pink's ManipulabilityTask computes its Jacobian in Python (~5 ms a task a frame): its set-up is timed on the first
+# frames only, its m, error and jerk on those frames beside ours on the same ones (bench_cell's "manipulability").
+PINK_M_FRAMES = 432
 
 
 def _log(msg: str) -> None:
@@ -71,7 +83,25 @@ def bench_cell(
                 f"p99 {r['p99']:.3f} ms, err {r['pos_err_mm']['mean']:.3f} mm mean, {r['pos_err_mm']['max']:.3f} "
                 f"max ({time.perf_counter() - t0:.1f} s)"
             )
+        if "D" in scenarios:
+            # the peer of D, on the same first frames as D's own figures in "manipulability" below
+            t0 = time.perf_counter()
+            short = poses[:PINK_M_FRAMES]
+            r = run_pink(cell, PinkPlanner(cell, compiled=False).start(), short, 1, "manipulability", "manipulability")
+            mode = "manipulability"
+            peer_rounds.setdefault(mode, []).append(r)
+            _log(
+                f"{name} pink {mode} ({len(short)} frames) [{k + 1}/{rounds}]: p50 {r['p50']:.3f} ms, "
+                f"p99 {r['p99']:.3f} ms, err {r['pos_err_mm']['mean']:.3f} mm mean, {r['pos_err_mm']['max']:.3f} "
+                f"max ({time.perf_counter() - t0:.1f} s)"
+            )
     ours = {sc: _median_round(rs) for sc, rs in ours_rounds.items()}
+    if "D" in scenarios:
+        # D on the frames pink's manipulability set-up ran, for the like-for-like m, error and jerk
+        d_short = run_planner(cell, "D", poses[:PINK_M_FRAMES])
+        ours["D"]["on_pink_manipulability_frames"] = {
+            k: d_short[k] for k in ("p50", "p99", "m_mean", "m_min", "jerk_p99", "pos_err_mm_mean", "frames")
+        }
     peer = {mode: _median_round(rs) for mode, rs in peer_rounds.items()}
     peer["matched_iterations"]["matched_to_scenario"] = matched_to
     primary = dict(peer[PRIMARY_PINK_MODE])
@@ -87,10 +117,21 @@ def _median_round(results: list[dict]) -> dict:
 
 
 def _ratios(ours: dict, pink_p50: float) -> dict:
-    return {sc: ours[sc]["p50"] / pink_p50 for sc in ("A", "C") if sc in ours}
+    return {sc: ours[sc]["p50"] / pink_p50 for sc in ("A", "C", "D") if sc in ours}
 
 
-def _meets(planner_ms: dict, ratios: dict) -> dict:
+def _d_ratios(ours: dict, peer: dict) -> dict:
+    """D's step p50 over B's and over pink's manipulability set-up (on the frames that one ran)."""
+    out = {}
+    if "D" in ours and "B" in ours:
+        out["D_over_B_p50"] = ours["D"]["p50"] / ours["B"]["p50"]
+    pm = peer.get("modes", {}).get("manipulability")
+    if "D" in ours and pm:
+        out["D_over_pink_manipulability_p50"] = ours["D"]["on_pink_manipulability_frames"]["p50"] / pm["p50"]
+    return out
+
+
+def _meets(planner_ms: dict, ratios: dict, d_ratios: dict | None = None) -> dict:
     def p(cell, key):
         return planner_ms.get(cell, {}).get("C", {}).get(key)
 
@@ -103,17 +144,27 @@ def _meets(planner_ms: dict, ratios: dict) -> dict:
         "ur5_trio_C_p99_ms": below(p("ur5_trio", "p99"), TARGETS["ur5_trio_C_p99_ms"]),
         "yumi_pair_C_p50_ms": below(p("yumi_pair", "p50"), TARGETS["yumi_pair_C_p50_ms"]),
         "ratio_max": below(max(all_ratios), TARGETS["ratio_max"]) if all_ratios else None,
+        "D_over_B_p50_max": _all_below(d_ratios, "D_over_B_p50", TARGETS["D_over_B_p50_max"]),
+        "D_over_pink_manipulability_p50_max": _all_below(
+            d_ratios, "D_over_pink_manipulability_p50", TARGETS["D_over_pink_manipulability_p50_max"]
+        ),
     }
+
+
+def _all_below(d_ratios: dict | None, key: str, limit: float) -> bool | None:
+    values = [r[key] for r in (d_ratios or {}).values() if key in r]
+    return bool(max(values) <= limit) if values else None
 
 
 def run(cells: list[str], scenarios: list[Scenario], trajectory: str, frames: int | None, rounds: int = ROUNDS) -> dict:
     machine = machine_facts()
-    planner_ms, pink, ratios, ratios_matched = {}, {}, {}, {}
+    planner_ms, pink, ratios, ratios_matched, d_ratios = {}, {}, {}, {}, {}
     for name in cells:
         ours, peer = bench_cell(name, scenarios, trajectory, frames, rounds)
         planner_ms[name], pink[name] = ours, peer
         ratios[name] = _ratios(ours, peer["p50"])
         ratios_matched[name] = _ratios(ours, peer["modes"]["matched_iterations"]["p50"])
+        d_ratios[name] = _d_ratios(ours, peer)
     return {
         "machine": machine,
         "config": {
@@ -126,6 +177,7 @@ def run(cells: list[str], scenarios: list[Scenario], trajectory: str, frames: in
             "scenarios": scenarios,
             "timer": "StepOutput.frame_time_s (p50/p99/mean); wall_ms around step()",
             "pink_primary_mode": PRIMARY_PINK_MODE,
+            "pink_manipulability_frames": PINK_M_FRAMES,
         },
         "planner_step_ms": planner_ms,
         "pink": pink,
@@ -135,8 +187,9 @@ def run(cells: list[str], scenarios: list[Scenario], trajectory: str, frames: in
         "ratio_ours_over_paper": {
             c: {sc: r["p50"] / PAPER_FRAME_MS for sc, r in o.items()} for c, o in planner_ms.items()
         },
+        "ratio_d": d_ratios,
         "targets": TARGETS,
-        "meets_targets": _meets(planner_ms, ratios),
+        "meets_targets": _meets(planner_ms, ratios, d_ratios),
     }
 
 

@@ -68,6 +68,8 @@ class Arm:
     lower: np.ndarray
     upper: np.ndarray
     velocity: np.ndarray
+    acceleration: np.ndarray | None  # the limiter's bounds (rad/s^2, rad/s^3), None where the cell gives none
+    jerk: np.ndarray | None
     rest_q: np.ndarray
     handle: pin.SE3  # nominal grasp in the payload frame
     base: Placement
@@ -148,6 +150,23 @@ class CellModel:
     def from_meta(cls, meta: dict, urdf_xml: dict[str, str] | None = None) -> CellModel:
         return cls(CellConfig.model_validate(meta["config"]), urdf_xml)
 
+    @property
+    def has_limits(self) -> bool:
+        return all(a.acceleration is not None for a in self.arms)
+
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(velocity, acceleration, jerk) bounds over the cell's q; raises if the cell file gives none."""
+        missing = [a.name for a in self.arms if a.acceleration is None]
+        if missing:
+            raise ValueError(
+                f"cell {self.config.name!r} gives no acceleration and jerk limits for arm(s) {', '.join(missing)}"
+                " (limits: in the cell file); the command limiter needs them"
+            )
+        v, acc, jerk = np.empty(self.nq), np.empty(self.nq), np.empty(self.nq)
+        for a in self.arms:
+            v[a.q_idx], acc[a.q_idx], jerk[a.q_idx] = a.velocity, a.acceleration, a.jerk
+        return v, acc, jerk
+
     def handle_targets(self, payload: pin.SE3) -> list[pin.SE3]:
         return [payload * a.handle for a in self.arms]
 
@@ -172,6 +191,17 @@ class CellModel:
                 f" (missing {sorted(missing)}, unknown {sorted(extra)})"
             )
         rest = np.array([cfg.rest_q[n] for n in joint_names])
+        acc = jerk = None
+        if cfg.limits is not None:
+            for kind, values in (("acceleration", cfg.limits.acceleration), ("jerk", cfg.limits.jerk)):
+                if set(values) != set(joint_names):
+                    raise ValueError(
+                        f"arm {cfg.name!r}: limits.{kind} must name exactly the joints {list(joint_names)}"
+                        f" (missing {sorted(set(joint_names) - set(values))},"
+                        f" unknown {sorted(set(values) - set(joint_names))})"
+                    )
+            acc = np.array([cfg.limits.acceleration[n] for n in joint_names])
+            jerk = np.array([cfg.limits.jerk[n] for n in joint_names])
         lower, upper = model.lowerPositionLimit[q_idx], model.upperPositionLimit[q_idx]
         if np.any(rest < lower) or np.any(rest > upper):
             raise ValueError(f"arm {cfg.name!r}: rest_q outside the joint limits")
@@ -198,6 +228,8 @@ class CellModel:
             lower.copy(),
             upper.copy(),
             model.velocityLimit[q_idx].copy(),
+            acc,
+            jerk,
             rest,
             handle_in_payload(cfg.handle_azimuth_deg, radius),
             base,

@@ -6,6 +6,7 @@ field and the reason when something is wrong.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
@@ -30,12 +31,31 @@ class Placement(Strict):
     rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+class JointLimitsConfig(Strict):
+    """Per-joint bounds for the command limiter (services/planner/core/limiter.py), by joint name; the velocity
+    bound is the URDF's. The cell files say where each number comes from."""
+
+    acceleration: dict[str, float] = Field(description="rad/s^2 per joint")
+    jerk: dict[str, float] = Field(description="rad/s^3 per joint")
+
+    @model_validator(mode="after")
+    def _positive(self) -> JointLimitsConfig:
+        for kind, values in (("acceleration", self.acceleration), ("jerk", self.jerk)):
+            bad = {k: v for k, v in values.items() if not (math.isfinite(v) and v > 0)}
+            if bad:
+                raise ValueError(f"{kind} limits must be positive and finite, got {bad}")
+        return self
+
+
 class ArmConfig(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_]+$", description="unique in the cell; used in topic keys")
     tool_parent: str = Field(description="URDF link or frame the tool point is fixed to")
     tool_offset: Placement = Placement()
     handle_azimuth_deg: float = Field(description="handle position on the payload equator, in the payload frame")
     rest_q: dict[str, float] = Field(description="rest pose per joint name, rad (regulariser target and IK seed)")
+    limits: JointLimitsConfig | None = Field(
+        default=None, description="acceleration and jerk bounds of the command limiter (needed to use it)"
+    )
 
 
 class RobotConfig(Strict):
@@ -85,6 +105,48 @@ class ManipulabilityConfig(Strict):
     damping: float = Field(default=1e-4, ge=0, description="damping of the right pseudo-inverse J^T (J J^T + l^2 I)^-1")
 
 
+class FreeAngleConfig(Strict):
+    """Scenario D: the free angle steered up log m (services/planner/core/free_angle.py says how). The defaults
+    are the cells' values; both cells use the same."""
+
+    formulation: Literal["objective", "state"] = Field(
+        default="objective",
+        description="-w_m log m in the Newton objective (proximal regularisation), or the free angle as an "
+        "explicit per-arm state held by a spring",
+    )
+    objective_gain: float = Field(
+        default=0.01, gt=0, description="objective: joint motion a frame per unit gradient of log m [rad^2]"
+    )
+    state_gain: float = Field(
+        default=1.0, gt=0, description="state: rate [rad/s] asked per unit slope of log m along the free angle"
+    )
+    w_phi: float = Field(default=10.0, gt=0, description="spring holding the free angle at the reference")
+    max_rate_deg_s: float = Field(default=60.0, gt=0, description="bound on the steered free angle's rate")
+    max_accel_deg_s2: float = Field(default=120.0, gt=0, description="bound on its acceleration")
+    max_jerk_deg_s3: float = Field(default=600.0, gt=0, description="bound on its jerk")
+    taper_deg: float = Field(default=5.0, gt=0, description="the rate fades to 0 over this much before a bound")
+    bound_margin_deg: float = Field(
+        default=0.5, ge=0, description="state: the reference stays this far inside ik.free_angle_bound_deg"
+    )
+    sweep_step_deg: float = Field(
+        default=2.5, gt=0, description="start: m is compared over the bound in steps of this; the best is taken"
+    )
+    switching: bool = Field(default=True, description="probe the opposite bound and move there when it is better")
+    switch_margin: float = Field(default=0.1, ge=0, description="the probe's m must beat the arm's by this fraction")
+    switch_valley: float = Field(
+        default=0.15, ge=0, description="... and halfway there m may be at most this fraction below the arm's"
+    )
+    switch_dwell_s: float = Field(default=0.1, ge=0, description="... for this long before the arm moves")
+    ramp_s: float = Field(default=0.25, gt=0, description="objective: the spring ramps on and off over this")
+    probe_iterations: int = Field(default=2, ge=1, description="Newton iterations of a twin's solve")
+    probe_every: int = Field(default=3, ge=1, description="a twin is solved every this many frames, in turn")
+    linearize: bool = Field(
+        default=True,
+        description="objective: log m linearised about the last solution (one gradient a frame) rather than "
+        "evaluated at every Newton trial point",
+    )
+
+
 class WorkspaceBox(Strict):
     """Payload targets outside this box (cell frame) are clamped to it."""
 
@@ -105,6 +167,7 @@ class CellConfig(Strict):
     payload: PayloadConfig
     ik: IKConfig
     manipulability: ManipulabilityConfig
+    free_angle: FreeAngleConfig = FreeAngleConfig()
     workspace: WorkspaceBox
 
     @model_validator(mode="after")

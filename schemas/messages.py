@@ -6,7 +6,7 @@ from pydantic import ConfigDict, Field
 
 from .bounds import MAX_ARMS, MAX_COUNTERS, MAX_DETAIL_LENGTH, MAX_JOINTS, Count, FiniteModel, Name
 from .geometry import Pose
-from .options import Hand, ManipStep, Scenario
+from .options import Hand, ManipStep, RunScenario, Scenario
 
 
 class Header(FiniteModel):
@@ -59,7 +59,7 @@ class JointCommand(FiniteModel):
     names: list[Name] = Field(max_length=MAX_JOINTS)
     q: list[float] = Field(max_length=MAX_JOINTS)
     dq: list[float] = Field(max_length=MAX_JOINTS)
-    scenario: Scenario
+    scenario: RunScenario
     step: Count = Field(description="the planner step this command belongs to")
     target_seq: Count | None = Field(default=None, description="header.seq of the payload target of this step")
     origin_stamp_ns: Count | None = Field(default=None, description="the payload target's origin_stamp_ns")
@@ -87,7 +87,7 @@ class ArmDiagnostics(FiniteModel):
 class PlannerDiagnostics(FiniteModel):
     header: Header
     step: Count
-    scenario: Scenario
+    scenario: RunScenario
     frame_time_us: float = Field(description="wall time of the whole planner step, all arms")
     arms: list[ArmDiagnostics] = Field(max_length=MAX_ARMS)
     guard_scale: float = Field(default=1.0, description="velocity guard's scale of this step (1: untouched)")
@@ -95,6 +95,9 @@ class PlannerDiagnostics(FiniteModel):
     targets_clamped: Count = Field(default=0, description="payload targets clamped to the workspace box so far")
     targets_refused: Count = Field(default=0, description="payload targets refused so far (see the planner's log)")
     reseeds: Count = Field(default=0, description="arms put back on their grasp by a reseeded solve so far")
+    limiter_lag_rad: float | None = Field(
+        default=None, ge=0, description="command limiter on: largest |command - planner solution| this step [rad]"
+    )
 
 
 class BridgeDiagnostics(FiniteModel):

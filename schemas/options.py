@@ -9,8 +9,12 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 # Paper, Sec. IV-B: A constrains every end effector's full pose; B frees the rotation about each handle bar (within
-# a bound); C is B plus the local manipulability step (services/planner/core/planner.py).
-Scenario = Literal["A", "B", "C"]
+# a bound); C is B plus the local manipulability step; D (beyond the paper) steers the free angle up log m with
+# bounded rate and acceleration (services/planner/core/planner.py, free_angle.py).
+Scenario = Literal["A", "B", "C", "D"]
+# What produced a run's commands: a planner scenario, or the peer IK the report compares D with (pink with its
+# ManipulabilityTask, analysis/pink_peer.py); logs carry it, the live planner only takes a Scenario.
+RunScenario = Literal[Scenario, "pink"]
 # The regulariser's target: the cell's rest pose, the frame's initial guess, or the rest pose moved by accepted
 # manipulability steps (planner.py says which is which).
 Regularization = Literal["rest", "previous", "anchor"]
@@ -24,6 +28,7 @@ Hand = Literal["left", "right"]
 ManipStep = Literal["none", "plus", "minus"]
 
 SCENARIOS: tuple[str, ...] = get_args(Scenario)
+RUN_SCENARIOS: tuple[str, ...] = (*SCENARIOS, "pink")
 REGULARIZATIONS: tuple[str, ...] = get_args(Regularization)
 WARM_STARTS: tuple[str, ...] = get_args(WarmStart)
 GUARD_MODES: tuple[str, ...] = get_args(GuardMode)

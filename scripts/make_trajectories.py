@@ -1,4 +1,5 @@
-"""Generate the bundled payload trajectories (trajectories/{circle,square,teleop}.csv), deterministically.
+"""Generate the bundled payload trajectories (trajectories/{circle,square,teleop,teleop_heldout}.csv),
+deterministically.
 
 All three are sampled at 144 Hz (t = k/144, from 0) and give the payload pose relative to the cell's home
 payload pose, starting at the identity.
@@ -19,6 +20,7 @@ teleop: 89.6 s of a simulated operator carrying the payload in VR, built from mi
     (8-12 Hz, ~0.06 mm rms) and tracker noise (below 20 Hz, 0.02 mm / 0.005 deg rms). Like a real
     recording it is expressed relative to its first sample, so it starts at exactly the identity, then
     holds still for 1.5 s. trajectories/README.md lists the actions and the resulting figures.
+teleop_heldout: teleop's operator with another seed (HELDOUT_SEED): scenario D's held-out check, never tuned on.
 
 Usage: python scripts/make_trajectories.py [--out DIR] [--plot PNG]
 """
@@ -40,6 +42,9 @@ from kinematics.trajectory import Trajectory, save_trajectory  # noqa: E402
 
 RATE_HZ = 144.0
 SEED = 5_20_2022
+# teleop_heldout: the same simulated operator with another seed, generated once scenario D's parameters were
+# fixed on the other three and never used to choose them (docs/results.md)
+HELDOUT_SEED = 9_11_2025
 
 APPROACH_DIST, APPROACH_TIME = 0.2, 3.0
 HOLD_START, SETTLE, HOLD_END = 0.5, 0.5, 1.0
@@ -264,7 +269,7 @@ def quat_to_euler_zyx(q: np.ndarray) -> np.ndarray:
     return np.column_stack([yaw, pitch, roll])
 
 
-def teleop(seed: int = SEED) -> Trajectory:
+def teleop(seed: int = SEED, name: str = "teleop") -> Trajectory:
     rng = np.random.default_rng(seed)
     op = Operator(rng, TELEOP_START_STILL)
     actions = {
@@ -310,7 +315,7 @@ def teleop(seed: int = SEED) -> Trajectory:
     ypr = np.degrees(quat_to_euler_zyx(rel_quat))
     if np.any(np.abs(rel_pos) > [0.2, 0.2, 0.1]) or np.abs(ypr[:, 0]).max() > 30 or np.abs(ypr[:, 1:]).max() > 10:
         raise RuntimeError("teleop trajectory leaves the workspace; change the seed or the limits")
-    return Trajectory("teleop", t, rel_pos, rel_quat)
+    return Trajectory(name, t, rel_pos, rel_quat)
 
 
 def build_all() -> list[Trajectory]:
@@ -318,6 +323,7 @@ def build_all() -> list[Trajectory]:
         geometric("circle", circle_path, LOOPS * 2 * np.pi * RADIUS, CIRCLE_SPEED, CIRCLE_RAMP),
         geometric("square", square_path, LOOPS * 4 * SIDE, SQUARE_SPEED, SQUARE_RAMP),
         teleop(),
+        teleop(HELDOUT_SEED, "teleop_heldout"),
     ]
 
 

@@ -40,7 +40,8 @@ def test_bench_json_structure_and_merge(tmp_path, capsys):
     assert {"numpy", "pinocchio", "pink"} <= set(machine["versions"])
 
     cell = data["planner_step_ms"]["ur5_trio"]
-    assert set(cell) == {"A", "B", "C"}
+    assert set(cell) == {"A", "B", "C", "D"}
+    assert {"m_mean", "m_min", "jerk_p99"} <= set(cell["D"]) and "on_pink_manipulability_frames" in cell["D"]
     for r in cell.values():
         assert TIMING | {"frames", "iterations_mean", "pos_err_mm_mean"} <= set(r)
         assert r["frames"] == 20
@@ -51,11 +52,13 @@ def test_bench_json_structure_and_merge(tmp_path, capsys):
     pink = data["pink"]["ur5_trio"]
     assert TIMING | {"pos_err_mm", "mode"} <= set(pink)
     assert set(pink["pos_err_mm"]) == {"mean", "max"}
-    assert pink["mode"] == "one_solve" and "matched_iterations" in pink["modes"]
+    assert pink["mode"] == "one_solve" and {"matched_iterations", "manipulability"} <= set(pink["modes"])
+    assert {"m_mean", "jerk_p99"} <= set(pink["modes"]["manipulability"])
     assert pink["p50"] == sorted(pink["p50_rounds"])[1]
     assert data["config"]["rounds"] == 3
 
-    assert set(data["ratio_ours_over_pink"]["ur5_trio"]) == {"A", "C"}
+    assert set(data["ratio_ours_over_pink"]["ur5_trio"]) == {"A", "C", "D"}
+    assert set(data["ratio_d"]["ur5_trio"]) == {"D_over_B_p50", "D_over_pink_manipulability_p50"}
     assert data["ratio_ours_over_pink"]["ur5_trio"]["A"] == pytest.approx(cell["A"]["p50"] / pink["p50"])
     assert data["paper_frame_ms"] == pytest.approx(3.58)
     assert data["targets"] == {
@@ -63,6 +66,8 @@ def test_bench_json_structure_and_merge(tmp_path, capsys):
         "ur5_trio_C_p99_ms": 1.0,
         "yumi_pair_C_p50_ms": 0.5,
         "ratio_max": 1.0,
+        "D_over_B_p50_max": 2.0,
+        "D_over_pink_manipulability_p50_max": 1.0,
     }
     meets = data["meets_targets"]
     assert set(meets) == set(data["targets"])

@@ -134,7 +134,7 @@ def test_every_container_runs_what_the_launcher_runs(tmp_path, env):
     cell, router = env.get("CELL", "ur5_trio"), env.get("ZENOH_ROUTER", ROUTER_ENDPOINT)
     cfg = LaunchConfig(
         cell=cell,
-        scenario=env.get("SCENARIO", "C"),
+        scenario=env.get("SCENARIO", "D"),
         wait_for_headset=True,
         udp_host="0.0.0.0",
         bus=BusConfig.router_client(router),

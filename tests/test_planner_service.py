@@ -195,7 +195,7 @@ def test_measured_configuration_maps_states_by_name(ur5):
 
 def test_control_messages_are_validated():
     assert PlannerControl.model_validate_json('{"scenario": "B"}').scenario == "B"
-    for bad in ('{"scenario": "D"}', '{"scenario": "A", "speed": 2}', "{}"):
+    for bad in ('{"scenario": "E"}', '{"scenario": "A", "speed": 2}', "{}"):
         with pytest.raises(ValueError):
             PlannerControl.model_validate_json(bad)
 
@@ -309,6 +309,30 @@ def assert_within_velocity_bound(cell: CellModel, commands: list[JointCommand], 
     return worst
 
 
+def assert_within_acceleration_bound(cell: CellModel, commands: list[JointCommand]) -> float:
+    """The limiter's promise, from the commands alone: the second divided difference of each arm's commands over
+    their own (live, irregular) stamps, 2 (v2 - v1) / (t2 - t0), which equals the acceleration of the limiter's
+    trajectory somewhere in between, within the cell's per-joint acceleration limits, wherever three commands
+    follow each other with no message lost and no gap longer than the limiter credits (capped like the guard's)."""
+    worst, where = 0.0, None
+    for a in cell.arms:
+        mine = [c for c in commands if c.arm == a.name]
+        for c0, c1, c2 in zip(mine, mine[1:], mine[2:]):
+            if c2.header.seq != c0.header.seq + 2:
+                continue
+            t0, t1, t2 = (c.header.stamp_ns * 1e-9 for c in (c0, c1, c2))
+            if max(t1 - t0, t2 - t1) > 0.05:
+                continue
+            v1 = np.subtract(c1.q, c0.q) / (t1 - t0)
+            v2 = np.subtract(c2.q, c1.q) / (t2 - t1)
+            acc = 2.0 * np.abs(v2 - v1) / (t2 - t0)
+            r = float(np.max(acc / a.acceleration))
+            if r > worst:
+                worst, where = r, (a.name, c2.step, c2.header.seq, c2.scenario, t1 - t0, t2 - t1)
+    assert worst <= 1.0 + 1e-6, (worst, where)
+    return worst
+
+
 @pytest.mark.slow
 def test_live_planner_drives_the_simulator(ur5):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -354,7 +378,8 @@ def test_live_planner_drives_the_simulator(ur5):
                     jump = np.abs(np.subtract(first[a.name].q, q_rest[a.q_idx]))
                     assert np.all(jump <= config.velocity_factor * a.velocity * config.guard_max_dt_s + 1e-9)
                 start_limited = svc.guard.limited_steps
-                assert start_limited > 0  # the rest pose is far from the grasp: the guard did the walking
+                # the rest pose is far from the grasp: the limiter (on by default) did the walking
+                assert svc.limiter is not None and svc.limiter.limited_steps > 0
 
                 # a moving payload: every arm commanded, the simulated tools on the handles
                 n_cmd = len(obs.commands)
@@ -386,7 +411,9 @@ def test_live_planner_drives_the_simulator(ur5):
                 assert {c.scenario for c in after if c.step > switch_step} == {"A"}
                 assert {c.scenario for c in obs.commands if c.step <= switch_step} == {"C"}
                 switch_limited = svc.guard.limited_steps - start_limited
-                worst = assert_within_velocity_bound(ur5, sorted(obs.commands, key=lambda c: c.header.stamp_ns), config)
+                by_time = sorted(obs.commands, key=lambda c: c.header.stamp_ns)
+                worst = assert_within_velocity_bound(ur5, by_time, config)
+                worst_acc = assert_within_acceleration_bound(ur5, by_time)
                 planners.pop().stop()
 
                 # restart (scenario B): seeded from where the arms are now, its first command no jump from there
@@ -408,7 +435,7 @@ def test_live_planner_drives_the_simulator(ur5):
                 planners.pop().stop()
             print(
                 f"\ncommands {len(obs.commands)}, guard limited {start_limited} at start and {switch_limited} "
-                f"after the C->A switch; largest step / bound {worst:.3f}"
+                f"after the C->A switch; largest step / bound {worst:.3f}, acceleration / limit {worst_acc:.3f}"
             )
             sim.send_signal(signal.SIGINT)
             _, err = sim.communicate(timeout=20)

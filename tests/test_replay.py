@@ -69,6 +69,7 @@ def test_log_has_every_topic_per_arm_with_one_message_a_frame(runs, scenario, sh
         "theta_m": "0.0001",
         "dt": "0.007",
         "warm_start": "extrapolate",
+        "limiter": "off",
     }
     assert log.cell_meta == ur5_trio.meta() and log.urdf_texts == ur5_trio.urdf_texts()
 
@@ -160,7 +161,7 @@ def test_another_rate_resamples_the_trajectory(short_csv, tmp_path):
     [
         ({"input": "spiral"}, "unknown trajectory 'spiral'"),
         ({"cell": "ur5_quartet"}, "no cell named 'ur5_quartet'"),
-        ({"scenario": "D"}, "unknown scenario 'D'"),
+        ({"scenario": "E"}, "unknown scenario 'E'"),
         ({"cell": None}, "needs --cell"),
         ({"input": "missing.mcap"}, "no such file"),
         ({"rate": -1.0}, "positive"),
@@ -182,7 +183,7 @@ def test_main_reports_bad_input_in_one_line_with_exit_code_2(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("teleop-replay: error: ") and "\n" not in err
     with pytest.raises(SystemExit) as e:
-        main(["circle", "--cell", CELL, "--scenario", "D", "--out", str(tmp_path / "x.mcap")])
+        main(["circle", "--cell", CELL, "--scenario", "E", "--out", str(tmp_path / "x.mcap")])
     assert e.value.code == 2
 
 
@@ -252,3 +253,56 @@ def test_a_live_replay_process_loads_no_kinematics_library():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_limited_commands_stay_within_every_joint_limit_and_say_so(short_csv, tmp_path, ur5_trio):
+    """Scenario D through the acceleration- and jerk-limiter: the log says so, every command's backward
+    differences (from the settled start, at rest) are within the cell's per-joint limits, and the planner's own
+    solutions are what the diagnostics' lag is measured against."""
+    from analysis.metrics import backward_derivative
+
+    out = tmp_path / "d_limited.mcap"
+    summary = replay(short_csv, CELL, "D", out, progress=False, limit_commands=True)
+    log = read_log(out)
+    assert log.run_meta["limiter"] == "on" and log.run_meta["scenario"] == "D"
+    diags = log.by_topic("planner_diagnostics")
+    assert all(d.limiter_lag_rad is not None and d.limiter_lag_rad >= 0 for d in diags)
+    v, a, j = ur5_trio.joint_limits()
+    q = _command_q(log)
+    t = np.array([c.header.stamp_ns for c in log.by_arm("command")[ur5_trio.arms[0].name]]) * 1e-9
+    for arm in ur5_trio.arms:
+        qa = q[arm.name]
+        for order, lim in ((1, v), (2, a), (3, j)):
+            d = backward_derivative(qa, t, order)
+            assert np.max(np.abs(d) / lim[arm.q_idx]) <= 1.0 + 1e-6, (arm.name, order)
+    assert summary["limited_frames"] >= 0
+
+
+def test_a_cell_without_limits_cannot_limit_commands(short_csv, tmp_path):
+    import yaml
+
+    from schemas.cell import CELLS_DIR
+
+    data = yaml.safe_load((CELLS_DIR / "ur5_trio.yaml").read_text())
+    for robot in data["robots"]:
+        for arm in robot["arms"]:
+            arm.pop("limits", None)
+    cell_file = tmp_path / "no_limits.yaml"
+    cell_file.write_text(yaml.safe_dump(data))
+    with pytest.raises(ReplayError, match="limits"):
+        replay(short_csv, str(cell_file), "B", tmp_path / "x.mcap", progress=False, limit_commands=True)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_the_pink_peer_replays_into_a_log_of_its_own(short_csv, tmp_path):
+    from analysis.pink_peer import PinkPlanner
+
+    out = tmp_path / "pink.mcap"
+    summary = replay(short_csv, CELL, "A", out, progress=False, planner_factory=PinkPlanner)
+    log = read_log(out)
+    assert summary["scenario"] == "pink" and log.run_meta["scenario"] == "pink"
+    cmds = log.by_arm("command")
+    assert all(c.scenario == "pink" for arm in cmds.values() for c in arm)
+    diags = log.by_topic("planner_diagnostics")
+    bound = np.deg2rad(45.0)
+    assert all(abs(a.free_angle_rad) <= bound + 1e-3 for d in diags for a in d.arms)

@@ -204,12 +204,19 @@ def test_reproduce_puts_the_cells_default_first_and_names_logs_by_run():
 
 
 def test_default_plan_runs_c_only_where_a_and_b_are_identical_by_construction():
-    plan = {(f.regularization, f.theta_m): f for f in default_plan(["rest", "previous", "anchor"])}
+    full = default_plan(["rest", "previous", "anchor"])
+    paper = default_plan(["rest", "previous", "anchor"], extensions=False)
+    assert full[: len(paper)] == paper  # the paper's runs first, as they were
+    plan = {(f.regularization, f.theta_m): f for f in paper}
     assert plan[("rest", None)].scenarios == ("A", "B", "C")
     assert plan[("previous", None)].scenarios == ("A", "B", "C")
     assert plan[("anchor", None)].scenarios == ("C",) and plan[("anchor", None)].ab_from == "rest"
     assert plan[("previous", 0.0)].ab_from == "previous" and plan[("anchor", 0.0)].ab_from == "rest"
     assert ("rest", 0.0) not in plan  # Newton undoes the step with rest: theta_m cannot matter
+    # beyond the paper: D and pink with the default formulation, and A-D again with the limiter
+    extra = full[len(paper) :]
+    assert [(f.scenarios, f.limited) for f in extra] == [(("D", "pink"), False), (("A", "B", "C", "D"), True)]
+    assert Job("ur5_trio", "circle", "D", "rest", None, True).name == "ur5_trio_circle_D_rest_limited"
     with pytest.raises(SystemExit) as exc:
         reproduce_main(["--out", "x", "--regularizations", "rest,wrong"])
     assert exc.value.code == 2
@@ -319,3 +326,39 @@ def test_a_live_logs_derivatives_are_flagged_as_not_comparable_with_the_papers(l
     assert any("not comparable with the paper's" in n for n in run["notes"])
     assert report.main([str(paths[2]), "--md", str(tmp_path / "offline.md"), "--no-progress"]) == 0
     assert "not comparable" not in (tmp_path / "offline.md").read_text()
+
+
+def test_d_targets_and_the_ranking_are_checked_per_pair(tmp_path):
+    """D beside B, C and a limited D on a cut of the circle: the report's JSON carries D's targets, the
+    limiter's table and the D > C > B > A ranking, each with what passed."""
+    lines = (TRAJECTORY_DIR / "circle.csv").read_text().splitlines()
+    csv = tmp_path / "circle.csv"
+    csv.write_text("\n".join(lines[: FRAMES + 1]) + "\n")
+    paths = []
+    for scenario, limited in (("A", False), ("B", False), ("C", False), ("D", False), ("B", True), ("D", True)):
+        path = tmp_path / "logs" / f"{scenario}_{limited}.mcap"
+        replay(csv, "ur5_trio", scenario, path, progress=False, limit_commands=limited)
+        paths.append(path)
+    out = tmp_path / "out"
+    assert report.main([str(p) for p in paths] + ["--md", str(out / "r.md"), "--json", str(out / "r.json")]) == 0
+    data = json.loads((out / "r.json").read_text())
+    rows = {(r["formulation"]): r for r in data["d_targets"]}
+    assert set(rows) == {"rest", "rest, limited"}
+    main = rows["rest"]
+    assert set(main["passed"]) >= {"m_D>=best_C", "m_D>=factor*B", "min_m_D>=B", "pos_err_D<=B+0.01mm", "jerk_p99_D<=B"}
+    assert main["passed"]["within_limits_D_limited"] is True
+    assert main["m_factor_target"] == 1.05
+    lim = {(r["scenario"]) for r in data["limiter"]}
+    assert lim == {"B", "D"}
+    ranking = next(c for c in data["claims"] if c["formulation"] == "rest")["m_D>C>B>A"]
+    assert ranking["passed"] is False and "✗" in ranking["text"]  # C = B under rest: the ranking fails there
+    md = (out / "r.md").read_text()
+    assert "## Scenario D: targets" in md and "## The acceleration- and jerk-limiter, per scenario" in md
+    assert "D > C > B > A" in md
+
+
+def test_ranking_claim_marks_each_failing_pair():
+    c = claims.ranking_claim({"D": 0.08, "C": 0.07, "B": 0.07, "A": 0.06})
+    assert c.passed is False and c.text.startswith("✗ D 0.08 >") and "= ✗ B" in c.text
+    assert claims.ranking_claim({"D": 0.08, "C": 0.075, "B": 0.07, "A": 0.06}).passed is True
+    assert claims.ranking_claim({"C": 0.07, "B": 0.06}).passed is None

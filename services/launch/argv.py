@@ -107,6 +107,8 @@ def service_argv(
             argv += ["--theta-m", repr(float(cfg.theta_m))]
         if cfg.warm_start:
             argv += ["--warm-start", cfg.warm_start]
+        if not cfg.limit_commands:
+            argv.append("--no-limit-commands")
     elif name == "input_bridge":
         argv += ["--udp-host", cfg.udp_host, "--udp-port", str(cfg.udp_port), *operator, *cfg.bridge_args]
     return argv + bus_argv(role_bus(cfg, name))
@@ -124,6 +126,7 @@ def run_metadata(cfg: LaunchConfig) -> dict[str, str]:
         meta["theta_m"] = f"{cfg.theta_m:g}"
     if cfg.warm_start:
         meta["warm_start"] = cfg.warm_start
+    meta["limiter"] = "on" if cfg.limit_commands else "off"
     if not cfg.wait_for_headset:
         meta["trajectory"] = cfg.trajectory
         meta["headset_rate_hz"] = f"{cfg.headset_rate_hz:g}"

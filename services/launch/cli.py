@@ -1,6 +1,6 @@
 """The embedded default (what ``make run`` runs): the whole pipeline as local processes on one machine.
 
-    python -m services.launch --cell ur5_trio --scenario C [--regularization R] [--duration S] [--logs DIR]
+    python -m services.launch --cell ur5_trio [--scenario D] [--regularization R] [--duration S] [--logs DIR]
         [--wait-for-headset] [--udp-port 9870] [--trajectory teleop] [--gui] [--bus-rendezvous ENDPOINT]
         [--bus-auth usrpwd|mtls|none] [--credentials out/bus-credentials]
 
@@ -317,7 +317,7 @@ def _parse_args(argv: list[str] | None = None) -> LaunchConfig:
         prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--cell", required=True, help="cell name (cells/<name>.yaml) or path to a cell file")
-    parser.add_argument("--scenario", choices=SCENARIOS, default="C")
+    parser.add_argument("--scenario", choices=SCENARIOS, default="D")
     parser.add_argument(
         "--regularization", choices=REGULARIZATIONS, help="planner regularisation (default: the cell's)"
     )
@@ -334,6 +334,12 @@ def _parse_args(argv: list[str] | None = None) -> LaunchConfig:
         choices=WARM_STARTS,
         default=None,
         help="where each frame's solve starts: previous (the paper's) or extrapolate (default: the cell's)",
+    )
+    parser.add_argument(
+        "--limit-commands",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the planner acceleration- and jerk-limits every command (the cell's limits; default: on)",
     )
     parser.add_argument(
         "--duration",
@@ -460,6 +466,7 @@ def _parse_args(argv: list[str] | None = None) -> LaunchConfig:
             regularization=args.regularization,
             theta_m=args.theta_m,
             warm_start=args.warm_start,
+            limit_commands=args.limit_commands,
             duration_s=args.duration,
             logs=args.logs,
             wait_for_headset=args.wait_for_headset,

@@ -26,10 +26,11 @@ class LaunchConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     cell: str = Field(description="a cell name (cells/<name>.yaml) or a cell file path")
-    scenario: Scenario = "C"
+    scenario: Scenario = "D"
     regularization: Regularization | None = None
     theta_m: Threshold | None = Field(None, description="the manipulability step's threshold; None: the cell's")
     warm_start: WarmStart | None = Field(None, description="previous or extrapolate; None: the cell's")
+    limit_commands: bool = Field(True, description="the planner acceleration- and jerk-limits its commands")
     duration_s: float | None = Field(None, ge=0, le=WEEK_S, description="counted from when the pipeline is up")
     logs: Path = Path("logs")
     wait_for_headset: bool = False

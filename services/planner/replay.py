@@ -35,6 +35,7 @@ from schemas.topics import topic
 from services.runtime.argtypes import ranged
 from services.runtime.mcap_log import LogWriter, is_mcap
 
+from .core.limiter import JointLimiter, LimiterError
 from .core.planner import RESEED_POS_M, Planner
 from .log_targets import Frames, ReplayError, carried_over, read_targets
 from .pose_conversions import arm_diagnostics, pose_of
@@ -59,6 +60,8 @@ def replay(
     warm_start: str | None = None,
     force: bool = False,
     foxglove: bool = True,
+    limit_commands: bool = False,
+    planner_factory=None,
 ) -> dict:
     """Run ``input`` through the planner offline and write the log ``out``; return a summary of the run.
 
@@ -66,11 +69,23 @@ def replay(
     ``theta_m`` overrides the cell's manipulability threshold (the ablation; None keeps the paper's value);
     ``warm_start`` the cell's ik.warm_start (``previous`` is the paper's plain warm start).
     ``force`` lets ``out`` replace an existing file; ``foxglove`` adds the Foxglove 3D channels (foxglove_scene/)
-    beside the registry's.
+    beside the registry's. ``limit_commands`` passes the planner's solutions through the acceleration- and
+    jerk-limiter (``core/limiter.py``, the cell's limits) and logs what it commands. ``planner_factory`` (cell
+    model -> a planner-like stepper with ``scenario``) runs something else in the planner's place: the report's
+    peer.
     Raises :class:`ReplayError` for input it cannot use, before anything is written.
     """
     check_out(out, force)
-    frames, cell_model, planner = _prepare(input, cell, scenario, regularization, rate, theta_m, warm_start)
+    frames, cell_model, planner = _prepare(
+        input, cell, scenario, regularization, rate, theta_m, warm_start, planner_factory
+    )
+    scenario = planner.scenario
+    limiter = None
+    if limit_commands:
+        try:
+            limiter = JointLimiter(*cell_model.joint_limits())
+        except ValueError as e:
+            raise ReplayError(str(e)) from None
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     run_meta = {
@@ -86,6 +101,7 @@ def replay(
         "theta_m": f"{planner.manip.theta_m:g}",
         "dt": f"{planner.manip.dt:g}",
         "warm_start": planner.warm_start,
+        "limiter": "on" if limiter else "off",
     }
     # Written beside the target and renamed at the end: a failed run never leaves a plausible-looking log, and
     # replaying a log onto its own path works.
@@ -94,7 +110,7 @@ def replay(
     try:
         with LogWriter(tmp, cell_model.meta(), run_meta, cell_model.urdf_texts()) as log:
             fox = FoxgloveLog(log, cell_model) if foxglove else None
-            stats = _run(frames, cell_model, planner, log, progress, fox)
+            stats = _run(frames, cell_model, planner, log, progress, fox, limiter)
             if fox is not None:
                 fox.finish()
         os.replace(tmp, out)
@@ -130,9 +146,9 @@ def check_out(out: str | Path, force: bool) -> None:
 
 
 def _prepare(
-    input, cell, scenario, regularization, rate, theta_m=None, warm_start=None
+    input, cell, scenario, regularization, rate, theta_m=None, warm_start=None, planner_factory=None
 ) -> tuple[Frames, CellModel, Planner]:
-    if scenario not in SCENARIOS:
+    if planner_factory is None and scenario not in SCENARIOS:
         raise ReplayError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
     if regularization not in (None, *REGULARIZATIONS):
         raise ReplayError(f"unknown regularization {regularization!r}; choose one of {', '.join(REGULARIZATIONS)}")
@@ -147,6 +163,8 @@ def _prepare(
             raise ReplayError("a trajectory needs --cell (only a log input brings its own cell)")
         cell_model = _load_cell(cell)
         frames = _frames_from_trajectory(input, cell_model.home, rate)
+    if planner_factory is not None:
+        return frames, cell_model, planner_factory(cell_model)
     try:
         planner = Planner(cell_model, scenario, regularization, theta_m=theta_m, warm_start=warm_start)
     except ValueError as e:
@@ -202,7 +220,13 @@ def frames_from_log(path: Path, cell: str | None, rate: float | None) -> tuple[F
 
 
 def _run(
-    frames: Frames, cell: CellModel, planner: Planner, log: LogWriter, progress: bool, fox: FoxgloveLog | None
+    frames: Frames,
+    cell: CellModel,
+    planner: Planner,
+    log: LogWriter,
+    progress: bool,
+    fox: FoxgloveLog | None,
+    limiter: JointLimiter | None = None,
 ) -> dict:
     name, scenario = cell.config.name, planner.scenario
     arms = cell.arms
@@ -212,8 +236,11 @@ def _run(
     command_keys = [topic("command").key(name, a.name) for a in arms]
     joint_names = [list(a.joint_names) for a in arms]
     q_prev = planner.start().copy()
+    if limiter is not None:
+        limiter.reset(q_prev)
     m_sum, pos_err_max, manip_steps = 0.0, 0.0, 0
     worst_frame, missed = -1, []
+    t_prev = 0
     bar = tqdm(
         total=len(frames),
         unit="frame",
@@ -227,11 +254,21 @@ def _run(
         stamp = int(frames.t_ns[k])
         header = Header(seq=k, stamp_ns=stamp)
         p, q = frames.position[k], frames.quat_xyzw[k]
-        out = planner.step(se3_from_xyz_quat(p, q))
+        # the frame's duration: the stamps' own spacing (a log's targets), the rate's for the first frame
+        dt = (stamp - t_prev) * 1e-9 if k > 0 and stamp > t_prev else 1.0 / frames.rate_hz
+        t_prev = stamp
+        out = planner.step(se3_from_xyz_quat(p, q), dt)
         target = PayloadTarget(header=header, pose=Pose.from_xyz_quat(p, q), source=SOURCE)
         log.write(payload_key, target, stamp)
-        dq = (out.q - q_prev) * frames.rate_hz
-        q_prev = out.q.copy()
+        q_cmd, lag = out.q, None
+        if limiter is not None:
+            try:
+                step = limiter(out.q, dt)
+            except LimiterError as e:
+                raise ReplayError(f"frame {k}: {e}") from None
+            q_cmd, lag = step.q, step.lag
+        dq = (q_cmd - q_prev) * frames.rate_hz
+        q_prev = q_cmd.copy()
         handles, commands = [], []
         for i, a in enumerate(arms):
             handles.append(HandleTarget(header=header, arm=a.name, pose=pose_of(out.targets[i]), step=k))
@@ -241,7 +278,7 @@ def _run(
                     header=header,
                     arm=a.name,
                     names=joint_names[i],
-                    q=out.q[a.q_idx].tolist(),
+                    q=q_cmd[a.q_idx].tolist(),
                     dq=dq[a.q_idx].tolist(),
                     scenario=scenario,
                     step=k,
@@ -259,6 +296,7 @@ def _run(
             scenario=scenario,
             frame_time_us=out.frame_time_s * 1e6,
             arms=arm_diagnostics(cell, out),
+            limiter_lag_rad=lag,
         )
         log.write(diag_key, diag, stamp)
         m_sum += float(np.mean(out.manipulability))
@@ -271,6 +309,7 @@ def _run(
         bar.update()
     bar.close()
     return {
+        "limited_frames": limiter.limited_steps if limiter else 0,
         "mean_manipulability": m_sum / len(frames),
         "max_pos_err_m": pos_err_max,
         "worst_frame": worst_frame,
@@ -319,6 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--force", action="store_true", help="replace --out if it exists")
     parser.add_argument(
+        "--limit-commands",
+        action="store_true",
+        help="pass the planner's solutions through the acceleration- and jerk-limiter (the cell's limits) "
+        "and log its commands (the live planner's default; off here, so the paper's runs stay as written)",
+    )
+    parser.add_argument(
         "--strict",
         action="store_true",
         help=f"exit 1 if any frame's target was not reached (solver position error above {UNREACHED_M * 1e3:g} mm)",
@@ -352,6 +397,7 @@ def main(argv: list[str] | None = None) -> int:
             warm_start=args.warm_start,
             force=args.force,
             foxglove=not args.no_foxglove,
+            limit_commands=args.limit_commands,
         )
     except ReplayError as e:
         print(f"teleop-replay: error: {e}", file=sys.stderr)

@@ -1,6 +1,6 @@
-"""The planner service: payload targets in, one planner step each, guarded joint commands out.
+"""The planner service: payload targets in, one planner step each, limited and guarded joint commands out.
 
-    python -m services.planner.service --cell ur5_trio --scenario C [--regularization previous]
+    python -m services.planner.service --cell ur5_trio [--scenario D] [--no-limit-commands]
 
 Under teleop/<cell>/ it reads ``arm/*/state`` (only until it has started), ``payload/target`` (latest wins) and
 ``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
@@ -9,9 +9,13 @@ Under teleop/<cell>/ it reads ``arm/*/state`` (only until it has started), ``pay
 
 Start: it waits for every arm's measured state, settles the planner at the payload home (or ``--start-payload``,
 where a restarted planner's payload was: the launcher passes the last target) seeded from it, and walks the arms
-from the measured configuration to the settled one under the velocity guard, its first step no longer than a
-frame's. Once the arms are
-where the planner wants them and no target comes, it publishes nothing (the simulator holds the last command).
+from the measured configuration to the settled one under the limiter and the velocity guard, its first step no
+longer than a frame's. Once the arms are where the planner wants them and no target comes, it publishes nothing
+(the simulator holds the last command).
+
+Commands: each planner solution goes through the acceleration- and jerk-limiter (``core/limiter.py``, the cell's
+per-joint limits; on by default, ``--no-limit-commands`` turns it off), then through the velocity guard, which
+stays the last check.
 
 What it receives is checked (besides the bus's own size bound and the schemas' finite floats): a joint state
 whose names do not match its arm, or with a joint past its limit, is refused and counted (the planner waits for
@@ -71,7 +75,8 @@ from services.runtime.bus import (
 )
 from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
 
-from .core.planner import RESEED_AFTER, SEED_TOLERANCE, Planner, PlannerStepError, StepOutput
+from .core.limiter import JointLimiter, LimiterError
+from .core.planner import NOMINAL_FRAME_S, RESEED_AFTER, SEED_TOLERANCE, Planner, PlannerStepError, StepOutput
 from .core.targets import TargetCheck, TargetRefused
 from .pose_conversions import arm_diagnostics, pose_of
 from .velocity_guard import GuardStep, VelocityGuard, VelocityLimitExceeded
@@ -92,14 +97,17 @@ class PlannerServiceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     cell: str = Field(description="cell name (cells/<name>.yaml) or path to a cell file")
-    scenario: Scenario = "C"
+    scenario: Scenario = "D"
     regularization: Regularization | None = Field(None, description="default: the cell's")
     theta_m: Threshold | None = Field(None, description="the manipulability step's threshold; default: the cell's")
     warm_start: WarmStart | None = Field(None, description="previous or extrapolate; default: the cell's")
     state_timeout_s: TimeoutS = Field(10.0, description="how long to wait for every arm's joint state")
     velocity_factor: float = Field(1.0, gt=0, le=1, description="fraction of the URDF velocity limits allowed")
     guard_mode: GuardMode = Field("limit", description="a too-fast step: scale it down (limit) or stop (raise)")
-    guard_max_dt_s: float = Field(0.05, gt=0, le=1, description="elapsed time the guard credits at most per command")
+    guard_max_dt_s: float = Field(
+        0.05, gt=0, le=1, description="elapsed time the guard (and the limiter) credits at most per command"
+    )
+    limit_commands: bool = Field(True, description="acceleration- and jerk-limit every command (the cell's limits)")
     catch_up_rate_hz: RateHz = Field(
         144.0, description="command rate while the arms lag the planner and no target comes"
     )
@@ -181,6 +189,18 @@ class PlannerService:
         self.guard = VelocityGuard(
             v_max, config.velocity_factor, config.guard_mode, config.guard_max_dt_s, reset_credit_s=frame_s
         )
+        self._frame_s = frame_s
+        self.limiter: JointLimiter | None = None
+        if config.limit_commands:
+            try:
+                v, acc, jerk = self.cell.joint_limits()
+            except ValueError as exc:
+                raise PlannerServiceError(f"{exc}; or run with --no-limit-commands") from None
+            idx = self._guard_idx
+            self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx])
+        self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
+        self._target_last_ns: int | None = None  # when the last target was stepped
+        self._lag: float | None = None
         self.step_index = 0  # 0: the start solution; then one per payload target
         self.behind = True  # the last command was limited: the arms still lag the planner's solution
         self.q_command: np.ndarray | None = None
@@ -319,13 +339,17 @@ class PlannerService:
                 raise PlannerServiceError(f"the start payload: {exc}") from None
         settled = self.planner.start(payload=payload, q_seed=measured)
         self.guard.reset(measured[self._guard_idx], time.time_ns())
+        if self.limiter is not None:
+            self.limiter.reset(measured[self._guard_idx])
+        self._stamp_last = self._target_last_ns = None
         self.q_command = measured
         self.behind = True
         log.info(
             "started from the measured state in %.2f s; the arms are %.3g rad (largest joint) from the "
-            "settled solution and catch up under the velocity guard",
+            "settled solution and catch up under the %s",
             time.perf_counter() - t0,
             float(np.max(np.abs(settled - measured))),
+            "limiter and the velocity guard" if self.limiter else "velocity guard",
         )
         self.started.set()
         return measured
@@ -348,7 +372,12 @@ class PlannerService:
         """One planner step for ``target``, clamped into the workspace box; None for a target it refuses."""
         try:
             checked = self.check_target(target.pose.position.as_list(), target.pose.orientation.as_list())
-            out = self.planner.step(checked.pose)
+            now = time.monotonic_ns()
+            last = self._target_last_ns
+            # D's steering runs on the time between targets (capped like the guard's: a pause is no leap)
+            dt = NOMINAL_FRAME_S if last is None else min(max((now - last) * 1e-9, 1e-4), self.config.guard_max_dt_s)
+            out = self.planner.step(checked.pose, dt)
+            self._target_last_ns = now
         except (TargetRefused, PlannerStepError) as exc:
             reason = exc.reason if isinstance(exc, TargetRefused) else "step_failed"
             self.targets_refused[reason] = self.targets_refused.get(reason, 0) + 1
@@ -384,21 +413,37 @@ class PlannerService:
                 targets_clamped=self.targets_clamped,
                 targets_refused=sum(self.targets_refused.values()),
                 reseeds=self.planner.reseeds,
+                limiter_lag_rad=self._lag,
             )
         )
         return out
 
     def publish_commands(self, stamp_ns: int) -> GuardStep:
-        """Commands towards the planner's current solution, through the guard."""
+        """Commands towards the planner's current solution, through the limiter and then the guard."""
         solution, last = self.planner.q, self.q_command
         if solution is None or last is None:
             raise RuntimeError("start() the planner service before it publishes commands")
-        g = self.guard(solution[self._guard_idx], stamp_ns)
+        wanted = solution[self._guard_idx]
+        limited = False
+        self._lag = None
+        if self.limiter is not None:
+            # after a (re)start one frame's credit, as the guard's; then the commands' own spacing, capped as its
+            prev = self._stamp_last
+            dt = self._frame_s if prev is None else min(max((stamp_ns - prev) * 1e-9, 1e-4), self.config.guard_max_dt_s)
+            try:
+                step = self.limiter(wanted, dt)
+            except LimiterError as exc:
+                raise PlannerServiceError(f"the command limiter failed: {exc}") from None
+            wanted, limited, self._lag = step.q, step.limited, step.lag
+        self._stamp_last = stamp_ns
+        g = self.guard(wanted, stamp_ns)
+        if g.limited and self.limiter is not None:
+            self.limiter.hold(g.q)  # the guard cut the step: the limiter goes on from where the arms are sent
         q = last.copy()
         q[self._guard_idx] = g.q
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
         self.q_command = q
-        self.behind = g.limited
+        self.behind = g.limited or limited
         for a in self.cell.arms:
             pub = self.pub_command[a.name]
             pub.put(
@@ -464,7 +509,7 @@ def _parse_args(argv=None) -> tuple[PlannerServiceConfig, argparse.Namespace]:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--cell", required=True, help="cell name (cells/<name>.yaml) or path to a cell file")
-    parser.add_argument("--scenario", choices=SCENARIOS, default="C")
+    parser.add_argument("--scenario", choices=SCENARIOS, default="D")
     parser.add_argument("--regularization", choices=REGULARIZATIONS, help="default: the cell's")
     parser.add_argument(
         "--theta-m",
@@ -482,6 +527,12 @@ def _parse_args(argv=None) -> tuple[PlannerServiceConfig, argparse.Namespace]:
     )
     parser.add_argument("--state-timeout", type=float, default=10.0, help="seconds to wait for joint states")
     parser.add_argument("--velocity-factor", type=float, default=1.0, help="fraction (<= 1) of the URDF limits")
+    parser.add_argument(
+        "--limit-commands",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="acceleration- and jerk-limit every command with the cell's per-joint limits (default: on)",
+    )
     parser.add_argument(
         "--guard",
         choices=GUARD_MODES,
@@ -511,6 +562,7 @@ def _parse_args(argv=None) -> tuple[PlannerServiceConfig, argparse.Namespace]:
             state_timeout_s=args.state_timeout,
             velocity_factor=args.velocity_factor,
             guard_mode=args.guard,
+            limit_commands=args.limit_commands,
             start_payload=None if start is None else Pose.from_xyz_quat(start[:3], start[3:]),
             bus=bus_config_from_args(args),
         ),

@@ -27,7 +27,7 @@ from kinematics import so3_kernels
 from kinematics.cell_model import CellModel
 from kinematics.tool_frames import ToolFrames
 
-from . import kernels
+from . import kernels, manip_gradient
 
 # A Newton decrement below this (cost units: w_err * m^2, i.e. ~1e-9 m of pose) is no progress at all.
 DECREMENT_FLOOR = 1e-14
@@ -58,6 +58,21 @@ class IKParams:
         return replace(base, **overrides)
 
 
+@dataclass(frozen=True, eq=False)
+class FreeAngleTerms:
+    """Scenario D's additions to the free-mode objective (planner.py says how D sets them): a spring
+    w_phi (phi - phi_ref)^2 per arm on the free angle, and -w_m sum_a log m_a (floored by ``m_floor``)."""
+
+    w_phi: np.ndarray  # (A,)
+    phi_ref: np.ndarray  # (A,) rad, from the nominal grasp
+    w_m: float = 0.0
+    m_floor: float = 0.0
+    linear: bool = False  # the term is -w_m sum_a m_a instead of its log (a candidate the ablation measures)
+    # log m linearised about q0 with its gradient g0 there, (q0, g0): one gradient a frame instead of one per
+    # evaluation, and the same step to first order (the planner passes the last solution's)
+    tangent: tuple[np.ndarray, np.ndarray] | None = None
+
+
 @dataclass
 class Evaluation:
     """The kinematics at one configuration: errors and Jacobians of every arm, stacked (6 rows an arm)."""
@@ -66,6 +81,8 @@ class Evaluation:
     err: np.ndarray  # (A, 6) position error [m], rotation error [rad]
     jac: np.ndarray  # (6A, nq) d err / dq
     jac_local: np.ndarray  # (A, 6, nq) frame Jacobians in the tool frame
+    logm: np.ndarray | None = None  # (A,) log m, where the objective needs it
+    grad_logm: np.ndarray | None = None  # (nq,)
     cost: np.ndarray | None = None  # (A,)
     grad: np.ndarray | None = None  # (nq,)
     hess: np.ndarray | None = None  # (nq, nq)
@@ -110,19 +127,34 @@ class CellIK:
         self.lo_m, self.hi_m = self.lo + margin, self.hi - margin
         self._diag = np.arange(cell.nq)
         self._rows_free = np.array([6 * i + k for i in range(self.A) for k in (0, 1, 2, 4, 5)])
+        self._no_terms = FreeAngleTerms(np.zeros(self.A), np.zeros(self.A))
+        self._no_logm = np.zeros(self.A)
+        self._no_grad = np.zeros(cell.nq)
 
     def clip(self, q: np.ndarray) -> np.ndarray:
         """q within the joint limits (np.clip's dispatch costs more than the two ufuncs on vectors this small)."""
         return np.minimum(np.maximum(q, self.lo), self.hi)
 
-    def evaluate(self, q: np.ndarray, rot_T: np.ndarray, pos_t: np.ndarray) -> Evaluation:
+    def evaluate(
+        self, q: np.ndarray, rot_T: np.ndarray, pos_t: np.ndarray, terms: FreeAngleTerms | None = None
+    ) -> Evaluation:
         rot, pos, jac_local = self.tools.compute(q)
         A = self.A
         err, jac = np.empty((A, 6)), np.empty((6 * A, self.model.nv))
         so3_kernels.pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac)
-        return Evaluation(q, err, jac, jac_local)
+        ev = Evaluation(q, err, jac, jac_local)
+        if terms is not None and terms.w_m > 0.0 and terms.tangent is None:
+            ev.logm, ev.grad_logm = manip_gradient.log_manipulability(
+                jac_local, self.arm_start, self.arm_stop, terms.m_floor
+            )
+            if terms.linear:
+                m = np.exp(ev.logm)
+                ev.logm, ev.grad_logm = m, ev.grad_logm * m[self.arm_of]
+        return ev
 
-    def objective_reference(self, ev: Evaluation, q_ref: np.ndarray, free: bool) -> None:
+    def objective_reference(
+        self, ev: Evaluation, q_ref: np.ndarray, free: bool, terms: FreeAngleTerms | None = None
+    ) -> None:
         """Cost per arm, gradient and Gauss-Newton Hessian in plain numpy: the readable statement of what
         ``kernels.newton_system`` computes (the tests hold the two equal). Not used in the hot loop."""
         p = self.params
@@ -149,6 +181,23 @@ class CellIK:
             cost += p.w_lim * np.bincount(self.arm_of, weights=d_lo**2 + d_hi**2, minlength=self.A)
             grad += (2 * p.w_lim) * (d_hi - d_lo)
             diag += (2 * p.w_lim) * ((d_lo > 0) | (d_hi > 0))
+        if free and terms is not None and np.any(terms.w_phi > 0):
+            jx = ev.jac[3::6]
+            dp = ev.err[:, 3] - terms.phi_ref
+            cost += terms.w_phi * dp**2
+            grad += (2 * terms.w_phi * dp) @ jx
+            H += (jx.T * (2 * terms.w_phi)) @ jx
+        if terms is not None and terms.w_m > 0 and terms.tangent is not None:
+            q0, g_m = terms.tangent
+            cost -= terms.w_m * np.add.reduceat(g_m * (ev.q - q0), self.arm_start)
+            grad -= terms.w_m * g_m
+        elif terms is not None and terms.w_m > 0:
+            logm, g_m = manip_gradient.log_manipulability(ev.jac_local, self.arm_start, self.arm_stop, terms.m_floor)
+            if terms.linear:
+                logm = np.exp(logm)
+                g_m = g_m * logm[self.arm_of]
+            cost -= terms.w_m * logm
+            grad -= terms.w_m * g_m
         if free:
             phi = ev.err[:, 3]
             d = np.abs(phi) - p.free_bound
@@ -161,13 +210,22 @@ class CellIK:
         H[self._diag, self._diag] += diag
         ev.cost, ev.grad, ev.hess = cost, grad, H
 
-    def newton(self, ev: Evaluation, q_ref: np.ndarray, free: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def newton(
+        self, ev: Evaluation, q_ref: np.ndarray, free: bool, terms: FreeAngleTerms | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(cost per arm, residual per arm, Newton step) at ``ev``. The residual is the gradient norm, except
         that an arm whose quadratic model promises a decrease below ``FLOOR`` counts as converged: past that
         point the cost cannot fall measurably and the line search would only spin."""
         p = self.params
         A = self.A
         cost, gnorm, dec, step = np.empty(A), np.empty(A), np.empty(A), np.empty(self.cell.nq)
+        t = self._no_terms if terms is None else terms
+        if t.w_m <= 0.0:
+            logm, grad_m, q_lin = self._no_logm, self._no_grad, ev.q
+        elif t.tangent is not None:
+            logm, (q_lin, grad_m) = self._no_logm, t.tangent
+        else:
+            logm, grad_m, q_lin = ev.logm, ev.grad_logm, ev.q
         kernels.newton_system(
             ev.err,
             ev.jac,
@@ -182,6 +240,12 @@ class CellIK:
             p.w_lim,
             free,
             p.free_bound,
+            t.w_phi,
+            t.phi_ref,
+            t.w_m,
+            logm,
+            grad_m,
+            q_lin,
             cost,
             gnorm,
             dec,
@@ -196,14 +260,15 @@ class CellIK:
         q_ref: np.ndarray,
         free: bool,
         max_iterations: int | None = None,
+        terms: FreeAngleTerms | None = None,
     ) -> IKResult:
         t0 = time.perf_counter()
         p = self.params
         max_it = p.max_iterations if max_iterations is None else max_iterations
         rot_T = np.array([t.rotation.T for t in targets])
         pos_t = np.array([t.translation for t in targets])
-        ev = self.evaluate(self.clip(q_init), rot_T, pos_t)
-        cost, gnorm, step = self.newton(ev, q_ref, free)
+        ev = self.evaluate(self.clip(q_init), rot_T, pos_t, terms)
+        cost, gnorm, step = self.newton(ev, q_ref, free, terms)
         iterations = np.zeros(self.A, dtype=int)
         converged = gnorm < p.residual
         for _ in range(max_it):
@@ -213,8 +278,8 @@ class CellIK:
             alpha = active.astype(float)
             for _ls in range(8):
                 q_new = self.clip(ev.q + alpha[self.arm_of] * step)
-                ev_new = self.evaluate(q_new, rot_T, pos_t)
-                cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free)
+                ev_new = self.evaluate(q_new, rot_T, pos_t, terms)
+                cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free, terms)
                 worse = (cost_new > cost * (1 + 1e-12) + 1e-18) & active
                 if not worse.any():
                     break
@@ -224,8 +289,8 @@ class CellIK:
                 converged = converged | worse
                 alpha[worse] = 0.0
                 q_new = self.clip(ev.q + alpha[self.arm_of] * step)
-                ev_new = self.evaluate(q_new, rot_T, pos_t)
-                cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free)
+                ev_new = self.evaluate(q_new, rot_T, pos_t, terms)
+                cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free, terms)
             iterations[active] += 1
             ev, cost, gnorm, step = ev_new, cost_new, gnorm_new, step_new
             converged = converged | (gnorm < p.residual)

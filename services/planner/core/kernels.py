@@ -56,13 +56,24 @@ def newton_system(
     w_lim,
     free,
     free_bound,
+    w_phi,
+    phi_ref,
+    w_m,
+    logm,
+    grad_m,
+    q_lin,
     cost,
     grad_norm,
     decrement,
     step,
 ):
     """Per arm: cost, gradient norm, Newton decrement -g.step (the decrease the quadratic model promises) and
-    the Newton step -H^-1 g (written into ``step``'s arm block)."""
+    the Newton step -H^-1 g (written into ``step``'s arm block).
+
+    Scenario D's terms (zero for A, B and C, whose arithmetic they then leave untouched): in the free mode a
+    spring w_phi[a] (phi - phi_ref[a])^2 on the free angle, and -w_m (logm[a] + grad_m . (q - q_lin)) over the
+    arm's joints: log m and its gradient evaluated by the caller at q (then q_lin = q), or log m's tangent at
+    q_lin (then logm = 0). It adds no curvature: the regulariser's holds the step."""
     A = arm_start.shape[0]
     for a in range(A):
         s, e = arm_start[a], arm_stop[a]
@@ -81,6 +92,20 @@ def newton_system(
                 g[j] += 2.0 * w_err * jj * r
                 for k in range(j + 1):
                     H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
+        if free and w_phi[a] > 0.0:
+            dp = err[a, 3] - phi_ref[a]
+            c += w_phi[a] * dp * dp
+            for j in range(n):
+                jj = jac[r0 + 3, s + j]
+                g[j] += 2.0 * w_phi[a] * dp * jj
+                for k in range(j + 1):
+                    H[j, k] += 2.0 * w_phi[a] * jj * jac[r0 + 3, s + k]
+        if w_m > 0.0:
+            lin = logm[a]
+            for j in range(n):
+                lin += grad_m[s + j] * (q[s + j] - q_lin[s + j])
+                g[j] -= w_m * grad_m[s + j]
+            c -= w_m * lin
         if free:
             phi = err[a, 3]
             d = abs(phi) - free_bound

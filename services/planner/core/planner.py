@@ -2,7 +2,10 @@
 
 Scenarios (paper, Sec. IV-B): A constrains the full pose of every end effector; B leaves the rotation about
 each handle bar free (within a bound); C is B plus the local manipulability step, whose result becomes the
-next frame's initial guess.
+next frame's initial guess. D (ours, beyond the paper) makes the free angle a per-arm state steered up the
+slope of log m with bounded rate and acceleration (``free_angle.py``); its IK holds that angle with a spring and
+regularises proximally (towards the frame's initial guess), so no term pulls what the steering moved back. D
+starts at the free angle with the best m within the bound at the start pose, found by a sweep.
 
 Regularisation (the ablation the paper's text leaves open):
 - ``rest`` pulls towards the cell's fixed rest pose (the paper's Eq. 1 as written). An exact Newton solve then
@@ -41,9 +44,14 @@ import pinocchio as pin
 from kinematics.cell_model import CellModel
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS, Regularization, Scenario, WarmStart
 
-from .ik import CellIK, IKParams, IKResult
+from . import kernels, manip_gradient
+from .free_angle import FreeAngleController, FreeAngleParams
+from .ik import CellIK, FreeAngleTerms, IKParams, IKResult
 from .manipulability import ManipulabilityStep
 
+SETTLED_RATE = 1e-3  # rad/s: D's steering below this counts as at rest (start, diagnostics)
+SETTLED_STEP = 1e-6  # rad: D's settling at the start ends once no joint moves more than this a frame
+NOMINAL_FRAME_S = 1.0 / 144.0  # a step's duration when the caller does not say (the paper's frame rate)
 MAX_PREDICTED_STEP = 0.05  # rad a frame: above the robots' velocity limits at 144 Hz, so only a jump exceeds it
 # An arm on its grasp solves to ~1e-5 m; these are far beyond tracking and Newton's own slack.
 RESEED_POS_M = 0.01
@@ -116,7 +124,19 @@ class Planner:
             cell.upper,
             tools=self.ik.tools,
         )
-        self.free = scenario in ("B", "C")
+        self.free = scenario in ("B", "C", "D")
+        self.fa = FreeAngleParams.from_config(
+            cell.config.free_angle, self.ik.params.free_bound, self.ik.params.w_reg, mp.damping
+        )
+        self.steer = FreeAngleController(self.fa, len(cell.arms))
+        self.phi_ref = np.zeros(len(cell.arms))
+        self.free_angle = np.zeros(len(cell.arms))  # the last step's, rad from the nominal grasp
+        self.q_probe: list[np.ndarray] | None = None  # D: each arm's twins (free_angle.py, _probe)
+        self.m_probe: list[np.ndarray] = []
+        self._probe_tangent: list = []
+        self._probe_clock = -1
+        self._probe_dt = 0.0  # s since the controller last weighed the twins
+        self._tangent: tuple[np.ndarray, np.ndarray] | None = None  # D: (q, grad log m) of the last solution
         self.q_guess: np.ndarray | None = None
         self.q: np.ndarray | None = None
         self.q_before: np.ndarray | None = None  # the solution of the frame before self.q's
@@ -166,7 +186,7 @@ class Planner:
         q = best_q
         self.q_anchor = rest.copy()
         if self.free:
-            ref = q if self.regularization == "previous" else rest
+            ref = q if self.regularization == "previous" or self.scenario == "D" else rest
             q = self.ik.solve(targets, q, ref, free=True, max_iterations=300).q
         self.q = q
         self.q_guess = q.copy()
@@ -176,6 +196,8 @@ class Planner:
                 out = self.step(payload)
                 if not out.manip_choice.any():
                     break
+        if self.scenario == "D":
+            self._start_d(targets, payload, settle_steps)
         self.q_before = None  # frame 1 starts at rest: no settling motion to carry on
         self.q_start = self.q.copy()
         self.off_frames[:] = 0
@@ -195,6 +217,40 @@ class Planner:
                 f"[{self.cell.lower[i]:.6g}, {self.cell.upper[i]:.6g}] (or not finite)"
             )
         return self.ik.clip(q)
+
+    def _start_d(self, targets: list[pin.SE3], payload: pin.SE3, settle_steps: int) -> None:
+        """Sweep the free angle over the bound from where the free solve left it, keep per arm the angle with
+        the best m, then steer there until the controller comes to rest."""
+        ik, b = self.ik, self.steer.p.bound
+        step = np.deg2rad(self.cell.config.free_angle.sweep_step_deg)
+        q0 = self.q.copy()
+        phi0 = ik.solve(targets, q0, q0, True, max_iterations=1).free_angle
+        best_m = self.manip.m_at(q0)
+        best_q, best_phi = q0.copy(), phi0.copy()
+        for sign in (1.0, -1.0):
+            q = q0
+            for k in range(1, int(np.ceil(2 * b / step)) + 1):
+                phi = np.clip(phi0 + sign * k * step, -b, b)
+                r = ik.solve(targets, q, q, True, max_iterations=100, terms=self._terms(phi, self._stiff()))
+                q = r.q
+                m = self.manip.m_of(r.evaluation.jac_local)
+                better = m > best_m
+                best_m = np.where(better, m, best_m)
+                best_phi = np.where(better, r.free_angle, best_phi)
+                best_q = np.where(better[ik.arm_of], q, best_q)
+                if np.all(np.abs(phi) >= b):
+                    break
+        self.q, self.q_guess = best_q, best_q.copy()
+        self.phi_ref = np.clip(best_phi, -b, b)
+        self.steer.reset()
+        self.q_probe, self._tangent, self._probe_clock = None, None, -1
+        for _ in range(settle_steps):
+            q_was = self.q
+            self.step(payload)
+            if np.max(np.abs(self.steer.omega)) < SETTLED_RATE and np.max(np.abs(self.q - q_was)) < SETTLED_STEP:
+                break
+        self.steer.reset()
+        self.q_probe, self._tangent, self._probe_clock = None, None, -1
 
     def continue_as(self, scenario: Scenario) -> Planner:
         """A planner for ``scenario`` going on from this one's current solution, without settling again
@@ -219,15 +275,21 @@ class Planner:
         nxt.off_frames = self.off_frames.copy()
         nxt.reseeds = self.reseeds
         nxt.reseed_wait = self.reseed_wait.copy()
+        b = nxt.steer.p.bound
+        nxt.phi_ref = np.clip(self.free_angle, -b, b)  # D's steering starts where the free angle is
         return nxt
 
     # --- step ------------------------------------------------------------------------------------------
-    def step(self, payload: pin.SE3) -> StepOutput:
+    def step(self, payload: pin.SE3, dt_s: float | None = None) -> StepOutput:
+        """One frame towards ``payload``; ``dt_s`` is the time since the last frame (D's steering uses it;
+        default ``NOMINAL_FRAME_S``)."""
         q_guess = self.q_guess
         if q_guess is None:
             raise RuntimeError("call start() before step()")
         t0 = time.perf_counter()
         targets = self.cell.handle_targets(payload)
+        if self.scenario == "D":
+            return self._step_d(targets, NOMINAL_FRAME_S if dt_s is None else dt_s, t0)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
         r: IKResult = self.ik.solve(targets, self._start_point(), q_ref, self.free)
         if not np.all(np.isfinite(r.q)):
@@ -243,6 +305,7 @@ class Planner:
         else:
             m, choice, self.q_guess = self.manip.m_of(jac_local), np.zeros(len(targets), dtype=int), r.q
         self.q_before, self.q = self.q, r.q
+        self.free_angle = r.free_angle
         return StepOutput(
             r.q,
             targets,
@@ -299,6 +362,102 @@ class Planner:
         merged.iterations = iterations
         merged.solve_time_s = r.solve_time_s + (time.perf_counter() - t0)
         return merged, reseeded
+
+    def _stiff(self) -> np.ndarray:
+        return np.full(len(self.cell.arms), self.fa.w_phi)
+
+    def _terms(
+        self, phi_ref: np.ndarray, w_phi: np.ndarray, tangent: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> FreeAngleTerms:
+        w_m = self.fa.w_m if self.fa.formulation == "objective" else 0.0
+        return FreeAngleTerms(w_phi, phi_ref, w_m, tangent=tangent if self.fa.linearize else None)
+
+    def _log_m(self, r: IKResult) -> tuple[np.ndarray, np.ndarray]:
+        return manip_gradient.log_manipulability(r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop)
+
+    def _step_d(self, targets: list[pin.SE3], dt: float, t0: float) -> StepOutput:
+        start = self._start_point()
+        if self._tangent is None:
+            self._tangent = (self.q_guess, self._log_m(self.ik.solve(targets, self.q_guess, self.q_guess, True, 0))[1])
+        terms = self._terms(self.phi_ref, self.steer.w_phi(), self._tangent)
+        r = self.ik.solve(targets, start, self.q_guess, True, terms=terms)
+        if not np.all(np.isfinite(r.q)):
+            raise PlannerStepError("the solve for this target is not finite; the step is dropped")
+        r, reseeded = self._recover(r, targets, self.q_guess)
+        logm, grad = self._log_m(r)
+        self._tangent = (r.q, grad)
+        m = np.exp(logm)
+        slope = self._slope(r, grad) if self.fa.formulation == "state" else np.zeros_like(m)
+        if self.fa.switching:
+            self._probe(targets, r, m, dt)
+        self.phi_ref = self.steer.update(r.free_angle, slope, dt)
+        self.q_guess = r.q
+        self.q_before, self.q = self.q, r.q
+        self.free_angle = r.free_angle
+        omega = self.steer.omega
+        choice = np.where(np.abs(omega) > SETTLED_RATE, np.sign(omega), 0).astype(int)
+        return StepOutput(
+            r.q,
+            targets,
+            m,
+            r.pos_err,
+            r.rot_err,
+            r.free_angle,
+            r.iterations,
+            choice,
+            time.perf_counter() - t0,
+            r.solve_time_s,
+            reseeded,
+        )
+
+    def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
+        """d log m / d phi per arm: the gradient along the joint motion J+ e_x turning each tool about its bar."""
+        A = len(self.cell.arms)
+        m, t = np.empty(A), np.zeros(self.cell.nq)
+        kernels.free_rotation_step(
+            r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop, self.fa.damping, 1.0, m, t
+        )
+        return np.add.reduceat(grad * t, self.ik.arm_start)
+
+    def _probe(self, targets: list[pin.SE3], r: IKResult, m: np.ndarray, dt: float) -> None:
+        """Track each arm's twins, one held at its opposite bound and one halfway (the valley a switch crosses),
+        solving one of the two every ``probe_every`` frames in turn, and let the controller decide on a switch
+        then. A twin starts as the arm's own solution and walks out to its angle; an arm that starts a switch
+        hands its current solution (the side it leaves) to its far twin."""
+        if self.q_probe is None:
+            self.q_probe = [r.q.copy(), r.q.copy()]
+            self.m_probe = [np.full(len(m), -np.inf), np.full(len(m), -np.inf)]
+            self._probe_tangent = [self._tangent, self._tangent]
+        self._probe_clock = (self._probe_clock + 1) % (2 * self.fa.probe_every)
+        self._probe_dt += dt
+        if self._probe_clock % self.fa.probe_every != 0:
+            return  # the twins and the decision wait for the next twin's solve
+        far = self.steer.probe_angle(r.free_angle)
+        angles = (far, 0.5 * (far + r.free_angle))
+        k = self._probe_clock // self.fa.probe_every
+        p = self.ik.solve(
+            targets,
+            self.q_probe[k],
+            self.q_probe[k],
+            True,
+            max_iterations=self.fa.probe_iterations,
+            terms=self._terms(angles[k], self._stiff(), self._probe_tangent[k]),
+        )
+        self.q_probe[k] = p.q
+        logm, grad = self._log_m(p)
+        self._probe_tangent[k] = (p.q, grad)
+        settled = np.abs(p.free_angle - angles[k]) < self.fa.taper
+        self.m_probe[k] = np.where(settled, np.exp(logm), -np.inf)
+        started = self.steer.consider(m, self.m_probe[0], self.m_probe[1], far, self._probe_dt)
+        self._probe_dt = 0.0
+        if started.any():
+            self.q_probe[0] = np.where(started[self.ik.arm_of], r.q, self.q_probe[0])
+            self._probe_tangent[0] = (
+                self.q_probe[0],
+                np.where(started[self.ik.arm_of], self._tangent[1], self._probe_tangent[0][1]),
+            )
+            self.m_probe[0][started] = -np.inf
+            self.m_probe[1][started] = -np.inf
 
     def _start_point(self) -> np.ndarray:
         q_guess = self.q_guess

@@ -1,0 +1,221 @@
+"""Scenario D's steering of the free angle (the rotation about each handle bar) towards higher manipulability.
+
+Two formulations, measured against each other in docs/results.md (``analysis/d_candidates.py``):
+
+- ``objective`` (the cells' choice): -w_m log m_a is a term of each frame's Newton objective, with its analytic
+  gradient (``manip_gradient``), and the regulariser pulls towards the frame's initial guess (proximal), not
+  towards a rest pose. Every frame is then one proximal step up log m within the set of configurations that
+  hold the handles: the free angle, and on a 7-DOF arm the elbow's self-motion too, move by about
+  gain * grad log m a frame (w_m = 2 w_reg gain), and nothing in the next solve pulls them back.
+- ``state``: the free angle is an explicit per-arm state (phi, omega) driven up the slope s = d log m / d phi
+  (the gradient times the joint motion J+ e_x that turns the tool about its bar, the paper's direction) with
+  bounded rate and acceleration, omega* = max_rate tanh(gain s / max_rate); the IK holds the angle with a spring
+  w_phi (phi - phi_ref)^2.
+
+Both climb to a local maximum. Where m along the free angle is U-shaped (the UR5: its two maxima sit at the
+two bounds and trade places as the payload moves), a local climb stays on whichever side it started; so D keeps
+a probe per arm, a second solution held at the opposite bound, and when the probe's m beats the arm's by
+``switch_margin`` for ``switch_dwell_s`` the arm travels there: the spring's weight ramps up over ``ramp_s``,
+the reference moves with bounded rate and acceleration, and the spring ramps off again at the far side.
+
+The reference always starts from the angle the IK reached, never from the last reference, so where the pose
+needs the free angle (an arm at its reach) the IK takes it as B would and the controller does not wind up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Ruckig, Trajectory
+
+from schemas.cell import FreeAngleConfig
+
+from . import kernels, manip_gradient
+
+
+@dataclass(frozen=True)
+class FreeAngleParams:
+    formulation: str
+    w_m: float  # objective: weight of -log m
+    w_phi: float
+    gain: float  # state: (rad/s) per unit slope of log m per rad
+    max_rate: float  # rad/s
+    max_accel: float  # rad/s^2
+    max_jerk: float  # rad/s^3
+    taper: float  # rad
+    arrive: float  # rad: a switch has arrived within this of its target
+    bound: float  # rad, the reference's bound (the IK's free bound minus the margin)
+    damping: float  # of the pseudo-inverse for the free-rotation direction
+    switching: bool
+    switch_margin: float
+    valley: float
+    switch_dwell: float  # s
+    ramp: float  # s
+    probe_iterations: int
+    probe_every: int
+    linearize: bool
+
+    @classmethod
+    def from_config(cls, cfg: FreeAngleConfig, free_bound: float, w_reg: float, damping: float) -> FreeAngleParams:
+        return cls(
+            formulation=cfg.formulation,
+            w_m=2.0 * w_reg * cfg.objective_gain,
+            w_phi=cfg.w_phi,
+            gain=cfg.state_gain,
+            max_rate=float(np.deg2rad(cfg.max_rate_deg_s)),
+            max_accel=float(np.deg2rad(cfg.max_accel_deg_s2)),
+            max_jerk=float(np.deg2rad(cfg.max_jerk_deg_s3)),
+            taper=float(np.deg2rad(cfg.taper_deg)),
+            arrive=float(np.deg2rad(0.1)),
+            bound=free_bound - (float(np.deg2rad(cfg.bound_margin_deg)) if cfg.formulation == "state" else 0.0),
+            damping=damping,
+            switching=cfg.switching,
+            switch_margin=cfg.switch_margin,
+            valley=cfg.switch_valley,
+            switch_dwell=cfg.switch_dwell_s,
+            ramp=cfg.ramp_s,
+            probe_iterations=cfg.probe_iterations,
+            probe_every=cfg.probe_every,
+            linearize=cfg.linearize,
+        )
+
+
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def free_angle_slope(
+    jac_local: np.ndarray, arm_start: np.ndarray, arm_stop: np.ndarray, damping: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(m (A,), d log m / d phi (A,)): the slope of log m along the joint motion J+ e_x that turns each tool by
+    one radian about its bar (to first order only that)."""
+    A = len(arm_start)
+    m, t = np.empty(A), np.zeros(jac_local.shape[2])
+    kernels.free_rotation_step(jac_local, arm_start, arm_stop, damping, 1.0, m, t)
+    _, grad = manip_gradient.log_manipulability(jac_local, arm_start, arm_stop)
+    return m, np.add.reduceat(grad * t, arm_start)
+
+
+class FreeAngleController:
+    """Per arm: the reference angle with its rate and acceleration (a jerk-limited profile from ruckig), the
+    spring's weight scale, and the side switch."""
+
+    def __init__(self, params: FreeAngleParams, n_arms: int):
+        self.p = params
+        self.n = n_arms
+        self.omega = np.zeros(n_arms)
+        self.accel = np.zeros(n_arms)
+        self.spring = np.zeros(n_arms) if params.formulation == "objective" else np.ones(n_arms)
+        self.switching = np.zeros(n_arms, dtype=bool)
+        self.target = np.zeros(n_arms)
+        self.better_for = np.zeros(n_arms)  # s the probe has been better by the margin
+        self.switches = 0
+        self._phi_last: np.ndarray | None = None
+        self._busy = params.formulation != "objective"  # some arm switching or its spring still on
+        self._otg = Ruckig(1)
+        self._inp = InputParameter(1)
+        self._traj = Trajectory(1)
+        self._inp.max_velocity = [params.max_rate]
+        self._inp.max_acceleration = [params.max_accel]
+        self._inp.max_jerk = [params.max_jerk]
+
+    def reset(self) -> None:
+        self.omega[:] = 0.0
+        self.accel[:] = 0.0
+        self.switching[:] = False
+        self.better_for[:] = 0.0
+        self._phi_last = None
+        if self.p.formulation == "objective":
+            self.spring[:] = 0.0
+            self._busy = False
+
+    def w_phi(self) -> np.ndarray:
+        return self.p.w_phi * smoothstep(self.spring)
+
+    def probe_angle(self, phi: np.ndarray) -> np.ndarray:
+        """Where each arm's probe is held: the bound opposite the side the arm is on (or heading for)."""
+        side = np.where(self.switching, np.sign(self.target), np.sign(phi))
+        return -np.where(side == 0, 1.0, side) * self.p.bound
+
+    def consider(
+        self, m: np.ndarray, m_far: np.ndarray, m_mid: np.ndarray, probe_phi: np.ndarray, dt: float
+    ) -> np.ndarray:
+        """Start a switch for arms whose far twin has beaten them by the margin for long enough, unless the
+        valley on the way (the halfway twin) is deeper than ``valley`` below them; returns the arms that start."""
+        p = self.p
+        better = ~self.switching & (m_far > m * (1.0 + p.switch_margin)) & (m_mid > m * (1.0 - p.valley))
+        self.better_for = np.where(better, self.better_for + dt, 0.0)
+        start = better & (self.better_for >= p.switch_dwell)
+        self.switching |= start
+        self._busy = self._busy or bool(start.any())
+        self.target = np.where(start, probe_phi, self.target)
+        self.better_for[start] = 0.0
+        self.switches += int(start.sum())
+        return start
+
+    def _profile(self, a: int, phi: float, dt: float, position: float | None, velocity: float = 0.0) -> None:
+        """One frame of arm ``a``'s jerk-limited profile from (phi, omega, accel): to ``position`` at rest, or
+        (``position`` None) to the rate ``velocity``."""
+        inp = self._inp
+        inp.current_position = [phi]
+        inp.current_velocity = [float(np.clip(self.omega[a], -self.p.max_rate, self.p.max_rate))]
+        inp.current_acceleration = [float(np.clip(self.accel[a], -self.p.max_accel, self.p.max_accel))]
+        if position is None:
+            inp.control_interface = ControlInterface.Velocity
+            inp.target_velocity = [velocity]
+        else:
+            inp.control_interface = ControlInterface.Position
+            inp.target_position = [position]
+            inp.target_velocity = [0.0]
+        inp.target_acceleration = [0.0]
+        self._otg.calculate(inp, self._traj)
+        _, v, acc = self._traj.at_time(min(dt, self._traj.duration))
+        self.omega[a], self.accel[a] = v[0], acc[0]
+
+    def update(self, phi: np.ndarray, slope: np.ndarray, dt: float) -> np.ndarray:
+        """The next frame's reference angle per arm, from the angle the IK reached and the slope of log m there."""
+        p = self.p
+        rate = np.zeros(self.n) if self._phi_last is None or dt <= 0 else (phi - self._phi_last) / dt
+        self._phi_last = phi
+        objective = p.formulation == "objective"
+        if objective and not self._busy:
+            self.omega = rate  # the objective moves the angle itself; the profile's state follows it
+            return phi
+        if objective:
+            # the objective moves the angle itself; the profile's state follows it for a smooth switch start
+            idle = ~self.switching & (self.spring <= 0.0)
+            self.omega = np.where(idle, rate, self.omega)
+            self.accel = np.where(idle, 0.0, self.accel)
+            busy = np.flatnonzero(~idle)
+        else:
+            busy = range(self.n)
+        for a in busy:
+            if self.switching[a]:
+                self._profile(a, phi[a], dt, self.target[a])
+                if abs(self.target[a] - phi[a]) < p.arrive and abs(self.omega[a]) < 0.05 * p.max_rate:
+                    self.switching[a] = False
+            elif objective:
+                self._profile(a, phi[a], dt, None, 0.0)  # the spring fades out: come to rest
+            else:
+                want = p.max_rate * np.tanh(p.gain * slope[a] / p.max_rate)
+                room = p.bound - phi[a] if want > 0 else p.bound + phi[a]
+                want *= float(smoothstep(room / p.taper))
+                # no faster than can still stop before the bound (braking at max_accel, after the jerk ramp)
+                stop = np.sqrt(2.0 * p.max_accel * max(room - abs(self.omega[a]) * p.max_accel / p.max_jerk, 0.0))
+                want = float(np.clip(want, -stop, stop))
+                self._profile(a, phi[a], dt, None, want)
+        if not objective:
+            moving = np.ones(self.n, dtype=bool)
+        else:
+            step = dt / p.ramp
+            self.spring = np.minimum(np.maximum(self.spring + np.where(self.switching, step, -step), 0.0), 1.0)
+            moving = self.switching | (self.spring > 0.0)
+            self._busy = bool(moving.any())
+            if not self._busy:
+                return phi
+        # never further out than the bound or than the angle already reached (the IK's own bound may hold it
+        # a little past the reference's: clipping it back in would be a jump)
+        reach = np.maximum(p.bound, np.abs(phi))
+        return np.where(moving, np.minimum(np.maximum(phi + self.omega * dt, -reach), reach), phi)

@@ -1,0 +1,183 @@
+"""Acceleration- and jerk-limited joint commands (ruckig), for every scenario; the planner's solutions are the
+targets, the limiter's output is what is commanded.
+
+Each frame, ruckig plans from the last command's state (position, velocity, acceleration: the state of one
+continuous trajectory, carried from frame to frame) to the new target, with the target's velocity and
+acceleration estimated from the last three targets (the derivatives of the parabola through them, exact for a
+target moving with constant acceleration), under per-joint velocity, acceleration and jerk limits, and with the
+frame's duration as the shortest duration allowed (where that estimate is itself beyond the limits, the target
+is aimed at at rest instead). Where the target can be reached within the frame, the command is the target itself
+and nothing changes. Where it cannot, a target at rest is approached by ruckig's own time-optimal move to it; a
+moving one by a velocity loop under the same limits (the target's velocity plus the remaining gap over
+``catch_up_s``, 0.1 s). The command is where that trajectory is after the frame; the next frame plans on from
+there, and passes the target through again once it is in reach within a frame.
+
+All joints of all arms are one ruckig problem, phase-synchronised: where the motion allows it (from a state at
+rest, or moving along the line to the target) every joint's profile is the same profile scaled, so all arms move
+along the straight line between the two configurations with one common time scaling; where it does not, ruckig
+falls back to time synchronisation, every joint of every arm arriving at its target at the same instant. The
+arms hold one payload, so a lag that let one arm arrive before another would strain it; arriving together, the
+tools' relative poses are those of the targets again at every arrival, and in between they deviate only by how
+differently the joints' profiles progress (``analysis.metrics`` measures that drift: each tool's position
+relative to the tools' centroid against the same for the targets).
+
+Every command lies on that one trajectory, whose jerk, acceleration and velocity are within the limits at every
+instant, so the backward differences of the commands at any frame rate are within them too (a backward
+difference is a weighted mean of the derivative over its window); the velocity guard stays the last check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
+
+# Target derivatives are kept this far inside the limits: ruckig refuses a target state it could not hold.
+TARGET_SLACK = 0.98
+
+
+@dataclass(frozen=True)
+class LimiterStep:
+    q: np.ndarray  # the command
+    limited: bool  # the target was not reached within the frame
+    lag: float  # rad, largest |command - target| over the joints
+    duration_s: float  # ruckig's time to reach the target (the frame's duration when reachable)
+
+
+class LimiterError(RuntimeError):
+    """ruckig could not plan (its result code is in the message); the limiter's state is left as it was."""
+
+
+class JointLimiter:
+    """``limiter.reset(q)`` once (the arms' configuration, at rest), then ``limiter(q_target, dt_s)`` per frame."""
+
+    def __init__(
+        self, v_max: np.ndarray, a_max: np.ndarray, j_max: np.ndarray, window: int = 3, catch_up_s: float = 0.1
+    ):
+        if not (np.isfinite(catch_up_s) and catch_up_s > 0):
+            raise ValueError(f"catch_up_s must be a positive number of seconds, got {catch_up_s!r}")
+        self.catch_up_s = catch_up_s
+        limits = [np.asarray(x, dtype=float) for x in (v_max, a_max, j_max)]
+        n = limits[0].shape[0]
+        for name, x in zip(("velocity", "acceleration", "jerk"), limits):
+            if x.shape != (n,) or not np.all(np.isfinite(x)) or np.any(x <= 0):
+                raise ValueError(f"{name} limits must be {n} positive, finite numbers")
+        self.v_max, self.a_max, self.j_max = limits
+        self.n = n
+        self._otg = Ruckig(n)
+        self._inp = InputParameter(n)
+        self._inp.max_velocity = self.v_max.tolist()
+        self._inp.max_acceleration = self.a_max.tolist()
+        self._inp.max_jerk = self.j_max.tolist()
+        self._inp.synchronization = Synchronization.Phase
+        self._traj = Trajectory(n)
+        self.q: np.ndarray | None = None
+        self.v = np.zeros(n)
+        self.a = np.zeros(n)
+        if window < 3:
+            raise ValueError("the derivative window needs at least 3 targets")
+        self.window = window
+        # rows of the least-squares fit q(t) = c0 + c1 t + c2 t^2 / 2 over k samples at t = -(k-1)..0 frames
+        self._fit = {}
+        for k in range(3, window + 1):
+            t = np.arange(-(k - 1), 1, dtype=float)
+            V = np.stack([np.ones(k), t, 0.5 * t * t], axis=1)
+            self._fit[k] = np.linalg.pinv(V)
+        self._targets: list[np.ndarray] = []  # the last targets, newest last
+        self.steps = 0
+        self.limited_steps = 0
+        self.max_lag = 0.0
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start at rest at ``q``; counters are kept."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q must be {self.n} finite numbers")
+        self.q, self.v, self.a = q.copy(), np.zeros(self.n), np.zeros(self.n)
+        self._targets = [q.copy()]
+
+    def _plan(self, inp: InputParameter, raise_errors: bool = False) -> Result | None:
+        try:
+            result = self._otg.calculate(inp, self._traj)
+        except RuckigError as e:
+            if raise_errors:
+                raise LimiterError(f"ruckig could not plan the step: {e}") from None
+            return None
+        if result not in (Result.Working, Result.Finished):
+            if raise_errors:
+                raise LimiterError(f"ruckig could not plan the step ({result.name})")
+            return None
+        return result
+
+    def hold(self, q: np.ndarray) -> None:
+        """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
+        self.reset(q)
+
+    def target_derivatives(self, q_target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity and acceleration at the newest target of the least-squares parabola through the last
+        ``window`` targets (it included): a frame-to-frame jitter of the targets (a tracker's noise) would
+        otherwise enter the acceleration amplified by 1/dt^2."""
+        hist = self._targets[-(self.window - 1) :] + [q_target]
+        k = len(hist)
+        if k < 3:
+            return np.zeros(self.n), np.zeros(self.n)
+        W = self._fit[k]
+        X = np.asarray(hist)
+        return W[1] @ X / dt, W[2] @ X / (dt * dt)
+
+    def __call__(self, q_target: np.ndarray, dt: float) -> LimiterStep:
+        if self.q is None:
+            raise RuntimeError("call reset() with the arms' configuration before the first command")
+        q_target = np.asarray(q_target, dtype=float)
+        if q_target.shape != (self.n,) or not np.all(np.isfinite(q_target)):
+            raise ValueError(f"the target must be {self.n} finite numbers")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        v_t, a_t = self.target_derivatives(q_target, dt)
+        if np.any(np.abs(v_t) > TARGET_SLACK * self.v_max) or np.any(np.abs(a_t) > TARGET_SLACK * self.a_max):
+            # the targets themselves move faster than the limits allow (a jump, a corner, a tracker's jitter):
+            # their motion is no motion to join, so aim at the target at rest
+            v_t, a_t = np.zeros(self.n), np.zeros(self.n)
+        # a target state must be one the limits can hold: accelerating outwards near the velocity limit, the
+        # velocity would pass it before the acceleration could be brought to zero at max jerk
+        room = np.maximum(self.v_max - np.abs(v_t), 0.0)
+        outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
+        a_t = np.where(v_t * a_t > 0, np.clip(a_t, -outward, outward), a_t)
+        inp = self._inp
+        inp.current_position = self.q.tolist()
+        inp.current_velocity = self.v.tolist()
+        inp.current_acceleration = self.a.tolist()
+        inp.target_position = q_target.tolist()
+        inp.target_velocity = v_t.tolist()
+        inp.target_acceleration = a_t.tolist()
+        inp.minimum_duration = dt
+        planned = self._plan(inp) is not None
+        reached = planned and self._traj.duration <= dt * (1.0 + 1e-9)
+        if planned and not reached and not (np.any(v_t) or np.any(a_t)):
+            pass  # a target at rest: ruckig's own time-optimal, synchronised move to it, sampled at the frame
+        elif not reached:
+            # Out of reach within the frame: close the gap with a velocity loop instead, the target's velocity
+            # plus the gap over ``catch_up_s`` (with its acceleration), under the same limits. Planning to the
+            # exact target state from behind makes ruckig back off for a run-up, and with every joint
+            # synchronised to the slowest one the whole cell falls behind a moving target (measured: 66 mrad).
+            inp.control_interface = ControlInterface.Velocity
+            v_loop = v_t + (q_target - self.q) / self.catch_up_s
+            v_loop = np.clip(v_loop, -TARGET_SLACK * self.v_max, TARGET_SLACK * self.v_max)
+            room = np.maximum(self.v_max - np.abs(v_loop), 0.0)
+            outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
+            inp.target_velocity = v_loop.tolist()
+            inp.target_acceleration = np.where(v_loop * a_t > 0, np.clip(a_t, -outward, outward), a_t).tolist()
+            inp.minimum_duration = None
+            self._plan(inp, raise_errors=True)
+            inp.control_interface = ControlInterface.Position
+        p, v, a = (np.asarray(x) for x in self._traj.at_time(dt))
+        if reached:
+            p = q_target.copy()  # exactly the target, not the target to rounding
+        self.q, self.v, self.a = p, v, a
+        self._targets = self._targets[-(self.window - 2) :] + [q_target.copy()]
+        lag = float(np.max(np.abs(p - q_target)))
+        self.steps += 1
+        self.limited_steps += int(not reached)
+        self.max_lag = max(self.max_lag, lag)
+        return LimiterStep(p.copy(), not reached, lag, float(self._traj.duration))

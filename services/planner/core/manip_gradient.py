@@ -1,0 +1,91 @@
+"""log m(q) and its analytic gradient per arm, from the tool frames' LOCAL Jacobians alone.
+
+m = sqrt(det(J J^T)) and d log m / dq_j = tr((J J^T)^-1 J dJ/dq_j^T) = sum_i Y_i . dJ_i/dq_j with Y = (J J^T)^-1 J.
+For a serial chain of revolute joints, the body (LOCAL) Jacobian's column i changes only with the joints after
+it, by the Lie bracket dJ_i/dq_j = ad(J_i) J_j for i < j (Pinocchio's kinematic Hessian, ``getJointKinematicHessian``,
+holds the same numbers; the tests compare both and central differences). With ad([v; w]) [v'; w'] =
+[w x v' + v x w'; w x w'] the sum collapses to prefix sums over the chain:
+
+    g_j = v_j . sum_{i<j} (y_i^v x w_i)  +  w_j . sum_{i<j} (y_i^v x v_i + y_i^w x w_i)
+
+so the gradient costs one 6x6 factorisation and O(n) work per arm beyond the Jacobian itself. m is the same for
+every frame fixed to the last link (a change of frame multiplies J by an adjoint, determinant 1), so the tool's
+LOCAL Jacobian serves.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from . import kernels
+
+
+@nb.njit(cache=True)
+def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
+    """Per arm a: logm_out[a] = log sqrt(det(J J^T + floor I)) and grad_out[s:e] its gradient over the arm's
+    joints (grad_out is zero elsewhere only if the caller zeroed it). ``floor`` (>= 0) keeps both finite at a
+    singularity; 0 is the exact log m."""
+    for a in range(arm_start.shape[0]):
+        s, e = arm_start[a], arm_stop[a]
+        n = e - s
+        M = kernels._jjt(jac_local, a, s, e)
+        for i in range(6):
+            M[i, i] += floor
+        L = M.copy()
+        # log det from the Cholesky factor; Y = M^-1 J column by column with the same factor
+        Y = np.zeros((6, n))
+        col = np.zeros(6)
+        y = np.zeros(6)
+        kernels._cholesky_solve(L, col, y)  # factorises L in place (rhs zero)
+        logdet = 0.0
+        for i in range(6):
+            logdet += 2.0 * np.log(L[i, i])
+        logm_out[a] = 0.5 * logdet
+        for k in range(n):
+            for i in range(6):
+                col[i] = jac_local[a, i, s + k]
+            _solve_factored(L, col, y)
+            for i in range(6):
+                Y[i, k] = y[i]
+        sv = np.zeros(3)  # sum_{i<j} y_i^v x w_i
+        sw = np.zeros(3)  # sum_{i<j} y_i^v x v_i + y_i^w x w_i
+        for k in range(n):
+            c = s + k
+            vx, vy, vz = jac_local[a, 0, c], jac_local[a, 1, c], jac_local[a, 2, c]
+            wx, wy, wz = jac_local[a, 3, c], jac_local[a, 4, c], jac_local[a, 5, c]
+            grad_out[c] = vx * sv[0] + vy * sv[1] + vz * sv[2] + wx * sw[0] + wy * sw[1] + wz * sw[2]
+            ax, ay, az = Y[0, k], Y[1, k], Y[2, k]
+            bx, by, bz = Y[3, k], Y[4, k], Y[5, k]
+            sv[0] += ay * wz - az * wy
+            sv[1] += az * wx - ax * wz
+            sv[2] += ax * wy - ay * wx
+            sw[0] += (ay * vz - az * vy) + (by * wz - bz * wy)
+            sw[1] += (az * vx - ax * vz) + (bz * wx - bx * wz)
+            sw[2] += (ax * vy - ay * vx) + (bx * wy - by * wx)
+
+
+@nb.njit(cache=True)
+def _solve_factored(L, g, out):
+    """Solve (L L^T) x = g with L the lower Cholesky factor left by ``kernels._cholesky_solve``."""
+    n = L.shape[0]
+    for i in range(n):
+        t = g[i]
+        for k in range(i):
+            t -= L[i, k] * out[k]
+        out[i] = t / L[i, i]
+    for i in range(n - 1, -1, -1):
+        t = out[i]
+        for k in range(i + 1, n):
+            t -= L[k, i] * out[k]
+        out[i] = t / L[i, i]
+
+
+def log_manipulability(
+    jac_local: np.ndarray, arm_start: np.ndarray, arm_stop: np.ndarray, floor: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """(log m per arm (A,), gradient (nq,)) for the stacked LOCAL Jacobians (A, 6, nq) of one configuration."""
+    A = len(arm_start)
+    logm, grad = np.empty(A), np.zeros(jac_local.shape[2])
+    log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm, grad)
+    return logm, grad

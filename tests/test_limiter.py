@@ -1,0 +1,95 @@
+"""The acceleration- and jerk-limiter: a stream within the limits passes through untouched; anything else comes out
+within every joint's velocity, acceleration and jerk limit as the report measures them (backward differences),
+every joint of every arm arriving together."""
+
+import numpy as np
+import pytest
+
+from analysis.metrics import backward_derivative
+from services.planner.core.limiter import JointLimiter, LimiterError
+
+DT = 1.0 / 144.0
+
+
+def _limits(n=6):
+    return np.full(n, 3.0), np.full(n, 5.0), np.full(n, 100.0)
+
+
+def _run(limiter, targets):
+    return np.array([limiter(q, DT).q for q in targets])
+
+
+def _within(commands, v, a, j, start):
+    """Max |derivative| / limit per order, from the start at rest (three copies of it before the commands)."""
+    q = np.vstack([start, start, start, commands])
+    t = np.arange(len(q)) * DT
+    return [float(np.max(np.abs(backward_derivative(q, t, k)) / lim)) for k, lim in ((1, v), (2, a), (3, j))]
+
+
+def test_a_stream_within_the_limits_passes_through_exactly():
+    v, a, j = _limits()
+    t = np.arange(600) * DT
+    # a slow motion per joint that starts at rest (zero velocity, acceleration and jerk at t = 0), well within
+    # the limits (velocity < 0.3 rad/s, acceleration < 1 rad/s^2)
+    targets = 0.05 * (1.0 - np.cos(2.0 * t))[:, None] ** 2 * np.linspace(0.5, 1.0, 6)
+    lim = JointLimiter(v, a, j)
+    lim.reset(targets[0])
+    out = _run(lim, targets[1:])
+    np.testing.assert_array_equal(out, targets[1:])
+    assert lim.limited_steps == 0 and lim.max_lag == 0.0
+
+
+def test_a_jump_comes_out_within_every_limit_and_all_joints_arrive_together():
+    v, a, j = _limits()
+    start = np.zeros(6)
+    goal = np.array([0.4, -0.3, 0.2, 0.1, -0.05, 0.25])
+    lim = JointLimiter(v, a, j)
+    lim.reset(start)
+    out = _run(lim, [goal] * 400)
+    assert max(_within(out, v, a, j, start)) <= 1.0 + 1e-6
+    reached = np.abs(out - goal) < 1e-9
+    first = [int(np.argmax(reached[:, k])) for k in range(6)]
+    assert reached[max(first) :].all()
+    # synchronised: every joint arrives in the same frame (none runs ahead of the others), and the first frame
+    # out of rest is one profile scaled (phase synchronisation: along the line between the configurations)
+    assert len(set(first)) == 1
+    np.testing.assert_allclose(out[0] / goal, np.full(6, out[0, 0] / goal[0]), rtol=1e-9)
+    assert lim.limited_steps == first[0]
+
+
+def test_a_noisy_fast_stream_stays_within_the_limits():
+    v, a, j = _limits(12)
+    rng = np.random.default_rng(3)
+    t = np.arange(800) * DT
+    targets = 0.6 * np.sin(6.0 * t)[:, None] + rng.normal(0, 2e-3, (len(t), 12))
+    lim = JointLimiter(v, a, j)
+    lim.reset(targets[0])
+    out = _run(lim, targets[1:])
+    assert max(_within(out, v, a, j, targets[0])) <= 1.0 + 1e-6
+    assert lim.limited_steps > 0
+
+
+def test_variable_frame_times_and_a_hold_then_resume():
+    v, a, j = _limits(3)
+    lim = JointLimiter(v, a, j)
+    lim.reset(np.zeros(3))
+    for dt in (0.004, 0.009, 0.007, 0.02):
+        step = lim(np.full(3, 0.01), dt)
+        assert np.all(np.isfinite(step.q)) and step.duration_s >= dt - 1e-12
+    lim.hold(step.q)
+    assert np.array_equal(lim.v, np.zeros(3)) and np.array_equal(lim.q, step.q)
+
+
+def test_bad_input_is_refused():
+    v, a, j = _limits(2)
+    with pytest.raises(ValueError, match="acceleration limits"):
+        JointLimiter(v, np.array([5.0, 0.0]), j)
+    lim = JointLimiter(v, a, j)
+    with pytest.raises(RuntimeError, match="reset"):
+        lim(np.zeros(2), DT)
+    lim.reset(np.zeros(2))
+    with pytest.raises(ValueError, match="finite"):
+        lim(np.array([0.0, np.nan]), DT)
+    with pytest.raises(ValueError, match="dt"):
+        lim(np.zeros(2), 0.0)
+    assert issubclass(LimiterError, RuntimeError)
