@@ -51,7 +51,7 @@ def rank_claim(m: dict[str, float | None]) -> Claim:
 def ranking_claim(m: dict[str, float | None], order: str = "DCBA") -> Claim:
     """Mean m strictly descending in ``order`` (scenario D's ranking D > C > B > A); the text marks each pair
     that fails with ✗ and skips scenarios without a run."""
-    present = [(s, m[s]) for s in order if m.get(s) is not None]
+    present = [(s, v) for s in order if (v := m.get(s)) is not None]
     if len(present) < 2 or order[0] not in dict(present):
         return Claim(None, f"n/a (no run for {','.join(s for s in order if m.get(s) is None)})")
     parts, ok, pairs = [f"{present[0][0]} {_num(present[0][1])}"], True, []

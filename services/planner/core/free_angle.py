@@ -188,9 +188,9 @@ class FreeAngleController:
             idle = ~self.switching & (self.spring <= 0.0)
             self.omega = np.where(idle, rate, self.omega)
             self.accel = np.where(idle, 0.0, self.accel)
-            busy = np.flatnonzero(~idle)
+            busy = [int(a) for a in np.flatnonzero(~idle)]
         else:
-            busy = range(self.n)
+            busy = list(range(self.n))
         for a in busy:
             if self.switching[a]:
                 self._profile(a, phi[a], dt, self.target[a])

@@ -224,8 +224,10 @@ class CellIK:
             logm, grad_m, q_lin = self._no_logm, self._no_grad, ev.q
         elif t.tangent is not None:
             logm, (q_lin, grad_m) = self._no_logm, t.tangent
-        else:
+        elif ev.logm is not None and ev.grad_logm is not None:
             logm, grad_m, q_lin = ev.logm, ev.grad_logm, ev.q
+        else:
+            raise RuntimeError("an evaluation without log m for an objective with the m term")
         kernels.newton_system(
             ev.err,
             ev.jac,

@@ -223,6 +223,8 @@ class Planner:
         the best m, then steer there until the controller comes to rest."""
         ik, b = self.ik, self.steer.p.bound
         step = np.deg2rad(self.cell.config.free_angle.sweep_step_deg)
+        if self.q is None:
+            raise RuntimeError("D's start needs the free solve's solution")
         q0 = self.q.copy()
         phi0 = ik.solve(targets, q0, q0, True, max_iterations=1).free_angle
         best_m = self.manip.m_at(q0)
@@ -376,14 +378,17 @@ class Planner:
         return manip_gradient.log_manipulability(r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop)
 
     def _step_d(self, targets: list[pin.SE3], dt: float, t0: float) -> StepOutput:
+        q_guess = self.q_guess
+        if q_guess is None:
+            raise RuntimeError("call start() before step()")
         start = self._start_point()
         if self._tangent is None:
-            self._tangent = (self.q_guess, self._log_m(self.ik.solve(targets, self.q_guess, self.q_guess, True, 0))[1])
+            self._tangent = (q_guess, self._log_m(self.ik.solve(targets, q_guess, q_guess, True, 0))[1])
         terms = self._terms(self.phi_ref, self.steer.w_phi(), self._tangent)
-        r = self.ik.solve(targets, start, self.q_guess, True, terms=terms)
+        r = self.ik.solve(targets, start, q_guess, True, terms=terms)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
-        r, reseeded = self._recover(r, targets, self.q_guess)
+        r, reseeded = self._recover(r, targets, q_guess)
         logm, grad = self._log_m(r)
         self._tangent = (r.q, grad)
         m = np.exp(logm)
@@ -450,7 +455,7 @@ class Planner:
         self.m_probe[k] = np.where(settled, np.exp(logm), -np.inf)
         started = self.steer.consider(m, self.m_probe[0], self.m_probe[1], far, self._probe_dt)
         self._probe_dt = 0.0
-        if started.any():
+        if started.any() and self._tangent is not None:
             self.q_probe[0] = np.where(started[self.ik.arm_of], r.q, self.q_probe[0])
             self._probe_tangent[0] = (
                 self.q_probe[0],
