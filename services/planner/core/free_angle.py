@@ -114,6 +114,7 @@ class FreeAngleController:
         self.switches = 0
         self._phi_last: np.ndarray | None = None
         self._busy = params.formulation != "objective"  # some arm switching or its spring still on
+        self._no_spring = np.zeros(n_arms)
         self._otg = Ruckig(1)
         self._inp = InputParameter(1)
         self._traj = Trajectory(1)
@@ -131,7 +132,14 @@ class FreeAngleController:
             self.spring[:] = 0.0
             self._busy = False
 
+    @property
+    def busy(self) -> bool:
+        """Some arm is switching, or its spring still on (the objective formulation's idle state is neither)."""
+        return self._busy
+
     def w_phi(self) -> np.ndarray:
+        if not self._busy and self.p.formulation == "objective":
+            return self._no_spring
         return self.p.w_phi * smoothstep(self.spring)
 
     def probe_angle(self, phi: np.ndarray) -> np.ndarray:

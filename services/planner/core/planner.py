@@ -131,6 +131,8 @@ class Planner:
         self.steer = FreeAngleController(self.fa, len(cell.arms))
         self.phi_ref = np.zeros(len(cell.arms))
         self.free_angle = np.zeros(len(cell.arms))  # the last step's, rad from the nominal grasp
+        self._no_choice = np.zeros(len(cell.arms), dtype=int)
+        self._no_slope = np.zeros(len(cell.arms))
         self.q_probe: list[np.ndarray] | None = None  # D: each arm's twins (free_angle.py, _probe)
         self.m_probe: list[np.ndarray] = []
         self._probe_tangent: list = []
@@ -392,7 +394,7 @@ class Planner:
         logm, grad = self._log_m(r)
         self._tangent = (r.q, grad)
         m = np.exp(logm)
-        slope = self._slope(r, grad) if self.fa.formulation == "state" else np.zeros_like(m)
+        slope = self._slope(r, grad) if self.fa.formulation == "state" else self._no_slope
         if self.fa.switching:
             self._probe(targets, r, m, dt)
         self.phi_ref = self.steer.update(r.free_angle, slope, dt)
@@ -400,7 +402,10 @@ class Planner:
         self.q_before, self.q = self.q, r.q
         self.free_angle = r.free_angle
         omega = self.steer.omega
-        choice = np.where(np.abs(omega) > SETTLED_RATE, np.sign(omega), 0).astype(int)
+        if self.steer.busy:
+            choice = np.where(np.abs(omega) > SETTLED_RATE, np.sign(omega), 0).astype(int)
+        else:
+            choice = self._no_choice  # the objective alone moves the free angle: no steering to report
         return StepOutput(
             r.q,
             targets,
