@@ -103,7 +103,7 @@ credentials: setup
 	$(BIN)/python -m services.runtime.credentials --dir out/bus-credentials $(foreach n,$(ROUTER_NAME),--router-name $(n))
 
 reproduce: setup
-	$(BIN)/python -m analysis.reproduce --out out/reproduce
+	$(BIN)/python -m analysis.reproduce --out out/reproduce $(REPRODUCE_ARGS)
 
 clean:
 	rm -rf out $(VENV)

@@ -138,7 +138,9 @@ def _meets(planner_ms: dict, ratios: dict, d_ratios: dict | None = None) -> dict
     def below(value, limit):
         return None if value is None else bool(value <= limit)
 
-    all_ratios = [r for per_cell in ratios.values() for r in per_cell.values()]
+    # the planner's first targets: A and C against pink's scenario-A set-up (D has its own, against pink's
+    # ManipulabilityTask set-up, below)
+    all_ratios = [r for per_cell in ratios.values() for sc, r in per_cell.items() if sc in ("A", "C")]
     return {
         "ur5_trio_C_p50_ms": below(p("ur5_trio", "p50"), TARGETS["ur5_trio_C_p50_ms"]),
         "ur5_trio_C_p99_ms": below(p("ur5_trio", "p99"), TARGETS["ur5_trio_C_p99_ms"]),

@@ -1,0 +1,120 @@
+"""Scenario D's candidate formulations against each other, on the paper's three trajectories of both cells (never
+on ``teleop_heldout``): mean and minimum m, mean position error, jerk p99 and step time p50 per candidate, from the
+planner's own solutions (no limiter). The figures behind the choice in docs/results.md.
+
+    python -m analysis.d_candidates --out docs/results/d_candidates.md [--json docs/results/d_candidates.json]
+
+Each candidate is the cells' ``free_angle`` section with a few fields changed (``CANDIDATES``); B is the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from kinematics.cell_model import CellModel
+from kinematics.trajectory import load_trajectory
+from schemas.cell import load_cell_file
+from schemas.options import Scenario
+from services.planner.core.planner import Planner
+
+DT = 1.0 / 144.0
+CELLS = ("ur5_trio", "yumi_pair")
+TRAJECTORIES = ("circle", "square", "teleop")
+# name -> (what it is, changes to the cell's free_angle section)
+CANDIDATES: dict[str, tuple[str, dict]] = {
+    "objective": ("-w_m log m in the Newton objective, proximal regulariser; the cells' switching (the choice)", {}),
+    "objective, no switch": ("the same, neither cell switching sides", {"switching": False}),
+    "objective, switch": ("the same, both cells switching sides", {"switching": True}),
+    "objective, exact": ("the same, log m evaluated at every Newton trial point", {"linearize": False}),
+    "state": (
+        "the free angle an explicit per-arm state, spring w_phi, bounded rate and acceleration",
+        {"formulation": "state"},
+    ),
+}
+
+
+def payload_poses(cell: CellModel, trajectory: str) -> list[pin.SE3]:
+    traj = load_trajectory(trajectory)
+    positions, quats = traj.in_cell_frame(cell.home.translation, pin.Quaternion(cell.home.rotation).coeffs())
+    return [pin.XYZQUATToSE3(np.r_[p, q]) for p, q in zip(positions, quats)]
+
+
+def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict) -> dict:
+    cfg = load_cell_file(cell_name)
+    cfg = cfg.model_copy(update={"free_angle": cfg.free_angle.model_copy(update=changes)})
+    cell = CellModel(cfg)
+    planner = Planner(cell, scenario)
+    planner.start()
+    poses = payload_poses(cell, trajectory)
+    q, m, err, ft = [], [], [], []
+    for pose in poses:
+        out = planner.step(pose, DT)
+        q.append(out.q)
+        m.append(out.manipulability)
+        err.append(out.pos_err)
+        ft.append(out.frame_time_s)
+    Q = np.array(q)
+    jerk = np.concatenate([np.linalg.norm(np.diff(Q[:, a.q_idx], 3, axis=0) / DT**3, axis=1) for a in cell.arms])
+    M = np.array(m)
+    return {
+        "m_mean": float(M.mean()),
+        "m_min": float(M.min()),
+        "pos_err_mm": float(np.mean(err) * 1e3),
+        "jerk_p99": float(np.percentile(jerk, 99)),
+        "step_ms_p50": float(np.median(ft) * 1e3),
+        "switches": int(getattr(getattr(planner, "steer", None), "switches", 0)) if scenario == "D" else 0,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.d_candidates", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="markdown table to write")
+    ap.add_argument("--json", type=Path, help="the figures as JSON")
+    args = ap.parse_args(argv)
+    results: dict = {}
+    for cell in CELLS:
+        for traj in TRAJECTORIES:
+            t0 = time.perf_counter()
+            results[(cell, traj, "B")] = run(cell, traj, "B", {})
+            for name, (_, changes) in CANDIDATES.items():
+                results[(cell, traj, name)] = run(cell, traj, "D", changes)
+            print(f"{cell} {traj}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    lines = [
+        "# Scenario D: the candidate formulations",
+        "",
+        "Made by `python -m analysis.d_candidates` (the planner's own solutions, no limiter; the paper's three "
+        "trajectories, never `teleop_heldout`). Per cell and trajectory: mean m / minimum m / mean position "
+        "error [mm] / jerk p99 [rad/s^3] / step p50 [ms] (a noisy machine: compare within a row only).",
+        "",
+        *[f"- `{name}`: {text}" for name, (text, _) in CANDIDATES.items()],
+        "",
+        "| cell | trajectory | B | " + " | ".join(f"`{n}`" for n in CANDIDATES) + " |",
+        "|---|---|---|" + "---|" * len(CANDIDATES),
+    ]
+    for cell in CELLS:
+        for traj in TRAJECTORIES:
+            cells = []
+            for name in ("B", *CANDIDATES):
+                r = results[(cell, traj, name)]
+                cells.append(
+                    f"{r['m_mean']:.4f} / {r['m_min']:.4f} / {r['pos_err_mm']:.3g} / {r['jerk_p99']:.3g} / "
+                    f"{r['step_ms_p50']:.2f}"
+                )
+            lines.append(f"| {cell} | {traj} | " + " | ".join(cells) + " |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    if args.json:
+        args.json.write_text(json.dumps({"|".join(k): v for k, v in results.items()}, indent=1) + "\n")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
