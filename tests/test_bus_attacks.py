@@ -109,7 +109,7 @@ def test_the_issues_attacks_fail_against_a_running_pipeline(tmp_path):
                 )
                 assert r.returncode == 0, r.stderr
                 planner_log = tmp_path / "planner.log"
-                assert until(lambda: "scenario C -> B" in planner_log.read_text())
+                assert until(lambda: "scenario D -> B" in planner_log.read_text())  # D: the default
                 assert until(lambda: len(states) > first + 60)
                 after = states[first:]
         finally:

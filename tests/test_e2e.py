@@ -37,10 +37,16 @@ REPO = Path(__file__).resolve().parent.parent
 CELL = "ur5_trio"
 SECONDS = 5.0  # of the teleop trajectory: 1.5 s still, then a reach peaking at ~0.38 m/s
 ARMS = ("ur5_0", "ur5_1", "ur5_2")
-# Measured on the shared 2-core machine: mean 0.27 mm, median 0.05 mm per arm (max ~6 mm at the reach's peak
-# speed, where the position-controlled arms lag their commands by a few ms). The bounds leave ~7-10x margin.
+# The simulated arms against the commands: before the acceleration limiter, the same run measured mean 0.27 mm,
+# median 0.05 mm per arm against the handle targets (max ~6 mm at the reach's peak speed, where the
+# position-controlled arms lag their commands by a few ms). The bounds leave ~7-10x margin.
 MEAN_TRACKING_MM = 2.0
 MEDIAN_TRACKING_MM = 0.5
+# Against the handle targets, with the limiter on (the live default): the reach asks the UR5 joints for more
+# than the cell's 5 rad/s^2 and the tracker's jitter for more than its jerk limit, so the commands fall behind
+# while it lasts (measured 6.3-8.1 mm mean, 0.27-0.31 mm median, 54-57 mm max per arm); still or slow, the
+# arms are back on the targets.
+MEAN_TARGET_MM = 15.0
 STOP_ORDER = ("input_bridge", "planner", "simulator", "recorder")
 
 
@@ -204,22 +210,35 @@ def test_simulated_arms_track_the_handle_targets(headset_run):
         handles = list(log.messages("handle_target", arm.name))
         t_handle = np.array([m.log_time_ns for m in handles])
         xyz_handle = np.array([m.msg.pose.position.as_list() for m in handles])
-        errors = []
+        commands = list(log.messages("command", arm.name))
+        t_command = np.array([m.log_time_ns for m in commands])
         q = cell.rest_q.copy()
+        xyz_command = []
+        for m in commands:
+            q[arm.q_idx] = [m.msg.q[m.msg.names.index(n)] for n in arm.joint_names]
+            xyz_command.append(cell.tool_poses(q)[i].translation.copy())
+        to_target, to_command = [], []
         # The launcher starts the headset only once the planner's start walk is over, so from the first handle
-        # target on, each state is compared with the newest handle target the recorder had by then.
+        # target on, each state is compared with the newest handle target and command the recorder had by then.
         for m in log.messages("state", arm.name):
-            if m.log_time_ns < t_handle[0]:
+            if m.log_time_ns < max(t_handle[0], t_command[0]):
                 continue
             k = int(np.searchsorted(t_handle, m.log_time_ns, side="right")) - 1
+            c = int(np.searchsorted(t_command, m.log_time_ns, side="right")) - 1
             q[arm.q_idx] = [m.msg.q[m.msg.names.index(n)] for n in arm.joint_names]
-            errors.append(np.linalg.norm(cell.tool_poses(q)[i].translation - xyz_handle[k]))
-        mm = np.array(errors) * 1e3
+            tool = cell.tool_poses(q)[i].translation
+            to_target.append(np.linalg.norm(tool - xyz_handle[k]))
+            to_command.append(np.linalg.norm(tool - xyz_command[c]))
+        mm, cmd_mm = np.array(to_target) * 1e3, np.array(to_command) * 1e3
         assert len(mm) > 125 * SECONDS, arm.name  # states (250 Hz) over the whole motion, even on a busy machine
-        summary[arm.name] = (float(mm.mean()), float(np.median(mm)), float(mm.max()))
+        summary[arm.name] = {
+            "target": (float(mm.mean()), float(np.median(mm)), float(mm.max())),
+            "command": (float(cmd_mm.mean()), float(np.median(cmd_mm)), float(cmd_mm.max())),
+        }
     print("tracking error mm (mean, median, max):", summary)
-    for name, (mean, median, _) in summary.items():
-        assert mean < MEAN_TRACKING_MM and median < MEDIAN_TRACKING_MM, (name, summary)
+    for name, s in summary.items():
+        assert s["command"][0] < MEAN_TRACKING_MM and s["command"][1] < MEDIAN_TRACKING_MM, (name, summary)
+        assert s["target"][0] < MEAN_TARGET_MM and s["target"][1] < MEDIAN_TRACKING_MM, (name, summary)
 
 
 @pytest.mark.slow

@@ -93,3 +93,21 @@ def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="dt"):
         lim(np.zeros(2), 0.0)
     assert issubclass(LimiterError, RuntimeError)
+
+
+def test_no_command_passes_a_joint_position_limit():
+    # Targets that race towards a limit and sit on it, then jump beyond it: ruckig alone (its open-source edition
+    # has no position limits) swings past while braking; the limiter's commands never leave [lower, upper].
+    v, a, j = _limits(2)
+    lower, upper = np.array([-1.0, -0.2]), np.array([1.0, 0.2])
+    lim = JointLimiter(v, a, j, lower=lower, upper=upper)
+    lim.reset(np.zeros(2))
+    t = np.arange(300) * DT
+    ramp = np.minimum(2.5 * t, 1.0)[:, None] * np.array([1.0, -0.2])  # 2.5 rad/s into the limit, then on it
+    targets = np.vstack([ramp, np.tile([1.5, -0.5], (100, 1))])  # then beyond both limits
+    out = _run(lim, targets)
+    assert np.all(out >= lower) and np.all(out <= upper)
+    assert np.max(out[:, 0]) == pytest.approx(1.0, abs=1e-6)  # it does get there
+    free = JointLimiter(v, a, j)  # the same stream with no position limits does swing past the limit
+    free.reset(np.zeros(2))
+    assert np.max(_run(free, ramp[:, :])[:, 0]) > 1.0 + 1e-4

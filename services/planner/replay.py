@@ -83,7 +83,7 @@ def replay(
     limiter = None
     if limit_commands:
         try:
-            limiter = JointLimiter(*cell_model.joint_limits())
+            limiter = JointLimiter(*cell_model.joint_limits(), lower=cell_model.lower, upper=cell_model.upper)
         except ValueError as e:
             raise ReplayError(str(e)) from None
     out = Path(out)

@@ -197,7 +197,8 @@ class PlannerService:
             except ValueError as exc:
                 raise PlannerServiceError(f"{exc}; or run with --no-limit-commands") from None
             idx = self._guard_idx
-            self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx])
+            lower, upper = self.cell.lower[idx], self.cell.upper[idx]
+            self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper)
         self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
         self._target_last_ns: int | None = None  # when the last target was stepped
         self._lag: float | None = None

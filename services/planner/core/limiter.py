@@ -24,6 +24,14 @@ relative to the tools' centroid against the same for the targets).
 Every command lies on that one trajectory, whose jerk, acceleration and velocity are within the limits at every
 instant, so the backward differences of the commands at any frame rate are within them too (a backward
 difference is a weighted mean of the derivative over its window); the velocity guard stays the last check.
+
+Joint position limits (``lower``, ``upper``) are not ruckig's to keep (its open-source edition ignores
+``max_position``): a time-optimal move to a target near a limit can swing past it, and so can a velocity loop.
+So a move whose extrema leave the limits is replaced by the velocity loop, the loop's velocity towards a limit
+is capped by the speed from which the joint can still stop before it (at its acceleration and jerk limits),
+and what is left, a joint that would still end a frame past a limit, is held at the limit and brought to rest
+there (counted in ``position_clipped``): a command beyond a joint limit is never sent, even at the price of a
+jerk beyond its limit at that joint.
 """
 
 from __future__ import annotations
@@ -53,7 +61,14 @@ class JointLimiter:
     """``limiter.reset(q)`` once (the arms' configuration, at rest), then ``limiter(q_target, dt_s)`` per frame."""
 
     def __init__(
-        self, v_max: np.ndarray, a_max: np.ndarray, j_max: np.ndarray, window: int = 3, catch_up_s: float = 0.1
+        self,
+        v_max: np.ndarray,
+        a_max: np.ndarray,
+        j_max: np.ndarray,
+        window: int = 3,
+        catch_up_s: float = 0.1,
+        lower: np.ndarray | None = None,
+        upper: np.ndarray | None = None,
     ):
         if not (np.isfinite(catch_up_s) and catch_up_s > 0):
             raise ValueError(f"catch_up_s must be a positive number of seconds, got {catch_up_s!r}")
@@ -65,6 +80,11 @@ class JointLimiter:
                 raise ValueError(f"{name} limits must be {n} positive, finite numbers")
         self.v_max, self.a_max, self.j_max = limits
         self.n = n
+        lo = np.full(n, -np.inf) if lower is None else np.asarray(lower, dtype=float)
+        hi = np.full(n, np.inf) if upper is None else np.asarray(upper, dtype=float)
+        if lo.shape != (n,) or hi.shape != (n,) or np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+            raise ValueError(f"position limits must be {n} lower <= upper bounds")
+        self.lower, self.upper = lo, hi
         self._otg = Ruckig(n)
         self._inp = InputParameter(n)
         self._inp.max_velocity = self.v_max.tolist()
@@ -87,6 +107,7 @@ class JointLimiter:
         self._targets: list[np.ndarray] = []  # the last targets, newest last
         self.steps = 0
         self.limited_steps = 0
+        self.position_clipped = 0  # frames in which a joint had to be held at its position limit
         self.max_lag = 0.0
 
     def reset(self, q: np.ndarray) -> None:
@@ -110,6 +131,20 @@ class JointLimiter:
             return None
         return result
 
+    def _stopping_speed(self, distance: np.ndarray) -> np.ndarray:
+        """The highest speed from which a joint, at zero acceleration, still stops within ``distance``: braking
+        first ramps the acceleration up at the jerk limit (a / j seconds), then holds it, so
+        d = v^2 / (2 a) + v a / (2 j); solved for v, with a margin for the frame it takes to act."""
+        a, j = self.a_max, self.j_max
+        d = np.maximum(distance, 0.0)
+        with np.errstate(invalid="ignore"):
+            v = a * (np.sqrt((a / (2.0 * j)) ** 2 + 2.0 * d / a) - a / (2.0 * j))
+        return np.where(np.isfinite(d), TARGET_SLACK * v, np.inf)
+
+    def _leaves_limits(self) -> bool:
+        ext = self._traj.position_extrema
+        return any(e.min < lo or e.max > hi for e, lo, hi in zip(ext, self.lower, self.upper))
+
     def hold(self, q: np.ndarray) -> None:
         """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
         self.reset(q)
@@ -132,6 +167,7 @@ class JointLimiter:
         q_target = np.asarray(q_target, dtype=float)
         if q_target.shape != (self.n,) or not np.all(np.isfinite(q_target)):
             raise ValueError(f"the target must be {self.n} finite numbers")
+        q_target = np.clip(q_target, self.lower, self.upper)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         v_t, a_t = self.target_derivatives(q_target, dt)
@@ -152,7 +188,7 @@ class JointLimiter:
         inp.target_velocity = v_t.tolist()
         inp.target_acceleration = a_t.tolist()
         inp.minimum_duration = dt
-        planned = self._plan(inp) is not None
+        planned = self._plan(inp) is not None and not self._leaves_limits()
         reached = planned and self._traj.duration <= dt * (1.0 + 1e-9)
         if planned and not reached and not (np.any(v_t) or np.any(a_t)):
             pass  # a target at rest: ruckig's own time-optimal, synchronised move to it, sampled at the frame
@@ -164,6 +200,9 @@ class JointLimiter:
             inp.control_interface = ControlInterface.Velocity
             v_loop = v_t + (q_target - self.q) / self.catch_up_s
             v_loop = np.clip(v_loop, -TARGET_SLACK * self.v_max, TARGET_SLACK * self.v_max)
+            v_loop = np.clip(
+                v_loop, -self._stopping_speed(self.q - self.lower), self._stopping_speed(self.upper - self.q)
+            )
             room = np.maximum(self.v_max - np.abs(v_loop), 0.0)
             outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
             inp.target_velocity = v_loop.tolist()
@@ -174,6 +213,10 @@ class JointLimiter:
         p, v, a = (np.asarray(x) for x in self._traj.at_time(dt))
         if reached:
             p = q_target.copy()  # exactly the target, not the target to rounding
+        out = (p < self.lower) | (p > self.upper)
+        if np.any(out):
+            p, v, a = np.clip(p, self.lower, self.upper), np.where(out, 0.0, v), np.where(out, 0.0, a)
+            self.position_clipped += 1
         self.q, self.v, self.a = p, v, a
         self._targets = self._targets[-(self.window - 2) :] + [q_target.copy()]
         lag = float(np.max(np.abs(p - q_target)))
