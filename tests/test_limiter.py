@@ -108,6 +108,9 @@ def test_no_command_passes_a_joint_position_limit():
     out = _run(lim, targets)
     assert np.all(out >= lower) and np.all(out <= upper)
     assert np.max(out[:, 0]) == pytest.approx(1.0, abs=1e-6)  # it does get there
+    # by braking in time, within the velocity, acceleration and jerk limits, not by clipping
+    assert lim.braked > 0 and lim.position_clipped == 0
+    assert max(_within(out, v, a, j, np.zeros(2))) <= 1.0 + 1e-6
     free = JointLimiter(v, a, j)  # the same stream with no position limits does swing past the limit
     free.reset(np.zeros(2))
     assert np.max(_run(free, ramp[:, :])[:, 0]) > 1.0 + 1e-4

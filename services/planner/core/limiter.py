@@ -27,11 +27,13 @@ difference is a weighted mean of the derivative over its window); the velocity g
 
 Joint position limits (``lower``, ``upper``) are not ruckig's to keep (its open-source edition ignores
 ``max_position``): a time-optimal move to a target near a limit can swing past it, and so can a velocity loop.
-So a move whose extrema leave the limits is replaced by the velocity loop, the loop's velocity towards a limit
-is capped by the speed from which the joint can still stop before it (at its acceleration and jerk limits),
-and what is left, a joint that would still end a frame past a limit, is held at the limit and brought to rest
-there (counted in ``position_clipped``): a command beyond a joint limit is never sent, even at the price of a
-jerk beyond its limit at that joint.
+The limiter keeps an invariant instead: every state it commands can still brake to rest within the limits
+(ruckig's velocity interface to zero velocity, each joint at its own limits). A frame's candidate state that
+breaks it, or leaves the limits itself, is replaced by the frame's step along the braking trajectory from the
+last state, whose remainder brakes within the limits again, so the invariant holds from the first state (at
+rest, within the limits) on and no command leaves [lower, upper], within the velocity, acceleration and jerk
+limits still. Those frames are counted in ``braked``; a last clip to the limits (``position_clipped``) is there
+for rounding only.
 """
 
 from __future__ import annotations
@@ -85,6 +87,7 @@ class JointLimiter:
         if lo.shape != (n,) or hi.shape != (n,) or np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
             raise ValueError(f"position limits must be {n} lower <= upper bounds")
         self.lower, self.upper = lo, hi
+        self._bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
         self._otg = Ruckig(n)
         self._inp = InputParameter(n)
         self._inp.max_velocity = self.v_max.tolist()
@@ -92,6 +95,14 @@ class JointLimiter:
         self._inp.max_jerk = self.j_max.tolist()
         self._inp.synchronization = Synchronization.Phase
         self._traj = Trajectory(n)
+        self._brake = InputParameter(n)  # to rest, each joint on its own: the shortest stop, the least overshoot
+        self._brake.max_velocity, self._brake.max_acceleration = self._inp.max_velocity, self._inp.max_acceleration
+        self._brake.max_jerk = self._inp.max_jerk
+        self._brake.control_interface = ControlInterface.Velocity
+        self._brake.synchronization = Synchronization.No
+        self._brake.target_velocity = [0.0] * n
+        self._brake.target_acceleration = [0.0] * n
+        self._brake_traj = Trajectory(n)
         self.q: np.ndarray | None = None
         self.v = np.zeros(n)
         self.a = np.zeros(n)
@@ -107,7 +118,8 @@ class JointLimiter:
         self._targets: list[np.ndarray] = []  # the last targets, newest last
         self.steps = 0
         self.limited_steps = 0
-        self.position_clipped = 0  # frames in which a joint had to be held at its position limit
+        self.braked = 0  # frames stepped along the braking trajectory to stay within the position limits
+        self.position_clipped = 0  # frames a joint was clipped to its position limit (rounding)
         self.max_lag = 0.0
 
     def reset(self, q: np.ndarray) -> None:
@@ -134,16 +146,28 @@ class JointLimiter:
     def _stopping_speed(self, distance: np.ndarray) -> np.ndarray:
         """The highest speed from which a joint, at zero acceleration, still stops within ``distance``: braking
         first ramps the acceleration up at the jerk limit (a / j seconds), then holds it, so
-        d = v^2 / (2 a) + v a / (2 j); solved for v, with a margin for the frame it takes to act."""
+        d = v^2 / (2 a) + v a / (2 j); solved for v. It only steers the velocity loop away from the limits (fewer
+        braking frames); the braking invariant is what keeps them."""
         a, j = self.a_max, self.j_max
         d = np.maximum(distance, 0.0)
         with np.errstate(invalid="ignore"):
             v = a * (np.sqrt((a / (2.0 * j)) ** 2 + 2.0 * d / a) - a / (2.0 * j))
         return np.where(np.isfinite(d), TARGET_SLACK * v, np.inf)
 
-    def _leaves_limits(self) -> bool:
-        ext = self._traj.position_extrema
-        return any(e.min < lo or e.max > hi for e, lo, hi in zip(ext, self.lower, self.upper))
+    def _within(self, traj: Trajectory) -> bool:
+        ext = traj.position_extrema
+        # 1e-9 rad: a state on a limit at rest must count as within, whatever ruckig's rounding
+        return all(e.min >= lo - 1e-9 and e.max <= hi + 1e-9 for e, lo, hi in zip(ext, self.lower, self.upper))
+
+    def _plan_brake(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> bool:
+        """Plan the stop from (q, v, a) into ``_brake_traj``; True if it stays within the position limits."""
+        b = self._brake
+        b.current_position, b.current_velocity, b.current_acceleration = q.tolist(), v.tolist(), a.tolist()
+        try:
+            result = self._otg.calculate(b, self._brake_traj)
+        except RuckigError:
+            return False
+        return result in (Result.Working, Result.Finished) and self._within(self._brake_traj)
 
     def hold(self, q: np.ndarray) -> None:
         """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
@@ -188,7 +212,7 @@ class JointLimiter:
         inp.target_velocity = v_t.tolist()
         inp.target_acceleration = a_t.tolist()
         inp.minimum_duration = dt
-        planned = self._plan(inp) is not None and not self._leaves_limits()
+        planned = self._plan(inp) is not None and self._within(self._traj)
         reached = planned and self._traj.duration <= dt * (1.0 + 1e-9)
         if planned and not reached and not (np.any(v_t) or np.any(a_t)):
             pass  # a target at rest: ruckig's own time-optimal, synchronised move to it, sampled at the frame
@@ -213,6 +237,12 @@ class JointLimiter:
         p, v, a = (np.asarray(x) for x in self._traj.at_time(dt))
         if reached:
             p = q_target.copy()  # exactly the target, not the target to rounding
+        if self._bounded and (np.any((p < self.lower) | (p > self.upper)) or not self._plan_brake(p, v, a)):
+            # the candidate could not stop before a limit: step along the last state's own stop instead
+            if self._plan_brake(self.q, self.v, self.a):
+                p, v, a = (np.asarray(x) for x in self._brake_traj.at_time(dt))
+                reached = False
+            self.braked += 1
         out = (p < self.lower) | (p > self.upper)
         if np.any(out):
             p, v, a = np.clip(p, self.lower, self.upper), np.where(out, 0.0, v), np.where(out, 0.0, a)
