@@ -1,9 +1,11 @@
 """``python -m bench.run``: planner step time per cell and scenario, pink on the same targets, ratios, targets;
-then the live pipeline's end-to-end latency (``bench/latency.py``, the ``latency_ms`` key) and the WebXR page's
-load-to-motion time and drawn state rate (``bench/browser.py``, the ``browser`` key).
+then the live pipeline's end-to-end latency (``bench/latency.py``, the ``latency_ms`` key), the WebXR page's
+load-to-motion time and drawn state rate (``bench/browser.py``, the ``browser`` key) and how fast each service
+killed with SIGKILL is back under the launcher (``bench/restart.py``, the ``restart_s`` key).
 
 Writes only its own top-level keys of the output JSON, keeping any others. A quick run (``--frames N``) leaves the
-latency and the browser out, and so keeps their existing keys, unless ``--latency`` / ``--browser`` ask for them.
+latency, the browser and the restarts out, and so keeps their existing keys, unless ``--latency`` / ``--browser``
+/ ``--restart`` ask for them.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from .machine import machine_facts
 from .output import write_merged
 from .pink_peer import run_pink
 from .planner_step import run_planner, start_configuration
+from .restart import ROUNDS as RESTART_ROUNDS
 
 CELLS = ("ur5_trio", "yumi_pair")
 PAPER_FRAME_MS = 3.58  # paper: ~3 ms IK + 0.58 ms manipulability step per frame
@@ -257,6 +260,15 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="also time the WebXR page in headless chromium (default: yes, except with --frames)",
     )
+    ap.add_argument(
+        "--restart",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also time each service's restart after a SIGKILL (default: yes, except with --frames)",
+    )
+    ap.add_argument(
+        "--restart-rounds", type=ranged(Rounds), default=RESTART_ROUNDS, help="kills of each service (median kept)"
+    )
     args = ap.parse_args(argv)
     if args.frames is not None and args.frames < 1:
         ap.error("--frames must be at least 1")
@@ -294,6 +306,16 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as e:
             _log(f"browser: failed ({type(e).__name__}: {e}); browser left as it was")
             rc = 1
+    with_restart = args.restart if args.restart is not None else args.frames is None
+    if with_restart:
+        from .restart import run as run_restart
+
+        _log("restart: killing each service in turn under the launcher")
+        try:
+            results["restart_s"] = run_restart(rounds=args.restart_rounds)
+        except Exception as e:
+            _log(f"restart: failed ({type(e).__name__}: {e}); restart_s left as it was")
+            rc = 1
     write_merged(args.out, results)
     print(table(results))
     if "latency_ms" in results:
@@ -302,6 +324,10 @@ def main(argv: list[str] | None = None) -> int:
         from .browser import table as browser_table
 
         print(browser_table(results["browser"]))
+    if "restart_s" in results:
+        from .restart import table as restart_table
+
+        print(restart_table(results["restart_s"]))
     print(f"wrote {args.out}")
     return rc
 

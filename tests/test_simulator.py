@@ -59,6 +59,30 @@ def test_world_follows_a_joint_command_within_a_second(cell):
     assert errors[-1] < 0.01 * start_err
 
 
+def test_world_without_visual_shapes_moves_exactly_as_with_them(cell, monkeypatch):
+    """Without a window the world leaves the visual meshes out (most of its build time): the same commands give
+    bit for bit the same motion as a world that loaded them."""
+    import pybullet
+
+    def trace() -> np.ndarray:
+        with World(cell) as world:
+            out = []
+            for k in range(200):
+                goal = cell.rest_q + 0.3 * np.sin(k / 40.0)
+                for a in cell.arms:
+                    world.command(a.name, goal[a.q_idx])
+                world.step(5)
+                out.append(world.q())
+            return np.array(out)
+
+    lean = trace()
+    load = pybullet.loadURDF
+    monkeypatch.setattr(pybullet, "loadURDF", lambda *a, **k: load(*a, **{**k, "flags": 0}))  # visuals loaded
+    full = trace()
+    assert np.abs(lean[-1] - lean[0]).max() > 0.05  # it moved
+    assert np.array_equal(lean, full)
+
+
 def test_world_starts_where_asked_and_holds_against_gravity(cell):
     goal = offset_q(cell, 0.2)
     with World(cell, q0=goal) as world:

@@ -110,8 +110,12 @@ def test_each_service_killed_comes_back_and_no_command_jumps(tmp_path):
     back, killed_at = {}, {}
     try:
         up = _wait_for(out, proc, r"simulated headset: ", 0, 240).end()
+        # every restart from a standby process here (one that comes before its standby has warmed up starts the
+        # service cold, as every restart does with --no-standby: tests/test_standby.py)
+        ready = _wait_for(out, proc, r"standby processes ready for restarts: (.*)$", up, 240)
+        assert set(ready.group(1).split(", ")) >= set(KILL_ORDER), ready.group(0)
         time.sleep(RUN_ON_S)  # the payload is held and moving
-        offset = up
+        offset = ready.end()
         for name in KILL_ORDER:
             pid = _pid(out.read_text(), name)
             killed_at[name] = time.time_ns()
@@ -138,6 +142,7 @@ def test_each_service_killed_comes_back_and_no_command_jumps(tmp_path):
     assert re.search(r"launch:\s+headset\s+interrupted", text), text[-3000:]
     for name in KILL_ORDER:
         assert re.search(rf"launch:\s+{name}\s+exited 0  <-- died 1 time", text), text[-3000:]
+        assert re.search(rf"launch: {name} restarted \(pid \d+, its standby process\)", text), text[-3000:]
     assert proc.returncode == 1 and re.search(r"FAILED: .*planner", text)  # a death is still a failure
 
     (run_dir,) = (tmp_path / "logs").iterdir()

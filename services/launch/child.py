@@ -3,8 +3,11 @@ line for the console, stopped with SIGINT and, failing that, killed."""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import json
 import os
+import select
 import shlex
 import signal
 import subprocess
@@ -61,12 +64,17 @@ class Child:
         self._partial = ""
         self._header_at = 0  # where this process's command line starts in the file
 
-    def start(self, append: bool = False) -> Child:
-        """Start the process; ``append`` keeps what an earlier process of this name wrote to the file."""
+    def start(self, append: bool = False, standby: Standby | None = None) -> Child:
+        """Start the process; ``append`` keeps what an earlier process of this name wrote to the file. A
+        ``standby`` that fits the command line becomes the process (else it is left as it is)."""
         with open(self.log_path, "ab" if append else "wb") as out:
             self._header_at = self._offset = out.tell()
             out.write(f"$ {shlex.join(self.argv)}\n".encode())
             out.flush()
+            if standby is not None and standby.fits(self.argv, self.env):
+                self.proc = standby.hand(self.argv, self.log_path)
+                if self.proc is not None:
+                    return self
             # Its own session: a Ctrl-C in the terminal reaches only the launcher, which then stops the services
             # in order (recorder last) instead of the terminal stopping all of them at once.
             self.proc = subprocess.Popen(
@@ -134,3 +142,88 @@ class Child:
         else:
             self.outcome = f"exited {self.proc.returncode}"
         return self.outcome
+
+
+STANDBY_MODULE = "services.runtime.standby"
+
+
+class Standby:
+    """A process waiting to become a service (services/runtime/standby.py): started with the service's command
+    line for its warm-up, handed the (possibly different) command line of the run it is to be."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str] | None = None):
+        if not self.usable_for(argv):
+            raise ValueError(f"not a python -m command line: {argv}")
+        self.name = name
+        self.python, self.module = argv[0], argv[2]
+        self.env = dict(env or {})
+        self.ready = False
+        self.handed = False  # became its service
+        self.proc: subprocess.Popen | None = subprocess.Popen(
+            [self.python, "-m", STANDBY_MODULE, self.module, *argv[3:]],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            env=child_env(self.env),
+            start_new_session=True,
+            preexec_fn=_PREEXEC,
+        )
+
+    @staticmethod
+    def usable_for(argv: list[str]) -> bool:
+        return len(argv) >= 3 and argv[1] == "-m"
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def check_ready(self) -> bool:
+        """Whether its warm-up is done (it said ``ready``); never blocks."""
+        if not self.ready and self.running:
+            assert self.proc is not None and self.proc.stdout is not None
+            if select.select([self.proc.stdout], [], [], 0)[0]:
+                data = os.read(self.proc.stdout.fileno(), 4096)
+                self.ready = b"ready" in data or not data
+        return self.ready
+
+    def fits(self, argv: list[str], env: dict[str, str] | None) -> bool:
+        return (
+            self.running
+            and self.usable_for(argv)
+            and (argv[0], argv[2]) == (self.python, self.module)
+            and dict(env or {}) == self.env
+        )
+
+    def hand(self, argv: list[str], log_path: Path) -> subprocess.Popen | None:
+        """Have it run ``argv``'s options with its output appended to ``log_path``; its process, or None if it
+        could not be told (it died meanwhile)."""
+        proc, self.proc = self.proc, None
+        if proc is None or proc.stdin is None:
+            return None
+        try:
+            proc.stdin.write((json.dumps({"argv": argv[3:], "log": str(log_path)}) + "\n").encode())
+            proc.stdin.close()
+        except OSError:
+            proc.kill()
+            proc.wait()
+            return None
+        finally:
+            if proc.stdout is not None:
+                proc.stdout.close()
+        self.handed = True
+        return proc
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """End it unused: end of input, which it exits on; killed if it does not."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        for pipe in (proc.stdin, proc.stdout):
+            if pipe is not None:
+                with contextlib.suppress(OSError):
+                    pipe.close()
+        try:  # one that is still warming up reads its end of input only later: not worth waiting for
+            proc.wait(timeout=timeout_s if self.ready else 0.05)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

@@ -433,6 +433,12 @@ def _parse_args(argv: list[str] | None = None) -> LaunchConfig:
         metavar="S",
         help="wait before a restart (default 0.1 s), doubled for each further one within the window (up to 8 s)",
     )
+    parser.add_argument(
+        "--no-standby",
+        action="store_true",
+        help="keep no standby processes (each restartable service's imports done ahead, waiting): a restart then "
+        "starts its service from scratch",
+    )
     add_bus_arguments(parser)
     g = parser.add_argument_group("bus logins (services/launch/bus.py)")
     g.add_argument(
@@ -488,6 +494,7 @@ def _parse_args(argv: list[str] | None = None) -> LaunchConfig:
             restarts=args.restarts,
             restart_window_s=args.restart_window,
             restart_delay_s=args.restart_delay,
+            standby=not args.no_standby,
         )
     except ValidationError as e:
         parser.error(option_error(e))

@@ -52,3 +52,6 @@ class LaunchConfig(BaseModel):
     restarts: int = Field(3, ge=0, le=100, description="restarts of a service that dies, within restart_window_s")
     restart_window_s: DurationS = 60.0
     restart_delay_s: float = Field(0.1, ge=0, le=60, description="before the first restart; doubled for each next")
+    standby: bool = Field(
+        True, description="keep a started, warmed-up process per restartable service for its restart (runtime/standby)"
+    )

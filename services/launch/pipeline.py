@@ -112,6 +112,7 @@ class Pipeline:
             + ((ROUTER,) if router_endpoint(cfg) is not None else ()),
             restart_argv=self._restart_argv,
             back_timeout_s=cfg.startup_timeout_s,
+            standby=cfg.standby,
         )
         self.up = False
         self.start_error: LaunchError | None = None

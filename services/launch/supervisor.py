@@ -7,6 +7,7 @@ import re
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from services.runtime.bus import BusConfig, HealthWatch, health_key, open_sessio
 from services.runtime.lifecycle import Lifecycle
 
 from .argv import HEADSET
-from .child import Child
+from .child import Child, Standby
 from .config import LaunchError
 from .progress import Progress
 from .restarts import Restart, RestartBook, RestartPolicy
@@ -34,6 +35,8 @@ _ANNOUNCING = ("input_bridge",)
 # The planner sends catch-up commands at 144 Hz while the arms lag its solution: this long without one, the
 # start walk is over.
 WALK_QUIET_S = 0.3
+# A service's standby that died on its own this many times is not started again (its restarts start cold).
+STANDBY_FAILURES = 2
 
 
 def _worth_echoing(service: str, line: str) -> bool:
@@ -62,6 +65,7 @@ class Supervisor:
         restartable: tuple[str, ...] = (),
         restart_argv: RestartArgv | None = None,
         back_timeout_s: float = 60.0,
+        standby: bool = True,
     ):
         self.cell = cell
         self.run_dir = run_dir
@@ -83,6 +87,10 @@ class Supervisor:
         self._awaiting: dict[str, Restart] = {}  # started again, its health token not seen yet
         self._token_put: dict[str, float] = {}  # when each service's health token last appeared
         self._token_sub: zenoh.Subscriber | None = None
+        self.standby = standby
+        self._standbys: dict[str, Standby] = {}  # one process per restartable service, imports done, waiting
+        self._standby_failures: Counter[str] = Counter()
+        self._said_ready = False
 
     def __enter__(self) -> Supervisor:
         session = self.session = open_session(self.bus.watcher())
@@ -102,6 +110,7 @@ class Supervisor:
         return self.watch
 
     def __exit__(self, *exc) -> None:
+        self.close_standbys()
         for handle in (self._command_sub, self._token_sub, self.watch):
             if handle is not None:
                 handle.undeclare()
@@ -157,6 +166,7 @@ class Supervisor:
         for name, restart in list(self._pending.items()):
             if time.monotonic() >= restart.due_at:
                 self._restart(name, restart)
+        self._keep_standbys()
         for name, restart in list(self._awaiting.items()):
             seen = self._token_put.get(name)
             if restart.started_at is not None and seen is not None and seen >= restart.started_at:
@@ -174,13 +184,60 @@ class Supervisor:
     def _restart(self, name: str, restart: Restart) -> None:
         assert self._restart_argv is not None  # restartable is empty without it
         argv, env = self._restart_argv(name, restart.number)
+        standby = self._standbys.pop(name, None)
         # the new process appends to the old one's file (whose last lines poll() has echoed)
-        child = Child(name, argv, self.children[name].log_path, env).start(append=True)
+        child = Child(name, argv, self.children[name].log_path, env).start(append=True, standby=standby)
+        warm = standby is not None and standby.handed
+        if standby is not None and not warm:  # it did not fit the command line, or died: not needed
+            standby.close()
         self.children[name] = child  # same place in the order: stopped where the old one would have been
         restart.started_at = time.monotonic()
         del self._pending[name]
         self._awaiting[name] = restart
-        self.say(f"{name} restarted (pid {child.proc.pid if child.proc else '?'})")
+        how = ", its standby process" if warm else ""
+        self.say(f"{name} restarted (pid {child.proc.pid if child.proc else '?'}{how})")
+
+    def _keep_standbys(self) -> None:
+        """One standby per restartable service, started one at a time (each once the one before has warmed up)
+        and not while a restart is under way, so they take the cores from the running pipeline as little as
+        possible."""
+        if not self.standby or not self.book.policy.limit or self._pending or self._awaiting:
+            return
+        for name in [n for n, s in self._standbys.items() if not s.running]:
+            del self._standbys[name]  # died on its own: started again below, twice at most
+            self._standby_failures[name] += 1
+        if not all(s.check_ready() for s in self._standbys.values()):
+            return
+        eligible = [
+            n
+            for n in self.restartable
+            if self._standby_failures[n] <= STANDBY_FAILURES
+            and (child := self.children.get(n)) is not None
+            and child.running
+            and Standby.usable_for(child.argv)
+        ]
+        missing = [n for n in eligible if n not in self._standbys]
+        if not missing:
+            if self._standbys and not self._said_ready:
+                self._said_ready = True
+                self.say(f"standby processes ready for restarts: {', '.join(self._standbys)}")
+            return
+        child = self.children[missing[0]]
+        try:
+            self._standbys[missing[0]] = Standby(missing[0], child.argv, child.env)
+        except OSError as exc:
+            self.say(f"warning: no standby processes ({exc}); a restart starts its service cold")
+            self.standby = False
+
+    def standby_ready(self, name: str | None = None) -> bool:
+        """Whether ``name``'s standby process (None: every restartable service's) is there and warmed up."""
+        names = [name] if name is not None else list(self.restartable)
+        return all((s := self._standbys.get(n)) is not None and s.check_ready() for n in names)
+
+    def close_standbys(self) -> None:
+        standbys, self._standbys = self._standbys, {}
+        for s in standbys.values():
+            s.close()
 
     def restarts_of(self, name: str) -> list[Restart]:
         return [r for r in self.book.restarts.get(name, []) if r.started_at is not None]
@@ -254,6 +311,7 @@ class Supervisor:
 
     def stop_all(self, timeout_s: float, force: threading.Event) -> dict[str, str]:
         """Stop every child, newest first (the recorder, started first, last)."""
+        self.close_standbys()
         outcomes = {}
         for name in reversed(list(self.children)):
             outcomes[name] = self.children[name].stop(timeout_s, force)

@@ -76,6 +76,7 @@ class World:
         self.time_step = time_step
         self.gains = gains
         self.steps = 0
+        self.gui = gui
         self._tmp = tempfile.TemporaryDirectory(prefix="simulator-urdf-")
         self.client = pybullet.connect(pybullet.GUI if gui else pybullet.DIRECT)
         if self.client < 0:
@@ -140,6 +141,9 @@ class World:
             baseOrientation=matrix_to_quat_floats(base.rotation),
             useFixedBase=True,
             physicsClientId=self.client,
+            # Without a window nothing draws the visual meshes, and parsing them was 0.3 s of the 0.33 s each UR5
+            # took (a restart's start-up); the collision shapes, inertias and so the dynamics are the same.
+            flags=0 if self.gui else pybullet.URDF_IGNORE_VISUAL_SHAPES,
         )
         try:
             return pybullet.loadURDF(str(path), **kwargs)
