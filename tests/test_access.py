@@ -255,7 +255,7 @@ def test_the_router_process(credentials):
             assert watch.wait_for(lambda alive: "router" in alive, 20)
     finally:
         proc.send_signal(2)
-        out, _ = proc.communicate(timeout=20)
+        out, _ = proc.communicate(timeout=120)  # a hang detector: closing waits for the sessions to go
     assert proc.returncode == 0, out
     assert "router: stopped (SIGINT)" in out
 

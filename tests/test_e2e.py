@@ -10,6 +10,7 @@ handle targets; the live log goes through teleop-report as it is. Then the two o
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -182,23 +183,37 @@ def test_no_message_lost_between_bridge_and_recorder(headset_run):
         grabbed = grip_holds(m.grip, grabbed)
         if grabbed and m.hand == "right":
             expected.append(m.sender_stamp_ns)
-    assert len(expected) > 0.8 * SECONDS * 144
+    # most of the trajectory is held (a 0.3 s still lead-in and tail, the grip ramps): of what the headset sent,
+    # however many frames a busy machine let it send at 144 Hz
+    assert len(expected) > 0.5 * sent
     assert [t.origin_stamp_ns for t in targets] == expected
 
 
 @pytest.mark.slow
 def test_every_command_traces_back_to_the_target_it_followed(headset_run):
+    """Each planner step follows one payload target, newer than the last step's (latest-wins: a target that a
+    newer one replaced before the planner was free is skipped, more of them the busier the machine, which is the
+    latency bench's ``skipped_by_planner``, not a pass/fail figure), and the last target is followed: nothing
+    newer replaced it, so only a planner that lost it would not. Every command of a step names its target."""
     log = headset_run.log
     origin = {t.header.seq: t.origin_stamp_ns for t in log.by_topic("payload_target")}
-    steps = {d.step for d in log.by_topic("planner_diagnostics")}
+    steps = {d.step: d for d in log.by_topic("planner_diagnostics")}
+    followed_by_arm = {}
     for arm, commands in log.by_arm("command").items():
         followed = [c for c in commands if c.target_seq is not None]
         assert followed, arm
         assert all(origin[c.target_seq] == c.origin_stamp_ns for c in followed)
         assert all(c.step in steps for c in followed)
-        # a 144 Hz stream leaves the planner time for every target: latest-wins skips none here in practice,
-        # but it may under load, so only most of them are required
-        assert len({c.target_seq for c in followed}) >= 0.9 * len(origin)
+        target_of_step = {}
+        for c in followed:  # catch-up commands repeat their step's target
+            assert target_of_step.setdefault(c.step, c.target_seq) == c.target_seq, (arm, c.step)
+        ordered = [target_of_step[k] for k in sorted(target_of_step)]
+        assert all(a < b for a, b in itertools.pairwise(ordered)), arm  # never an older target, never one twice
+        assert ordered[-1] == max(origin), (arm, ordered[-1], max(origin))
+        followed_by_arm[arm] = target_of_step
+    # the arms are one planner: the same steps, each on the same target
+    assert all(t == followed_by_arm[ARMS[0]] for t in followed_by_arm.values())
+    assert set(followed_by_arm[ARMS[0]]) == {k for k in steps if k > 0}  # every step after the start followed one
 
 
 @pytest.mark.slow

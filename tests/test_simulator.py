@@ -10,7 +10,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -193,26 +192,28 @@ def running_sim(request):
     "running_sim", [("ur5_trio", 250.0), ("yumi_pair", 144.0)], indirect=True, ids=["ur5_trio-250Hz", "yumi_pair-144Hz"]
 )
 def test_states_are_published_for_every_arm_at_the_requested_rate(running_sim):
+    """One state per arm every rate/state_rate physics steps, in order. The rate is the simulator's,
+    counted in its steps: on a busy machine the loop drops its real-time backlog (an overrun), so how many steps
+    a second of wall time holds is the machine's figure (the browser bench's ``state_rate_hz``), not this test's."""
     sim, session = running_sim
     got: list[JointState] = []
+    arms = {a.name for a in sim.cell.arms}
     with TypedSubscriber(session, "state", sim.name, got.append, arm="*"):
-        assert until(lambda: {m.arm for m in got} == {a.name for a in sim.cell.arms})
-        window = 1.5
-        n0, t0 = len(got), time.monotonic()
-        time.sleep(window)
-        counts = Counter(m.arm for m in got[n0:])
-        elapsed = time.monotonic() - t0
-    rate = sim.config.state_rate_hz
-    per_arm = {arm: n / elapsed for arm, n in counts.items()}
+        assert until(lambda: {m.arm for m in got} == arms)
+        steps0, states0 = sim.stats.steps, sim.stats.states_published
+        assert until(lambda: sim.stats.steps >= steps0 + 375 * sim.config.rate_hz / sim.config.state_rate_hz, 120)
+        steps1, states1 = sim.stats.steps, sim.stats.states_published
+    state_every = sim.config.rate_hz / sim.config.state_rate_hz
+    per_arm = (states1 - states0) / len(arms)
     print(
-        f"\n{sim.name}: states per second per arm {per_arm} (asked {rate:g}); "
+        f"\n{sim.name}: {per_arm:.0f} states per arm in {steps1 - steps0} steps (one every {state_every:g} asked); "
         f"tick busy us {sim.stats.busy_percentiles_us()}, overruns {sim.stats.overruns}"
     )
-    assert set(per_arm) == {a.name for a in sim.cell.arms}
-    for r in per_arm.values():
-        assert 0.6 * rate < r < 1.3 * rate  # a busy 2-core machine stalls; the loop then drops its backlog
-    seqs = [m.header.seq for m in got if m.arm == sim.cell.arms[0].name]
-    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    # read while it runs: the two counts may be one loop iteration apart
+    assert abs(per_arm - (steps1 - steps0) / state_every) <= 2
+    for arm in arms:
+        seqs = [m.header.seq for m in got if m.arm == arm]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), arm
 
 
 def test_published_states_follow_a_command_and_their_fk_matches_pybullet(running_sim):

@@ -4,7 +4,7 @@
 - ``bus.py``: the bus of a launch: the authenticated router it runs and each process's login;
 - ``argv.py``: each process's command line and the run metadata (docker-compose.yml runs the same);
 - ``preflight.py``: a taken rendezvous or UDP port refused before anything starts;
-- ``child.py``: one process, its output in a file;
+- ``child.py``: one process, its output in a file; a standby process that becomes one (services/runtime/standby.py);
 - ``supervisor.py``: the processes of a run watched (health tokens, exits, output), a dead service restarted;
 - ``restarts.py``: when it is restarted (a limit per window, a doubling delay);
 - ``memory.py``: what the launcher remembers of the bus, so a restarted service resumes where the pipeline was;

@@ -19,7 +19,10 @@
    (then the pipeline stops). A restarted planner settles at the last payload target from the measured state, its
    first command no larger than a frame's; a restarted simulator starts with the arms where they were; a
    restarted bridge holds the payload where it was; a restarted recorder writes the next segment of the log
-   (``<run>_seg02.mcap``, ...; teleop-report reads them as one run).
+   (``<run>_seg02.mcap``, ...; teleop-report reads them as one run). Once the pipeline runs, one standby process
+   per restartable service is started (one at a time; services/runtime/standby.py): its imports done and, for
+   the planner, numba's kernels loaded, it waits to be handed the restart's command line, so the service is back
+   in about the time its bus session takes (``--no-standby``: every restart from scratch).
 5. It stops on Ctrl-C/SIGTERM, after ``--duration`` seconds (counted from when the pipeline is up), or a short
    tail after the simulated headset has finished: SIGINT to the headset, the bridge, the planner, the simulator,
    the recorder and the router last, each awaited (killed after ``--stop-timeout``), so the log is closed with
