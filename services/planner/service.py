@@ -504,19 +504,22 @@ def main(config: PlannerServiceConfig, *, duration_s: float | None = None) -> Pl
 
 
 def warm_up(argv: list[str]) -> None:
-    """What a standby planner (services/runtime/standby.py) loads before it is handed its run: the cell's models
-    and numba's compiled kernels from their cache (0.5-1 s of a cold start, before its first command), by settling
-    a throwaway planner at the cell's home and stepping it twice. No bus."""
+    """What a standby planner (services/runtime/standby.py) loads before it is handed its run: the cell's models,
+    numba's compiled kernels from their cache and the limiter (0.5-1 s of a cold start, before its first command),
+    by settling a throwaway service's planner at the cell's home and stepping it and its limiter twice. No bus: the
+    service's constructor opens none."""
     config, _ = _parse_args(argv)
-    cell = CellModel.load(config.cell)
-    planner = Planner(
-        cell, config.scenario, config.regularization, theta_m=config.theta_m, warm_start=config.warm_start
-    )
-    planner.start(payload=cell.home, q_seed=cell.rest_q)
+    svc = PlannerService(config)
+    cell, planner = svc.cell, svc.planner
+    q = planner.start(payload=cell.home, q_seed=cell.rest_q)
+    if svc.limiter is not None:
+        svc.limiter.reset(q[svc._guard_idx])
     nudged = cell.home.copy()
     nudged.translation = nudged.translation + 1e-3
     for payload in (cell.home, nudged):
         planner.step(payload)
+        if svc.limiter is not None and planner.q is not None:
+            svc.limiter(planner.q[svc._guard_idx], svc._frame_s)
 
 
 def _parse_args(argv=None) -> tuple[PlannerServiceConfig, argparse.Namespace]:
