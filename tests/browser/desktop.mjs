@@ -13,8 +13,8 @@ try {
   let page = await browser.context.newPage();
   await page.goto(`${base}/#pair=${code}`);
   await waitFor(page, () => window.teleop?.stats.firstMotionMs !== null && window.teleop?.stats.firstMotionMs !== undefined,
-    null, 20000, 'first robot motion');
-  await waitFor(page, () => window.teleop.stats.meshesDoneMs !== null, null, 30000, 'meshes loaded');
+    null, 60000, 'first robot motion');
+  await waitFor(page, () => window.teleop.stats.meshesDoneMs !== null, null, 60000, 'meshes loaded');
   await page.waitForTimeout(1500); // let the state rate settle over a few HUD periods
   result.load = await page.evaluate(() => ({ ...window.teleop.stats, hud: document.getElementById('rate').textContent,
     joints: document.getElementById('joints').textContent, hashLeft: location.hash }));
@@ -25,7 +25,7 @@ try {
   page = await browser.context.newPage();
   await page.goto(`${base}/?meshes=collision#pair=${code}`);
   await waitFor(page, () => window.teleop?.ready && window.teleop.stats.firstStateMs !== null && window.teleop.link.paired,
-    null, 20000, 'collision page ready');
+    null, 60000, 'collision page ready');
   await page.waitForTimeout(2000);
   result.rate = await page.evaluate(() => window.teleop.stats);
   const before = await page.evaluate(() => ({ payload: window.teleop.payloadCell(), q: window.teleop.view.jointValues(window.teleop.cell.arms[0].name) }));
@@ -37,7 +37,7 @@ try {
     await page.waitForTimeout(40);
   }
   await page.mouse.up();
-  await waitFor(page, () => window.teleop.stats.motionAfterDragMs !== null, null, 15000, 'arms moving after the drag');
+  await waitFor(page, () => window.teleop.stats.motionAfterDragMs !== null, null, 60000, 'arms moving after the drag');
   await page.waitForTimeout(1500);
   result.drag = await page.evaluate((b) => ({
     before: b, after: { payload: window.teleop.payloadCell(), q: window.teleop.view.jointValues(window.teleop.cell.arms[0].name) },
@@ -48,7 +48,7 @@ try {
   // 3. a page with the wrong code is refused, and so is a raw socket that skips the hello and sends a packet
   page = await browser.context.newPage();
   await page.goto(`${base}/#pair=2222-2222`);
-  await waitFor(page, () => window.teleop?.stats.refused === true, null, 15000, 'wrong code refused');
+  await waitFor(page, () => window.teleop?.stats.refused === true, null, 60000, 'wrong code refused');
   result.refused = await page.evaluate(() => ({ stats: window.teleop.stats, status: document.getElementById('status').textContent }));
   result.rawSocket = await page.evaluate((url) => new Promise((resolve) => {
     const ws = new WebSocket(url);

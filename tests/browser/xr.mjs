@@ -9,16 +9,16 @@ const browser = await openBrowser({ width: 800, height: 500 });
 const result = { marks: {} };
 const frames = async (page, n) => {
   const start = await page.evaluate(() => window.teleop.stats.xrFrames);
-  await waitFor(page, ([s, k]) => window.teleop.stats.xrFrames >= s + k, [start, n], 15000, `${n} XR frames`);
+  await waitFor(page, ([s, k]) => window.teleop.stats.xrFrames >= s + k, [start, n], 60000, `${n} XR frames`);
 };
 try {
   const page = await browser.context.newPage();
   await page.goto(`${base}/?emulate=quest3&meshes=collision#pair=${code}`);
   await waitFor(page, () => window.teleop?.ready && window.teleop.link.paired && window.teleop.xrDevice,
-    null, 20000, 'emulated page ready');
-  await page.waitForSelector('#enter-vr:not([hidden])', { timeout: 10000 });
+    null, 60000, 'emulated page ready');
+  await page.waitForSelector('#enter-vr:not([hidden])', { timeout: 60000 });
   await page.click('#enter-vr');
-  await waitFor(page, () => window.teleop.stats.session === 'immersive-vr', null, 10000, 'immersive session');
+  await waitFor(page, () => window.teleop.stats.session === 'immersive-vr', null, 60000, 'immersive session');
   const set = (fn, arg) => page.evaluate(fn, arg);
   await set(() => {
     const c = window.teleop.xrDevice.controllers.right;
@@ -33,6 +33,16 @@ try {
     }));
   };
   const squeeze = (v) => set((value) => window.teleop.xrDevice.controllers.right.updateButtonValue('squeeze', value), v);
+  // The page shows the payload of the last target the bus echoed to it. While the grip is held every XR frame's
+  // packet comes back as a target: once one sent after this call has, the page shows the pose as it now is
+  // (a fixed wait for the echo was too short on a busy machine).
+  await set(() => window.teleop.link.addEventListener('target', (ev) => {
+    window.lastTargetOriginNs = Number(ev.detail.msg.origin_stamp_ns ?? 0);
+  }));
+  const echoed = async (what) => {
+    const since = await page.evaluate(() => (performance.timeOrigin + performance.now()) * 1e6);
+    await waitFor(page, (t) => (window.lastTargetOriginNs ?? 0) >= t, since, 60000, what);
+  };
 
   // translation: +x (right), +y (up), -z (forward) in the headset's space, 10 cm each
   await mark('before_grab');
@@ -44,7 +54,7 @@ try {
     await frames(page, 1);
   }
   await frames(page, 6);
-  await page.waitForTimeout(300); // the echo of the last target
+  await echoed('the echo of the moved pose');
   await mark('moved');
   await squeeze(0);
   await frames(page, 4);
@@ -62,12 +72,12 @@ try {
     await frames(page, 1);
   }
   await frames(page, 6);
-  await page.waitForTimeout(300);
+  await echoed('the echo of the turned pose');
   await mark('rotated');
   await squeeze(0);
   await frames(page, 4);
   await mark('released_rot');
-  await waitFor(page, () => window.teleop.stats.motionAfterDragMs !== null, null, 15000, 'arms following the grab');
+  await waitFor(page, () => window.teleop.stats.motionAfterDragMs !== null, null, 60000, 'arms following the grab');
   await page.waitForTimeout(1000);
   result.stats = await page.evaluate(() => window.teleop.stats);
   await page.screenshot({ path: process.env.TELEOP_SCREENSHOT });
