@@ -19,9 +19,10 @@ from support import free_port
 from kinematics.rotations import rpy_to_matrix
 from kinematics.trajectory import Trajectory, save_trajectory
 from schemas.cell import WorkspaceBox
-from schemas.messages import BridgeDiagnostics, PayloadTarget
+from schemas.messages import BridgeDiagnostics, ControllerState, PayloadTarget
 from services.input_bridge.config import BridgeConfig
 from services.input_bridge.frames import OperatorPlacement
+from services.input_bridge.grab import grip_holds
 from services.input_bridge.headset_sim import OperatorScript, packet_for
 from services.input_bridge.packets import BridgeCore
 from services.input_bridge.protocol import encode_packet
@@ -124,7 +125,9 @@ def test_command_lines_drive_the_payload_over_udp_and_zenoh(tmp_path):
         with open_session(BusConfig(listen=(), connect=(endpoint,), rendezvous=None)) as session:
             targets: list[PayloadTarget] = []
             diagnostics: list[BridgeDiagnostics] = []
+            controller: list[ControllerState] = []
             TypedSubscriber(session, "payload_target", CELL, targets.append)
+            TypedSubscriber(session, "controller", CELL, controller.append)
             TypedSubscriber(session, "bridge_diagnostics", CELL, diagnostics.append)
             with HealthWatch(session, CELL) as health:
                 assert health.wait_for(lambda alive: "input_bridge" in alive, timeout=30), _tail(bridge)
@@ -164,8 +167,15 @@ def test_command_lines_drive_the_payload_over_udp_and_zenoh(tmp_path):
     assert "grab" in err and "release" in err
     assert "pairing code: " in out
     assert sum(diagnostics[-1].dropped.values()) == 0
-    # a busy machine may delay frames (the sim then skips ahead), so count loosely
-    assert len(targets) >= 0.5 * 144 * trajectory.duration
+    # a payload target for every sample the payload was held on (the clutch replayed over the grips as the bridge
+    # published them), however many frames a busy machine let the sim send
+    assert [c.sender_seq for c in controller] == list(range(sent))
+    grabbed, held = False, []
+    for c in controller:
+        grabbed = grip_holds(c.grip, grabbed)
+        if grabbed:
+            held.append(c.sender_stamp_ns)
+    assert held and [t.origin_stamp_ns for t in targets] == held
     end_xyz, end_q = trajectory.in_cell_frame((0, 0, 0.3), (0, 0, 0, 1))
     assert targets[-1].pose.position.as_list() == pytest.approx(end_xyz[-1], abs=1e-5)
     assert np.abs(np.dot(targets[-1].pose.orientation.as_list(), end_q[-1])) == pytest.approx(1.0, abs=1e-9)
