@@ -256,9 +256,13 @@ def test_garbage_flood_does_not_starve_a_valid_stream(running_bridge):
         assert until(lambda: sum(observer.latest_diagnostics().dropped.values()) > 1000)
         replay_thread.start()
         start = time.perf_counter()
+        pinned_sent: list[int] = []  # send times of the valid packets sent while their source had its own queue
         # grab at once so every valid packet yields a payload target
         for i in range(n_valid):
-            valid.send(grip=1.0, position=(0.0, 0.3 + 0.0002 * i, 0.0))
+            t_ns = time.time_ns()
+            if valid.sock.getsockname() in bridge.udp.pinned_sources:
+                pinned_sent.append(t_ns)
+            valid.send(grip=1.0, position=(0.0, 0.3 + 0.0002 * i, 0.0), time_ns=t_ns)
             delay = start + (i + 1) / rate_hz - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
@@ -268,8 +272,13 @@ def test_garbage_flood_does_not_starve_a_valid_stream(running_bridge):
         flooder.kill()
         flooder.wait(5)
         replay_thread.join(5) if replay_thread.is_alive() else None
-    # loose on purpose: a busy machine may lose datagrams in the kernel, garbage and valid alike
-    assert until(lambda: len(observer.targets) >= 0.75 * n_valid, timeout=10), len(observer.targets)
+    # Before its source is pinned a valid packet waits in the shared queue behind the flood, where the kernel may
+    # drop it (how many, the machine's load decides); once pinned, every one yields a payload target.
+    assert pinned_sent, "the valid source never got its own queue"
+    assert until(lambda: set(pinned_sent) <= {t.origin_stamp_ns for t in observer.targets}, timeout=30), (
+        len(pinned_sent),
+        len(observer.targets),
+    )
     diag = observer.wait_diagnostics(lambda d: d.accepted >= len(observer.targets))
     seqs = [t.header.seq for t in observer.targets]
     assert seqs == sorted(seqs)
