@@ -18,15 +18,17 @@ def sender() -> socket.socket:
     return s
 
 
-def drain(port: ControllerSocket, timeout: float = 0.2) -> list[tuple[bytes, tuple]]:
-    got = []
+def drain(port: ControllerSocket, timeout: float = 30.0) -> list[tuple[bytes, tuple]]:
+    """Everything queued: what the port gives until it has nothing more, waiting up to ``timeout`` for the first
+    datagram only (the senders here have sent before: the kernel holds it all already, however busy the machine
+    is; a deadline over the whole read could pass before the first read on a loaded one)."""
+    got: list[tuple[bytes, tuple]] = []
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    while True:
         batch = [(bytes(d), src) for d, src in port.receive(0.02)]
         got += batch
-        if not batch and got:
-            break
-    return got
+        if (not batch and got) or time.monotonic() > deadline:
+            return got
 
 
 def test_pinned_source_survives_a_full_shared_queue():
@@ -48,7 +50,7 @@ def test_pinned_source_survives_a_full_shared_queue():
                 break
         for i in range(50):
             good.sendto(b"good %d" % i, port.address)
-        got = drain(port, timeout=5.0)
+        got = drain(port)
         good_ones = [d for d, src in got if src == source]
         assert good_ones[:50] == [b"good %d" % i for i in range(50)]  # all there, in order, read first
         assert any(src == flood.getsockname() for _, src in got)  # the flood is still read, after them
