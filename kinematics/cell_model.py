@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from schemas.cell import ArmConfig, CellConfig, Placement, load_cell_file
+from schemas.cell import ArmConfig, CellConfig, MobileBaseConfig, Placement, RobotConfig, load_cell_file
 
 from .handles import handle_frame
 from .robots import urdf_path, urdf_text
@@ -45,6 +45,41 @@ def handle_in_payload(azimuth_deg: float, radius: float) -> pin.SE3:
     return pin.SE3(*handle_frame(azimuth_deg, radius))
 
 
+BASE_JOINTS = ("base_x", "base_y", "base_yaw")  # a mobile base's joints, first in its arm's block of q
+
+
+def base_start(p: Placement) -> np.ndarray:
+    """A mobile base's start configuration (x, y, yaw) from the robot's ``base`` placement."""
+    return np.array([p.xyz[0], p.xyz[1], np.deg2rad(p.rpy_deg[2])])
+
+
+def add_mobile_base(model: pin.Model, robot: RobotConfig, base: MobileBaseConfig) -> int:
+    """Append x, y (prismatic) and yaw (revolute about z) joints at the cell's origin, and a frame on the yaw
+    joint that the robot is mounted to, at the placement's height, roll and pitch: with q_base = the placement's
+    x, y and yaw the robot sits where a fixed cell would put it. Returns the mount frame's id."""
+    start = base_start(robot.base)
+    v_lin, v_yaw = base.velocity
+    turn = 2 * np.pi * base.turns
+    spans = (base.travel, base.travel, turn)
+    parent = 0
+    for name, joint, v, s0, span in zip(
+        BASE_JOINTS, (pin.JointModelPX(), pin.JointModelPY(), pin.JointModelRZ()), (v_lin, v_lin, v_yaw), start, spans
+    ):
+        parent = model.addJoint(
+            parent,
+            joint,
+            pin.SE3.Identity(),
+            f"{robot.name}/{name}",
+            np.array([1e6]),
+            np.array([v]),
+            np.array([s0 - span]),
+            np.array([s0 + span]),
+        )
+    roll, pitch, _ = np.deg2rad(robot.base.rpy_deg)
+    mount = pin.SE3(pin.rpy.rpyToMatrix(roll, pitch, 0.0), np.array([0.0, 0.0, robot.base.xyz[2]]))
+    return model.addFrame(pin.Frame(f"{robot.name}/mobile_base", parent, 0, mount, pin.FrameType.OP_FRAME))
+
+
 @cache
 def robot_model(kind: str) -> pin.Model:
     """The kinematic model of one robot, in its own base frame. Cached: callers copy before changing it."""
@@ -72,11 +107,22 @@ class Arm:
     jerk: np.ndarray | None
     rest_q: np.ndarray
     handle: pin.SE3  # nominal grasp in the payload frame
-    base: Placement
+    base: Placement  # on a mobile base: where it starts
+    mobile_base: MobileBaseConfig | None = None  # its x, y, yaw are then the first three of joint_names
 
     @property
     def nq(self) -> int:
         return len(self.q_idx)
+
+    @property
+    def n_base(self) -> int:
+        """How many of the arm's joints are its base's (0 on a fixed base)."""
+        return 0 if self.mobile_base is None else len(BASE_JOINTS)
+
+    @property
+    def base_idx(self) -> np.ndarray:
+        """The base's x, y, yaw in the cell's q (empty on a fixed base)."""
+        return self.q_idx[: self.n_base]
 
 
 class CellModel:
@@ -92,9 +138,13 @@ class CellModel:
                 else robot_model(robot.kind)
             )
             sub = _prefixed(base_model, robot.name)
-            model = pin.appendModel(model, sub, 0, placement_se3(robot.base))
+            if robot.mobile_base is None:
+                model = pin.appendModel(model, sub, 0, placement_se3(robot.base))
+            else:
+                mount = add_mobile_base(model, robot, robot.mobile_base)
+                model = pin.appendModel(model, sub, mount, pin.SE3.Identity())
             for arm_cfg in robot.arms:
-                arms.append(self._make_arm(model, robot.name, robot.kind, robot.base, arm_cfg))
+                arms.append(self._make_arm(model, robot, arm_cfg))
         self.model = model
         self.data = model.createData()
         # Frame ids shift when later robots are appended: resolve them again on the final model.
@@ -138,6 +188,7 @@ class CellModel:
                     "lower": a.lower.tolist(),
                     "upper": a.upper.tolist(),
                     "velocity": a.velocity.tolist(),
+                    "mobile_base": None if a.mobile_base is None else a.mobile_base.kind,
                 }
                 for a in self.arms
             ],
@@ -174,7 +225,12 @@ class CellModel:
         pin.framesForwardKinematics(self.model, self.data, q)
         return [pin.SE3(self.data.oMf[a.tool_frame]) for a in self.arms]
 
-    def _make_arm(self, model: pin.Model, robot_name: str, kind: str, base: Placement, cfg: ArmConfig) -> Arm:
+    @property
+    def mobile(self) -> bool:
+        return any(a.mobile_base is not None for a in self.arms)
+
+    def _make_arm(self, model: pin.Model, robot: RobotConfig, cfg: ArmConfig) -> Arm:
+        robot_name, kind, base, mb = robot.name, robot.kind, robot.base, robot.mobile_base
         parent_name = f"{robot_name}/{cfg.tool_parent}"
         if not model.existFrame(parent_name):
             raise ValueError(f"arm {cfg.name!r}: tool_parent {cfg.tool_parent!r} is not a link or frame of {kind}")
@@ -183,25 +239,36 @@ class CellModel:
         chain = joint_chain(model, parent.parentJoint)
         joint_names = tuple(model.names[j].split("/", 1)[1] for j in chain)
         q_idx = np.array([model.joints[j].idx_q for j in chain], dtype=int)
-        missing = set(joint_names) - set(cfg.rest_q)
-        extra = set(cfg.rest_q) - set(joint_names)
+        given = dict(cfg.rest_q)
+        n_base = 0 if mb is None else len(BASE_JOINTS)
+        if mb is not None:
+            if joint_names[:n_base] != BASE_JOINTS:
+                raise ValueError(f"arm {cfg.name!r}: the URDF of {kind} names a joint like a mobile base's")
+            given.update(zip(BASE_JOINTS, base_start(base).tolist()))
+        missing = set(joint_names) - set(given)
+        extra = set(given) - set(joint_names)
         if missing or extra:
             raise ValueError(
                 f"arm {cfg.name!r}: rest_q must name exactly the joints {list(joint_names)}"
                 f" (missing {sorted(missing)}, unknown {sorted(extra)})"
             )
-        rest = np.array([cfg.rest_q[n] for n in joint_names])
+        rest = np.array([given[n] for n in joint_names])
         acc = jerk = None
+        arm_joints = joint_names[n_base:]
         if cfg.limits is not None:
-            for kind, values in (("acceleration", cfg.limits.acceleration), ("jerk", cfg.limits.jerk)):
-                if set(values) != set(joint_names):
+            for what, values in (("acceleration", cfg.limits.acceleration), ("jerk", cfg.limits.jerk)):
+                if set(values) != set(arm_joints):
                     raise ValueError(
-                        f"arm {cfg.name!r}: limits.{kind} must name exactly the joints {list(joint_names)}"
-                        f" (missing {sorted(set(joint_names) - set(values))},"
-                        f" unknown {sorted(set(values) - set(joint_names))})"
+                        f"arm {cfg.name!r}: limits.{what} must name exactly the joints {list(arm_joints)}"
+                        f" (missing {sorted(set(arm_joints) - set(values))},"
+                        f" unknown {sorted(set(values) - set(arm_joints))})"
                     )
-            acc = np.array([cfg.limits.acceleration[n] for n in joint_names])
-            jerk = np.array([cfg.limits.jerk[n] for n in joint_names])
+            acc = np.array([cfg.limits.acceleration[n] for n in arm_joints])
+            jerk = np.array([cfg.limits.jerk[n] for n in arm_joints])
+            if mb is not None:
+                (a_lin, a_yaw), (j_lin, j_yaw) = mb.acceleration, mb.jerk_bounds
+                acc = np.concatenate([[a_lin, a_lin, a_yaw], acc])
+                jerk = np.concatenate([[j_lin, j_lin, j_yaw], jerk])
         lower, upper = model.lowerPositionLimit[q_idx], model.upperPositionLimit[q_idx]
         if np.any(rest < lower) or np.any(rest > upper):
             raise ValueError(f"arm {cfg.name!r}: rest_q outside the joint limits")
@@ -233,6 +300,7 @@ class CellModel:
             rest,
             handle_in_payload(cfg.handle_azimuth_deg, radius),
             base,
+            mb,
         )
 
     def _rebind(self, arm: Arm) -> Arm:

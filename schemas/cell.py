@@ -58,11 +58,62 @@ class ArmConfig(Strict):
     )
 
 
+BaseKind = Literal["omni", "diff_drive"]
+# The limiter's jerk bound where a base gives none: its acceleration bound reached from zero in this long (the
+# rule the arms' cell files use for theirs).
+BASE_JERK_RISE_S = 0.05
+
+
+class MobileBaseConfig(Strict):
+    """A planar mobile base under a robot: its x, y [m] and yaw [rad] in the cell frame are three joints of the
+    cell's q (kinematics/cell_model.py), starting at the robot's ``base`` placement. ``omni`` moves in any planar
+    direction; ``diff_drive`` has no sideways velocity (the planner keeps that, services/planner/core/ik.py)."""
+
+    kind: BaseKind
+    velocity: tuple[float, float] = Field(description="bound per axis: x and y [m/s], yaw [rad/s]")
+    acceleration: tuple[float, float] = Field(description="the limiter's: x and y [m/s^2], yaw [rad/s^2]")
+    jerk: tuple[float, float] | None = Field(
+        default=None, description="the limiter's: x and y [m/s^3], yaw [rad/s^3]; default acceleration / 0.05 s"
+    )
+    weight: float = Field(
+        gt=0,
+        description="how much the base should move relative to the arm: its joints' regularisation weight over "
+        "the arm's (towards the base's last pose); larger moves the base less and the arm more",
+    )
+    travel: CoordinateM = Field(default=10.0, gt=0, description="x and y stay within this of the start [m]")
+    turns: float = Field(default=2.0, gt=0, le=100, description="yaw stays within this many turns of the start")
+
+    @model_validator(mode="after")
+    def _positive(self) -> MobileBaseConfig:
+        for name in ("velocity", "acceleration", "jerk"):
+            values = getattr(self, name)
+            if values is not None and not all(math.isfinite(v) and v > 0 for v in values):
+                raise ValueError(f"{name} must be finite and positive, got {list(values)}")
+        return self
+
+    @property
+    def jerk_bounds(self) -> tuple[float, float]:
+        if self.jerk is not None:
+            return self.jerk
+        return (self.acceleration[0] / BASE_JERK_RISE_S, self.acceleration[1] / BASE_JERK_RISE_S)
+
+
 class RobotConfig(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_]+$")
     kind: RobotKind
     base: Placement
     arms: list[ArmConfig] = Field(min_length=1)
+    mobile_base: MobileBaseConfig | None = Field(
+        default=None, description="on a mobile base: base x, y, yaw join the robot's arm's joints in q"
+    )
+
+    @model_validator(mode="after")
+    def _one_arm_on_a_base(self) -> RobotConfig:
+        # Each arm is its own block of q in the IK (block-diagonal Newton, services/planner/core/ik.py); a base
+        # under two arms would couple their blocks.
+        if self.mobile_base is not None and len(self.arms) != 1:
+            raise ValueError(f"a mobile base carries one arm here; robot {self.name!r} has {len(self.arms)}")
+        return self
 
 
 class PayloadConfig(Strict):

@@ -21,6 +21,12 @@ teleop: 89.6 s of a simulated operator carrying the payload in VR, built from mi
     recording it is expressed relative to its first sample, so it starts at exactly the identity, then
     holds still for 1.5 s. trajectories/README.md lists the actions and the resulting figures.
 teleop_heldout: teleop's operator with another seed (HELDOUT_SEED): scenario D's held-out check, never tuned on.
+carry (for mobile cells): 1.0 s still; 3 m straight along +x at 0.3 m/s with 1.5 s minimum-jerk speed ramps; on
+    the way the payload turns +90 degrees about the vertical over x = 0.5..1.5 m and back to 0 over x = 2..2.8 m
+    (minimum-jerk in x); 1.0 s still. 13.5 s.
+square2m (for mobile cells): 1.0 s still; one counter-clockwise loop of the 2 m square with a corner at home
+    ((0, 0), (2, 0), (2, 2), (0, 2)), each side from rest to rest at 0.3 m/s with 1.5 s ramps; 1.0 s still.
+    Orientation constant. 34.7 s.
 
 Usage: python scripts/make_trajectories.py [--out DIR] [--plot PNG]
 """
@@ -109,6 +115,33 @@ def geometric(name: str, path_of_s, length: float, speed: float, ramp: float) ->
     pos[on_loop, :2] = path_of_s(cruise(t[on_loop] - loop_start, length, speed, ramp))
     quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
     return Trajectory(name, t, pos, quat)
+
+
+CARRY_LENGTH, CARRY_SPEED, CARRY_RAMP, CARRY_STILL = 3.0, 0.3, 1.5, 1.0
+CARRY_TURNS = ((0.5, 1.5, 90.0), (2.0, 2.8, -90.0))  # (from x, to x, yaw change in degrees)
+SQUARE2M_SIDE = 2.0
+
+
+def carry() -> Trajectory:
+    move = CARRY_LENGTH / CARRY_SPEED + CARRY_RAMP
+    t = samples(CARRY_STILL + move + CARRY_STILL)
+    x = cruise(t - CARRY_STILL, CARRY_LENGTH, CARRY_SPEED, CARRY_RAMP)
+    yaw = sum(np.radians(d) * min_jerk((x - a) / (b - a)) for a, b, d in CARRY_TURNS)
+    pos = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    quat = np.column_stack([np.zeros_like(x), np.zeros_like(x), np.sin(yaw / 2), np.cos(yaw / 2)])
+    return Trajectory("carry", t, pos, quat)
+
+
+def square2m() -> Trajectory:
+    corners = SQUARE2M_SIDE * np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]], dtype=float)
+    side = SQUARE2M_SIDE / CARRY_SPEED + CARRY_RAMP
+    t = samples(CARRY_STILL + 4 * side + CARRY_STILL)
+    pos = np.zeros((len(t), 3))
+    for k in range(4):
+        frac = cruise(t - CARRY_STILL - k * side, SQUARE2M_SIDE, CARRY_SPEED, CARRY_RAMP) / SQUARE2M_SIDE
+        pos[:, :2] += np.outer(frac, corners[k + 1] - corners[k])
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
+    return Trajectory("square2m", t, pos, quat)
 
 
 def circle_path(s):
@@ -324,6 +357,8 @@ def build_all() -> list[Trajectory]:
         geometric("square", square_path, LOOPS * 4 * SIDE, SQUARE_SPEED, SQUARE_RAMP),
         teleop(),
         teleop(HELDOUT_SEED, "teleop_heldout"),
+        carry(),
+        square2m(),
     ]
 
 
@@ -350,8 +385,8 @@ def plot(trajs: list[Trajectory], path: Path) -> None:
             title=f"{tr.name}: {tr.duration:.1f} s, {len(tr)} samples",
             xlabel="x [m]",
             ylabel="y [m]",
-            xlim=(-0.25, 0.25),
-            ylim=(-0.25, 0.25),
+            xlim=(min(-0.25, tr.position[:, 0].min() - 0.1), max(0.25, tr.position[:, 0].max() + 0.1)),
+            ylim=(min(-0.25, tr.position[:, 1].min() - 0.1), max(0.25, tr.position[:, 1].max() + 0.1)),
             aspect="equal",
         )
         fig.colorbar(sc, ax=ax, label="t [s]", shrink=0.8)

@@ -225,7 +225,7 @@ def test_too_short_csv(tmp_path, text, words):
 
 
 def test_unknown_name_lists_known_ones_and_missing_path_says_so(tmp_path):
-    with pytest.raises(TrajectoryError, match="circle, square, teleop"):
+    with pytest.raises(TrajectoryError, match="carry, circle, square, square2m, teleop"):
         load_trajectory("figure_eight")
     with pytest.raises(TrajectoryError, match="no such file"):
         load_trajectory(tmp_path / "nowhere.csv")

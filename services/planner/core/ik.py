@@ -29,6 +29,15 @@ from kinematics.tool_frames import ToolFrames
 
 from . import kernels, manip_gradient
 
+# A differential-drive base's sideways motion is one more residual of its arm, weighted this much over the pose
+# error's w_err; the planner then removes what is left exactly (planner.py, ``nonholonomic``), moving the tool by
+# as much. Measured on ur5_trio_diffdrive, a straight 3 m carry, scenario B: weight 1e2 -> step p50 0.14 ms, at
+# most 0.42 um removed in a frame; 1e4 -> 0.21 ms, 0.90 um; 1e6 -> 2.6 ms, 1.0 um (the Newton system that stiff
+# runs to max_iterations). The IK with the constraint alone (no projection) would leave that much sideways motion
+# in the commands; the projection alone (weight 0) dropped up to 165 mm in a frame, i.e. as much tool error.
+NH_WEIGHT = 1e2
+NH_SCALE = float(np.sqrt(NH_WEIGHT))
+
 # A Newton decrement below this (cost units: w_err * m^2, i.e. ~1e-9 m of pose) is no progress at all.
 DECREMENT_FLOOR = 1e-14
 
@@ -81,6 +90,8 @@ class Evaluation:
     err: np.ndarray  # (A, 6) position error [m], rotation error [rad]
     jac: np.ndarray  # (6A, nq) d err / dq
     jac_local: np.ndarray  # (A, 6, nq) frame Jacobians in the tool frame
+    nh_err: np.ndarray | None = None  # (A,) diff-drive bases' sideways motion (scaled), where there are some
+    nh_jac: np.ndarray | None = None  # (A, nq)
     logm: np.ndarray | None = None  # (A,) log m, where the objective needs it
     grad_logm: np.ndarray | None = None  # (nq,)
     cost: np.ndarray | None = None  # (A,)
@@ -127,6 +138,18 @@ class CellIK:
         self.lo_m, self.hi_m = self.lo + margin, self.hi - margin
         self._diag = np.arange(cell.nq)
         self._rows_free = np.array([6 * i + k for i in range(self.A) for k in (0, 1, 2, 4, 5)])
+        # Mobile bases: regularised towards their last pose (``base_ref``, set by the planner each frame) with
+        # their own weight, never towards the rest pose (which would pull every base back to its start).
+        self.w_reg = np.full(cell.nq, self.params.w_reg)
+        self.base_q = np.concatenate([a.base_idx for a in cell.arms]).astype(int)
+        for a in cell.arms:
+            if a.mobile_base is not None:
+                self.w_reg[a.base_idx] *= a.mobile_base.weight
+        diff = [i for i, a in enumerate(cell.arms) if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
+        self.diff_arms = np.array(diff, dtype=int)
+        self.diff_q = np.array([cell.arms[i].base_idx for i in diff], dtype=int).reshape(-1, 3)
+        self.base_ref: np.ndarray | None = None  # (nq,) the last commanded q, whose base entries count
+        self._no_nh = np.zeros((1, 1))
         self._no_terms = FreeAngleTerms(np.zeros(self.A), np.zeros(self.A))
         self._no_logm = np.zeros(self.A)
         self._no_grad = np.zeros(cell.nq)
@@ -143,6 +166,8 @@ class CellIK:
         err, jac = np.empty((A, 6)), np.empty((6 * A, self.model.nv))
         so3_kernels.pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac)
         ev = Evaluation(q, err, jac, jac_local)
+        if len(self.diff_arms) and self.base_ref is not None:
+            ev.nh_err, ev.nh_jac = self.sideways(q, self.base_ref)
         if terms is not None and terms.w_m > 0.0 and terms.tangent is None:
             ev.logm, ev.grad_logm = manip_gradient.log_manipulability(
                 jac_local, self.arm_start, self.arm_stop, terms.m_floor
@@ -151,6 +176,29 @@ class CellIK:
                 m = np.exp(ev.logm)
                 ev.logm, ev.grad_logm = m, ev.grad_logm * m[self.arm_of]
         return ev
+
+    def sideways(self, q: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each differential-drive base's motion from ``ref`` to ``q`` across its heading halfway (the chord of
+        the arc a wheeled base drives at constant speeds lies along that heading: zero for every motion it can
+        make in one frame), scaled by NH_SCALE, and its Jacobian; zero for the other arms."""
+        err, jac = np.zeros(self.A), np.zeros((self.A, self.cell.nq))
+        x, y, yaw = q[self.diff_q[:, 0]], q[self.diff_q[:, 1]], q[self.diff_q[:, 2]]
+        dx, dy = x - ref[self.diff_q[:, 0]], y - ref[self.diff_q[:, 1]]
+        mid = 0.5 * (yaw + ref[self.diff_q[:, 2]])
+        c, s = np.cos(mid), np.sin(mid)
+        err[self.diff_arms] = NH_SCALE * (c * dy - s * dx)
+        jac[self.diff_arms, self.diff_q[:, 0]] = -NH_SCALE * s
+        jac[self.diff_arms, self.diff_q[:, 1]] = NH_SCALE * c
+        jac[self.diff_arms, self.diff_q[:, 2]] = -0.5 * NH_SCALE * (c * dx + s * dy)
+        return err, jac
+
+    def regularization_target(self, q_ref: np.ndarray) -> np.ndarray:
+        """``q_ref`` with every mobile base's entries at its last pose (once the planner has set one)."""
+        if self.base_ref is None or not len(self.base_q):
+            return q_ref
+        out = q_ref.copy()
+        out[self.base_q] = self.base_ref[self.base_q]
+        return out
 
     def objective_reference(
         self, ev: Evaluation, q_ref: np.ndarray, free: bool, terms: FreeAngleTerms | None = None
@@ -169,12 +217,16 @@ class CellIK:
             rows = 6
         q = ev.q
         dq = q - q_ref
-        cost = p.w_err * (r * r).reshape(self.A, rows).sum(axis=1) + p.w_reg * np.bincount(
-            self.arm_of, weights=dq * dq, minlength=self.A
+        cost = p.w_err * (r * r).reshape(self.A, rows).sum(axis=1) + np.bincount(
+            self.arm_of, weights=self.w_reg * dq * dq, minlength=self.A
         )
-        grad = (2 * p.w_err) * (r @ jac) + (2 * p.w_reg) * dq
+        grad = (2 * p.w_err) * (r @ jac) + (2 * self.w_reg) * dq
         H = (2 * p.w_err) * (jac.T @ jac)
-        diag = np.full(self.cell.nq, 2 * p.w_reg)
+        if ev.nh_err is not None and ev.nh_jac is not None:
+            cost += p.w_err * ev.nh_err**2
+            grad += (2 * p.w_err) * (ev.nh_err @ ev.nh_jac)
+            H += (2 * p.w_err) * (ev.nh_jac.T @ ev.nh_jac)
+        diag = 2 * self.w_reg
         if (q < self.lo_m).any() or (q > self.hi_m).any():
             d_lo = np.maximum(self.lo_m - q, 0.0)
             d_hi = np.maximum(q - self.hi_m, 0.0)
@@ -238,8 +290,11 @@ class CellIK:
             self.lo_m,
             self.hi_m,
             p.w_err,
-            p.w_reg,
+            self.w_reg,
             p.w_lim,
+            ev.nh_err is not None,
+            self._no_logm if ev.nh_err is None else ev.nh_err,
+            self._no_nh if ev.nh_jac is None else ev.nh_jac,
             free,
             p.free_bound,
             t.w_phi,
@@ -267,6 +322,7 @@ class CellIK:
         t0 = time.perf_counter()
         p = self.params
         max_it = p.max_iterations if max_iterations is None else max_iterations
+        q_ref = self.regularization_target(q_ref)
         rot_T = np.array([t.rotation.T for t in targets])
         pos_t = np.array([t.translation for t in targets])
         ev = self.evaluate(self.clip(q_init), rot_T, pos_t, terms)

@@ -54,6 +54,9 @@ def newton_system(
     w_err,
     w_reg,
     w_lim,
+    nh,
+    nh_err,
+    nh_jac,
     free,
     free_bound,
     w_phi,
@@ -92,6 +95,14 @@ def newton_system(
                 g[j] += 2.0 * w_err * jj * r
                 for k in range(j + 1):
                     H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
+        if nh:
+            r = nh_err[a]
+            c += w_err * r * r
+            for j in range(n):
+                jj = nh_jac[a, s + j]
+                g[j] += 2.0 * w_err * jj * r
+                for k in range(j + 1):
+                    H[j, k] += 2.0 * w_err * jj * nh_jac[a, s + k]
         if free and w_phi[a] > 0.0:
             dp = err[a, 3] - phi_ref[a]
             c += w_phi[a] * dp * dp
@@ -120,9 +131,9 @@ def newton_system(
         for j in range(n):
             qj = q[s + j]
             dq = qj - q_ref[s + j]
-            c += w_reg * dq * dq
-            g[j] += 2.0 * w_reg * dq
-            H[j, j] += 2.0 * w_reg
+            c += w_reg[s + j] * dq * dq
+            g[j] += 2.0 * w_reg[s + j] * dq
+            H[j, j] += 2.0 * w_reg[s + j]
             d_lo = lo_m[s + j] - qj
             if d_lo > 0.0:
                 c += w_lim * d_lo * d_lo

@@ -83,6 +83,9 @@ class StepOutput:
     frame_time_s: float
     solve_time_s: float
     reseeded: np.ndarray | None = None  # (A,) bool: the arm's solution came from a reseed this frame
+    # (A,) m of the arm's own joints; ``manipulability`` is over all of the arm's block, its mobile base's
+    # joints included (the m the steps maximise). The same array on a fixed base.
+    manipulability_arm: np.ndarray | None = None
 
 
 class Planner:
@@ -151,6 +154,9 @@ class Planner:
         self.reseed_wait = np.full(len(cell.arms), reseed_after or 0)  # frames before an arm's next try
         self.reseeds = 0  # arms put back on their grasp by a reseed, so far
         self.reseed_tries = 0  # frames that tried one
+        self.mobile = cell.mobile
+        self._arm_start = self.ik.arm_start + np.array([a.n_base for a in cell.arms])
+        self.sideways_removed_m = 0.0  # the largest sideways motion of a diff-drive base removed after a solve
 
     # --- start -----------------------------------------------------------------------------------------
     def start(
@@ -170,6 +176,7 @@ class Planner:
             q_seed = self.checked_seed(q_seed)
         targets = self.cell.handle_targets(payload)
         rest = self.cell.rest_q
+        self.ik.base_ref = None  # the start places the bases (towards their rest pose) before anything moves
         rng = np.random.default_rng(rng_seed)
         candidates = [rest if q_seed is None else q_seed]
         candidates += [
@@ -295,10 +302,14 @@ class Planner:
         if self.scenario == "D":
             return self._step_d(targets, NOMINAL_FRAME_S if dt_s is None else dt_s, t0)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
+        if self.mobile:
+            self.ik.base_ref = self.q
         r: IKResult = self.ik.solve(targets, self._start_point(), q_ref, self.free)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_ref)
+        if self.mobile:
+            r.q = self.nonholonomic(r.q)
         jac_local = r.evaluation.jac_local
         if self.scenario == "C":
             s = self.manip(r.q, jac_local)
@@ -322,7 +333,33 @@ class Planner:
             time.perf_counter() - t0,
             r.solve_time_s,
             reseeded,
+            self._m_arm(jac_local, m),
         )
+
+    def _m_arm(self, jac_local: np.ndarray, m: np.ndarray) -> np.ndarray:
+        if not self.mobile:
+            return m
+        out = np.empty(len(self.cell.arms))
+        kernels.manipulability(jac_local, self._arm_start, self.ik.arm_stop, out)
+        return out
+
+    def nonholonomic(self, q: np.ndarray) -> np.ndarray:
+        """``q`` with each differential-drive base's motion since the last solution put on its arc: the motion
+        along the heading halfway kept, the sideways rest (the IK's residual of the constraint, ik.NH_WEIGHT)
+        dropped. Exact, so the commanded bases never move sideways; what is dropped is counted."""
+        d = self.ik.diff_q
+        if not len(d) or self.q is None:
+            return q
+        ref = self.q
+        dx, dy = q[d[:, 0]] - ref[d[:, 0]], q[d[:, 1]] - ref[d[:, 1]]
+        mid = 0.5 * (q[d[:, 2]] + ref[d[:, 2]])
+        c, s = np.cos(mid), np.sin(mid)
+        forward = c * dx + s * dy
+        self.sideways_removed_m = max(self.sideways_removed_m, float(np.max(np.abs(c * dy - s * dx))))
+        out = q.copy()
+        out[d[:, 0]] = ref[d[:, 0]] + forward * c
+        out[d[:, 1]] = ref[d[:, 1]] + forward * s
+        return self.ik.clip(out)
 
     def _recover(self, r: IKResult, targets: list[pin.SE3], q_ref: np.ndarray) -> tuple[IKResult, np.ndarray]:
         """``r``, with the arms that have been off their grasp for their wait solved again from the start's seeds
@@ -342,6 +379,8 @@ class Planner:
         q = r.q.copy()
         iterations = r.iterations.copy()
         seeds = [self.cell.rest_q] if self.q_start is None else [self.q_start, self.cell.rest_q]
+        if len(self.ik.base_q):  # the arms are seeded again, never the bases: those stay where they are
+            seeds = [np.where(np.isin(np.arange(self.cell.nq), self.ik.base_q), r.q, seed) for seed in seeds]
         for seed in seeds:
             c = self.ik.solve(targets, seed, q_ref, self.free, max_iterations=RESEED_ITERATIONS)
             iterations += np.where(due, c.iterations, 0)
@@ -384,6 +423,8 @@ class Planner:
         if q_guess is None:
             raise RuntimeError("call start() before step()")
         start = self._start_point()
+        if self.mobile:
+            self.ik.base_ref = self.q
         if self._tangent is None:
             self._tangent = (q_guess, self._log_m(self.ik.solve(targets, q_guess, q_guess, True, 0))[1])
         terms = self._terms(self.phi_ref, self.steer.w_phi(), self._tangent)
@@ -391,6 +432,8 @@ class Planner:
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
+        if self.mobile:
+            r.q = self.nonholonomic(r.q)
         logm, grad = self._log_m(r)
         self._tangent = (r.q, grad)
         m = np.exp(logm)
@@ -418,6 +461,7 @@ class Planner:
             time.perf_counter() - t0,
             r.solve_time_s,
             reseeded,
+            self._m_arm(r.evaluation.jac_local, m),
         )
 
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
