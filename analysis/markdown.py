@@ -94,7 +94,9 @@ def method_section() -> list[str]:
         "- **m(q)** per frame and arm: `sqrt(det(J J^T))` with J the 6 x n Jacobian of the tool frame "
         "(Pinocchio, LOCAL; m does not depend on the frame) restricted to the arm's own joints, at the "
         "commanded q. It is checked against the m the planner logged (the largest difference is listed per "
-        "log below).",
+        "log below). On a mobile cell the tables' m is that too, the arm's own joints (comparable with a fixed "
+        "cell's); the planner's steps maximise m over the arm and its base, which the JSON holds as "
+        "`manipulability_with_base`, with each base's path, speeds and sideways speed under `bases`.",
         "- **Aggregates.** Mean and population standard deviation (ddof 0) over all (frame, arm) samples of a "
         "run, arms pooled; for m also the minimum.",
         "- **Frame time [ms].** `PlannerDiagnostics.frame_time_us`, the planner's wall time for one step of "

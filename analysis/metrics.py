@@ -155,3 +155,27 @@ def limit_use(q_arms: list[np.ndarray], t: np.ndarray, limits: list[tuple[np.nda
             worst = ratio if not worst >= ratio else worst
         out[key] = worst
     return out
+
+
+def base_motion(t: np.ndarray, arms, q_arms: list[np.ndarray]) -> dict:
+    """Per mobile base (by arm name): its path length [m], largest speed [m/s] and yaw rate [rad/s] between
+    commands, and its largest sideways speed [m/s] across the halfway heading (a differential drive's is 0)."""
+    out = {}
+    stamps = t if t.ndim == 1 else t[:, 0]
+    dt = np.diff(stamps)
+    for arm, q in zip(arms, q_arms):
+        if arm.n_base == 0 or len(q) < 2:
+            continue
+        x, y, yaw = q[:, 0], q[:, 1], q[:, 2]
+        dx, dy, dyaw = np.diff(x), np.diff(y), np.diff(yaw)
+        mid = 0.5 * (yaw[1:] + yaw[:-1])
+        sideways = np.cos(mid) * dy - np.sin(mid) * dx
+        ok = dt > 0
+        out[arm.name] = {
+            "kind": arm.mobile_base.kind,
+            "path_m": float(np.hypot(dx, dy).sum()),
+            "max_speed_m_s": float(np.max(np.hypot(dx, dy)[ok] / dt[ok], initial=0.0)),
+            "max_yaw_rate_rad_s": float(np.max(np.abs(dyaw)[ok] / dt[ok], initial=0.0)),
+            "max_sideways_m_s": float(np.max(np.abs(sideways)[ok] / dt[ok], initial=0.0)),
+        }
+    return out

@@ -158,7 +158,7 @@ def analyze(log_data, path: str | Path) -> RunResult:
         order = _joint_order(cmd[(steps[0], arm.name)].names, arm, path)
         q_arms.append(np.array([np.asarray(cmd[(s, arm.name)].q)[order] for s in steps], dtype=float))
     target_xyz = np.array([[tgt[(s, a)].pose.position.as_list() for a in names] for s in steps], dtype=float)
-    tool_xyz, m = _kinematics(cell, q_arms)
+    tool_xyz, m, m_with_base = _kinematics(cell, q_arms)
     by_arm = [{d.arm: d for d in diag[s].arms} for s in steps]
     m_logged = np.array([[ba[a].manipulability if a in ba else np.nan for a in names] for ba in by_arm])
     fired = np.array([[a in ba and ba[a].manip_step != "none" for a in names] for ba in by_arm], dtype=bool)
@@ -185,6 +185,9 @@ def analyze(log_data, path: str | Path) -> RunResult:
     # each derivative needs order + 1 frames; with fewer its statistics stay NaN, which the report prints as n/a
     result_metrics = metrics.run_metrics(t, q_arms, tool_xyz, target_xyz, m, frame_time_us)
     result_metrics["payload_drift_mm"] = metrics.distribution(metrics.payload_drift_mm(tool_xyz, target_xyz))
+    if cell.mobile:
+        result_metrics["manipulability_with_base"] = metrics.mean_std_min(m_with_base)
+        result_metrics["bases"] = metrics.base_motion(t, cell.arms, q_arms)
     if cell.has_limits:
         limits = [(a.velocity, a.acceleration, a.jerk) for a in cell.arms]
         result_metrics["limit_use"] = metrics.limit_use(q_arms, t, limits)  # type: ignore[arg-type]
@@ -270,12 +273,14 @@ def _joint_order(names: list[str], arm, path: str) -> np.ndarray:
         raise RunAnalysisError(f"{path}: commands for arm {arm.name!r} lack joints {e.missing}") from None
 
 
-def _kinematics(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Tool positions (N, A, 3) and m (N, A) at the commanded configurations."""
+def _kinematics(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tool positions (N, A, 3), m (N, A) of each arm's own joints and m over its joints and its mobile base's
+    (the same where the base is fixed) at the commanded configurations."""
     q = cell_configurations(cell, cell.arms, q_arms)
     fk = batch_fk(cell, q, frames=[a.tool_frame for a in cell.arms], jacobian_arms=cell.arms)
-    m = np.stack([metrics.manipulability(j) for j in fk.jacobians], axis=1)
-    return fk.frame_xyz, m
+    m = np.stack([metrics.manipulability(j[:, :, a.n_base :]) for j, a in zip(fk.jacobians, cell.arms)], axis=1)
+    m_with_base = np.stack([metrics.manipulability(j) for j in fk.jacobians], axis=1)
+    return fk.frame_xyz, m, m_with_base
 
 
 def _trajectory_name(value: str | None) -> str:

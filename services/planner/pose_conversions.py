@@ -25,10 +25,12 @@ def pose_of(m: pin.SE3) -> Pose:
 
 def arm_diagnostics(cell: CellModel, out: StepOutput) -> list[ArmDiagnostics]:
     solve_us = out.solve_time_s * 1e6  # one solve for all arms: each arm reports the cell's
+    # m of the arm's own joints (a mobile base's left out: the m a fixed cell's arm has, the report's)
+    m = out.manipulability if out.manipulability_arm is None else out.manipulability_arm
     return [
         ArmDiagnostics(
             arm=a.name,
-            manipulability=float(out.manipulability[i]),
+            manipulability=float(m[i]),
             pos_err_m=float(out.pos_err[i]),
             rot_err_rad=float(out.rot_err[i]),
             free_angle_rad=float(out.free_angle[i]),
