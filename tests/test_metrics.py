@@ -121,11 +121,23 @@ def test_position_error_of_the_planners_solution_equals_its_own_residual(ur5_sol
     )
 
 
+def test_a_mobile_cells_m_is_its_arms_own_and_with_its_base():
+    cell, fixed = CellModel.load("ur5_trio_omni"), CellModel.load("ur5_trio")
+    rng = np.random.default_rng(1)
+    qs = np.tile(cell.rest_q, (4, 1))
+    qs[:, 3:9] = fixed.rest_q[:6] + rng.normal(0, 0.3, (4, 6))
+    _, m, m_with_base = _kinematics(cell, [qs[:, a.q_idx] for a in cell.arms])
+    _, m_fixed, _ = _kinematics(fixed, [qs[:, a.q_idx[3:]] for a in cell.arms])
+    np.testing.assert_allclose(m, m_fixed, rtol=1e-9)
+    assert np.all(m_with_base > m)  # three more columns in J J^T
+
+
 def test_manipulability_matches_a_direct_numpy_computation():
     cell = CellModel.load("yumi_pair")
     rng = np.random.default_rng(0)
     qs = rng.uniform(cell.lower, cell.upper, size=(5, cell.nq))
-    _, m = _kinematics(cell, [qs[:, a.q_idx] for a in cell.arms])
+    _, m, m_with_base = _kinematics(cell, [qs[:, a.q_idx] for a in cell.arms])
+    np.testing.assert_array_equal(m, m_with_base)  # no mobile base: the same numbers
     data = cell.model.createData()
     for k, q in enumerate(qs):
         for i, arm in enumerate(cell.arms):
