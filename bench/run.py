@@ -1,7 +1,8 @@
 """``python -m bench.run``: planner step time per cell and scenario, pink on the same targets, ratios, targets;
 then the live pipeline's end-to-end latency (``bench/latency.py``, the ``latency_ms`` key), the WebXR page's
 load-to-motion time and drawn state rate (``bench/browser.py``, the ``browser`` key) and how fast each service
-killed with SIGKILL is back under the launcher (``bench/restart.py``, the ``restart_s`` key).
+killed with SIGKILL is back under the launcher (``bench/restart.py``, the ``restart_s`` key), and the mobile
+cells' step time against their fixed cell's (``bench/mobile.py``, the ``mobile_step_ms`` key).
 
 Writes only its own top-level keys of the output JSON, keeping any others. A quick run (``--frames N``) leaves the
 latency, the browser and the restarts out, and so keeps their existing keys, unless ``--latency`` / ``--browser``
@@ -267,6 +268,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also time each service's restart after a SIGKILL (default: yes, except with --frames)",
     )
     ap.add_argument(
+        "--mobile",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also time the mobile cells' planner step against their fixed cell's (mobile_step_ms)",
+    )
+    ap.add_argument(
         "--restart-rounds", type=ranged(Rounds), default=RESTART_ROUNDS, help="kills of each service (median kept)"
     )
     args = ap.parse_args(argv)
@@ -279,6 +286,11 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.latency_rounds <= 20:
         ap.error(f"--latency-rounds must be in [1, 20], got {args.latency_rounds}")
     results = run(args.cells, args.scenarios, args.trajectory, args.frames, args.rounds)
+    if args.mobile:
+        from .mobile import run as run_mobile
+
+        results["mobile_step_ms"] = run_mobile(args.rounds, args.frames, _log)
+        _log(f"mobile cells' step p50 over ur5_trio's: {results['mobile_step_ms']['ratio_p50']}")
     with_latency = args.latency if args.latency is not None else args.frames is None
     rc = 0
     if with_latency:

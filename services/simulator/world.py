@@ -1,6 +1,11 @@
 """The cell as a pybullet world: every robot at its base, each arm's joints position-controlled towards its last
 command, a visual payload sphere. No network; the service steps it in real time.
 
+A robot on a mobile base (kinematics/cell_model.py) is moved kinematically, not by wheels and contacts: each
+physics step its base pose goes towards the commanded x, y, yaw at most at the base's velocity bounds, along the
+straight line (omni) or along the arc of constant speeds (diff_drive: no sideways motion), and pybullet's fixed
+base is put there (resetBasePositionAndOrientation); the arm's joints stay motor-driven on top.
+
 Joint order everywhere is the cell's (``CellModel.arms[i].joint_names``); pybullet's joint indices are looked up
 by name once, so a URDF that orders its joints differently still lines up.
 """
@@ -55,6 +60,10 @@ class ArmBinding:
     max_velocity: np.ndarray  # rad/s or m/s, the URDF velocity limit
     tool_link: int  # pybullet link index of the tool parent
     tool_offset: pin.SE3
+    n_base: int = 0  # the arm's first n_base joints (cell order) are its mobile base's x, y, yaw
+    base_kind: str | None = None
+    base_velocity: np.ndarray | None = None  # (3,) m/s, m/s, rad/s
+    mount: pin.SE3 | None = None  # the robot on its base: height, roll, pitch
 
 
 class World:
@@ -163,7 +172,8 @@ class World:
             info = pybullet.getJointInfo(body, i, physicsClientId=c)
             joints[info[1].decode()] = (i, float(info[10]))
             links[info[12].decode()] = i
-        missing = [n for n in arm.joint_names if n not in joints]
+        names = arm.joint_names[arm.n_base :]  # a mobile base's joints are the world's to move, not pybullet's
+        missing = [n for n in names if n not in joints]
         if missing:
             raise WorldError(f"arm {arm.name!r}: joints {missing} are not in the {arm.kind} URDF pybullet loaded")
         if arm.tool_parent not in links:
@@ -171,20 +181,29 @@ class World:
                 f"arm {arm.name!r}: tool parent {arm.tool_parent!r} is not a link of the {arm.kind} "
                 f"URDF (pybullet sees links, not extra frames)"
             )
-        idx = tuple(joints[n][0] for n in arm.joint_names)
-        forces = np.array([joints[n][1] for n in arm.joint_names]) * self.gains.force_scale
+        idx = tuple(joints[n][0] for n in names)
+        forces = np.array([joints[n][1] for n in names]) * self.gains.force_scale
         if np.any(forces <= 0):
             raise WorldError(f"arm {arm.name!r}: a joint has no effort limit in the URDF, so no motor force")
         tool_offset = placement_se3(arm.tool_offset)
+        mb = arm.mobile_base
+        mount = None
+        if mb is not None:
+            roll, pitch, _ = np.deg2rad(arm.base.rpy_deg)
+            mount = pin.SE3(pin.rpy.rpyToMatrix(roll, pitch, 0.0), np.array([0.0, 0.0, arm.base.xyz[2]]))
         return ArmBinding(
             arm.name,
             body,
             idx,
-            tuple(arm.joint_names),
+            tuple(names),
             forces,
-            arm.velocity.copy(),
+            arm.velocity[arm.n_base :].copy(),
             links[arm.tool_parent],
             tool_offset,
+            arm.n_base,
+            None if mb is None else mb.kind,
+            None if mb is None else arm.velocity[: arm.n_base].copy(),
+            mount,
         )
 
     # --- state --------------------------------------------------------------------------------------------
@@ -194,10 +213,13 @@ class World:
         if q.shape != (self.cell.nq,):
             raise WorldError(f"a cell configuration has {self.cell.nq} joints, got shape {q.shape}")
         for binding, arm in zip(self.arms, self.cell.arms):
-            for j, v in zip(binding.joints, q[arm.q_idx]):
+            for j, v in zip(binding.joints, q[arm.q_idx][arm.n_base :]):
                 pybullet.resetJointState(binding.body, j, float(v), 0.0, physicsClientId=self.client)
         self._target_q = [q[a.q_idx].copy() for a in self.cell.arms]
+        self._base_q = [q[a.base_idx].copy() for a in self.cell.arms]
+        self._base_dq = [np.zeros(a.n_base) for a in self.cell.arms]
         for i in range(len(self.arms)):
+            self._place_base(i)
             self._drive(i)
 
     def arm_index(self, name: str) -> int:
@@ -209,7 +231,7 @@ class World:
     def command(self, arm: str, q) -> None:
         """Drive ``arm`` towards ``q`` (cell joint order) from the next step on."""
         i = self.arm_index(arm)
-        n = len(self.arms[i].joints)
+        n = len(self.arms[i].joints) + self.arms[i].n_base
         q = np.asarray(q, dtype=float)
         if q.shape != (n,):
             raise WorldError(f"arm {arm!r} has {n} joints, got q of shape {q.shape}")
@@ -223,7 +245,7 @@ class World:
         # step asks the motor for hundreds of rad/s and the force-limited arm rings for a second; with it the
         # joint slews at its URDF velocity limit, as a real controller would.
         b, g, c = self.arms[i], self.gains, self.client
-        for j, q, f, v in zip(b.joints, self._target_q[i], b.forces, b.max_velocity):
+        for j, q, f, v in zip(b.joints, self._target_q[i][b.n_base :], b.forces, b.max_velocity):
             pybullet.setJointMotorControl2(
                 b.body,
                 j,
@@ -237,8 +259,45 @@ class World:
                 physicsClientId=c,
             )
 
+    def _place_base(self, i: int) -> None:
+        b = self.arms[i]
+        if not b.n_base or b.mount is None:
+            return
+        x, y, yaw = self._base_q[i]
+        pose = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), np.array([x, y, 0.0])) * b.mount
+        pybullet.resetBasePositionAndOrientation(
+            b.body, pose.translation.tolist(), matrix_to_quat_floats(pose.rotation), physicsClientId=self.client
+        )
+
+    def _move_bases(self) -> None:
+        """One physics step of every mobile base towards its command (see the module's docstring)."""
+        dt = self.time_step
+        for i, b in enumerate(self.arms):
+            if not b.n_base or b.base_velocity is None:
+                continue
+            cur, goal = self._base_q[i], self._target_q[i][: b.n_base]
+            delta = goal - cur
+            if not np.any(delta):
+                self._base_dq[i] = np.zeros(3)
+                continue
+            if b.base_kind == "diff_drive":
+                turn = delta[2]
+                mid = cur[2] + 0.5 * turn
+                forward = np.cos(mid) * delta[0] + np.sin(mid) * delta[1]
+                f = min(1.0, float(np.min(b.base_velocity * dt / np.maximum(np.abs([forward, forward, turn]), 1e-300))))
+                turn, forward = f * turn, f * forward
+                mid = cur[2] + 0.5 * turn
+                step = np.array([forward * np.cos(mid), forward * np.sin(mid), turn])
+            else:
+                f = min(1.0, float(np.min(b.base_velocity * dt / np.maximum(np.abs(delta), 1e-300))))
+                step = f * delta
+            self._base_q[i] = cur + step
+            self._base_dq[i] = step / dt
+            self._place_base(i)
+
     def step(self, n: int = 1) -> None:
         for _ in range(n):
+            self._move_bases()
             pybullet.stepSimulation(physicsClientId=self.client)
         self.steps += n
 
@@ -249,9 +308,13 @@ class World:
 
     def joint_state(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         """(q, dq) of ``arm`` in the cell's joint order."""
-        b = self.arms[self.arm_index(arm)]
+        i = self.arm_index(arm)
+        b = self.arms[i]
         states = pybullet.getJointStates(b.body, list(b.joints), physicsClientId=self.client)
-        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+        q, dq = np.array([s[0] for s in states]), np.array([s[1] for s in states])
+        if b.n_base:
+            q, dq = np.concatenate([self._base_q[i], q]), np.concatenate([self._base_dq[i], dq])
+        return q, dq
 
     def q(self) -> np.ndarray:
         """The cell configuration (Pinocchio's joint layout) as pybullet has it now."""

@@ -146,8 +146,8 @@ class CellIK:
             if a.mobile_base is not None:
                 self.w_reg[a.base_idx] *= a.mobile_base.weight
         diff = [i for i, a in enumerate(cell.arms) if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
-        self.diff_arms = np.array(diff, dtype=int)
-        self.diff_q = np.array([cell.arms[i].base_idx for i in diff], dtype=int).reshape(-1, 3)
+        self.diff_arms = np.array(diff, dtype=np.int64)
+        self.diff_q = np.array([cell.arms[i].base_idx for i in diff], dtype=np.int64).reshape(-1, 3)
         self.base_ref: np.ndarray | None = None  # (nq,) the last commanded q, whose base entries count
         self._no_nh = np.zeros((1, 1))
         self._no_terms = FreeAngleTerms(np.zeros(self.A), np.zeros(self.A))
@@ -182,14 +182,7 @@ class CellIK:
         the arc a wheeled base drives at constant speeds lies along that heading: zero for every motion it can
         make in one frame), scaled by NH_SCALE, and its Jacobian; zero for the other arms."""
         err, jac = np.zeros(self.A), np.zeros((self.A, self.cell.nq))
-        x, y, yaw = q[self.diff_q[:, 0]], q[self.diff_q[:, 1]], q[self.diff_q[:, 2]]
-        dx, dy = x - ref[self.diff_q[:, 0]], y - ref[self.diff_q[:, 1]]
-        mid = 0.5 * (yaw + ref[self.diff_q[:, 2]])
-        c, s = np.cos(mid), np.sin(mid)
-        err[self.diff_arms] = NH_SCALE * (c * dy - s * dx)
-        jac[self.diff_arms, self.diff_q[:, 0]] = -NH_SCALE * s
-        jac[self.diff_arms, self.diff_q[:, 1]] = NH_SCALE * c
-        jac[self.diff_arms, self.diff_q[:, 2]] = -0.5 * NH_SCALE * (c * dx + s * dy)
+        kernels.sideways(q, ref, self.diff_arms, self.diff_q, NH_SCALE, err, jac)
         return err, jac
 
     def regularization_target(self, q_ref: np.ndarray) -> np.ndarray:

@@ -195,6 +195,21 @@ def newton_system(
 
 
 @nb.njit(cache=True)
+def sideways(q, ref, diff_arms, diff_q, scale, err, jac):
+    """Per differential-drive base k (its arm diff_arms[k], its x, y, yaw at diff_q[k]): err[arm] = scale times its
+    motion from ``ref`` to ``q`` across the halfway heading, jac[arm] its gradient (ik.CellIK.sideways)."""
+    for k in range(diff_arms.shape[0]):
+        a, ix, iy, it = diff_arms[k], diff_q[k, 0], diff_q[k, 1], diff_q[k, 2]
+        dx, dy = q[ix] - ref[ix], q[iy] - ref[iy]
+        mid = 0.5 * (q[it] + ref[it])
+        c, s = np.cos(mid), np.sin(mid)
+        err[a] = scale * (c * dy - s * dx)
+        jac[a, ix] = -scale * s
+        jac[a, iy] = scale * c
+        jac[a, it] = -0.5 * scale * (c * dx + s * dy)
+
+
+@nb.njit(cache=True)
 def _det(M):
     """Determinant by Gaussian elimination with partial pivoting (M is overwritten)."""
     n = M.shape[0]

@@ -1,0 +1,43 @@
+"""Planner step time on the mobile cells against their fixed cell (``make bench``'s ``mobile_step_ms`` key): each
+mobile cell and ``ur5_trio`` on the same trajectories, scenarios A-D, in alternating rounds, each solver's median
+round by p50 kept. On ``circle`` (within the fixed arms' reach) both solve the same task with 3 more joints an arm
+on the mobile cell; on ``carry`` the fixed cell cannot follow (its step then runs to max_iterations), so the ratio
+there is given but the circle's is the one the target reads."""
+
+from __future__ import annotations
+
+from kinematics.cell_model import CellModel
+from schemas.options import SCENARIOS
+
+from .common import payload_poses
+from .planner_step import run_planner
+
+PAIRS = {"ur5_trio_omni": "ur5_trio", "ur5_trio_diffdrive": "ur5_trio"}
+TRAJECTORIES = ("circle", "carry")
+TARGET_RATIO = 1.5  # a mobile cell's step p50 over its fixed cell's, on circle
+
+
+def _median(rounds: list[dict]) -> dict:
+    r = sorted(rounds, key=lambda x: x["p50"])[len(rounds) // 2]
+    keep = ("p50", "p99", "mean", "iterations_mean", "pos_err_mm_mean", "pos_err_mm_max", "frames")
+    return {k: r[k] for k in keep} | {"round_p50": [x["p50"] for x in rounds]}
+
+
+def run(rounds: int, frames: int | None = None, log=print) -> dict:
+    cells = {name: CellModel.load(name) for name in {*PAIRS, *PAIRS.values()}}
+    out: dict = {"pairs": PAIRS, "target_ratio_circle_p50_max": TARGET_RATIO, "ms": {}, "ratio_p50": {}}
+    for traj in TRAJECTORIES:
+        per: dict = {name: {sc: [] for sc in SCENARIOS} for name in cells}
+        for k in range(rounds):
+            for sc in SCENARIOS:
+                for name, cell in cells.items():
+                    r = run_planner(cell, sc, payload_poses(cell, traj, frames))
+                    per[name][sc].append(r)
+                    log(f"mobile bench {traj} {name} {sc} [{k + 1}/{rounds}]: p50 {r['p50']:.3f} ms")
+        out["ms"][traj] = {name: {sc: _median(rs) for sc, rs in v.items()} for name, v in per.items()}
+        out["ratio_p50"][traj] = {
+            m: {sc: out["ms"][traj][m][sc]["p50"] / out["ms"][traj][f][sc]["p50"] for sc in SCENARIOS}
+            for m, f in PAIRS.items()
+        }
+    out["meets_target"] = {m: all(r <= TARGET_RATIO for r in out["ratio_p50"]["circle"][m].values()) for m in PAIRS}
+    return out
