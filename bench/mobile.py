@@ -7,13 +7,14 @@ there is given but the circle's is the one the target reads."""
 from __future__ import annotations
 
 from kinematics.cell_model import CellModel
-from schemas.options import SCENARIOS
+from schemas.options import Scenario
 
 from .common import payload_poses
 from .planner_step import run_planner
 
 PAIRS = {"ur5_trio_omni": "ur5_trio", "ur5_trio_diffdrive": "ur5_trio"}
 TRAJECTORIES = ("circle", "carry")
+SCENARIOS: tuple[Scenario, ...] = ("A", "B", "C", "D")
 TARGET_RATIO = 1.5  # a mobile cell's step p50 over its fixed cell's, on circle
 
 
