@@ -365,12 +365,15 @@ def _links_moved_by(cell: CellModel) -> dict[str, list[int]]:
 
 def _kinematics(cell: CellModel, arm: Arm, q_arm: np.ndarray, link_frames: list[int]) -> Kinematics:
     model = cell.model
-    chain = joint_chain(model, model.frames[arm.tool_frame].parentJoint)
+    # a mobile base's joints sit at the floor's origin and slide: the stick starts at the robot's base instead
+    chain = joint_chain(model, model.frames[arm.tool_frame].parentJoint)[arm.n_base :]
     q = cell_configurations(cell, [arm], [q_arm])
     fk = batch_fk(cell, q, frames=[arm.tool_frame, *link_frames], joints=chain, jacobian_arms=[arm])
     n = len(q_arm)
     joints = np.empty((n, len(chain) + 2, 3))
     joints[:, 0] = np.asarray(arm.base.xyz, dtype=float)
+    if arm.n_base:
+        joints[:, 0, :2] = q_arm[:, :2]
     joints[:, 1:-1] = fk.joint_xyz
     joints[:, -1] = fk.frame_xyz[:, 0]
     links = {
@@ -378,7 +381,11 @@ def _kinematics(cell: CellModel, arm: Arm, q_arm: np.ndarray, link_frames: list[
         for li, f in enumerate(link_frames)
     }
     return Kinematics(
-        joints, fk.frame_xyz[:, 0].copy(), matrix_to_quat(fk.frame_rot[:, 0]), manipulability(fk.jacobians[0]), links
+        joints,
+        fk.frame_xyz[:, 0].copy(),
+        matrix_to_quat(fk.frame_rot[:, 0]),
+        manipulability(fk.jacobians[0][:, :, arm.n_base :]),
+        links,
     )
 
 

@@ -36,3 +36,47 @@ def test_bases_go_to_their_command_at_their_bounds_and_carry_the_arm(name):
         q[a.q_idx] = world.joint_state(a.name)[0]
         expected = cell.tool_poses(q)[0]
         np.testing.assert_allclose(world.tool_pose(a.name).translation, expected.translation, atol=2e-3)
+
+
+def test_the_page_is_told_which_robots_ride_a_base_and_how_they_are_mounted():
+    from services.input_bridge.config import BridgeConfig
+    from services.input_bridge.site import cell_description
+
+    for name, kind in (("ur5_trio_omni", "omni"), ("ur5_trio_diffdrive", "diff_drive"), ("ur5_trio", None)):
+        cell = CellModel.load(name)
+        description, _, _ = cell_description(BridgeConfig.for_cell(cell.config), pairing_required=True)
+        for robot in description["robots"]:
+            assert robot.get("mobile_base") == kind
+            if kind:
+                assert robot["mount"] == {"xyz": [0.0, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}
+        for arm in description["arms"]:
+            assert "base_x" not in arm["joint_names"]  # the URDF's joints; base joints arrive in the messages
+
+
+def test_the_rerun_view_and_the_report_follow_the_bases(tmp_path):
+    from analysis.report import analyze_path
+    from analysis.view import view
+    from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
+    from services.planner.replay import replay
+    from services.runtime.mcap_log import read_log
+    from tests.test_view import column, rrd
+
+    full = load_trajectory("carry")
+    n = 600  # 4.2 s: the payload 0.8 m along x, starting its turn
+    cut = Trajectory("carry_4s", full.t[:n].copy(), full.position[:n].copy(), full.quat_xyzw[:n].copy())
+    log = tmp_path / "carry_4s_B.mcap"
+    replay(save_trajectory(cut, tmp_path / "carry_4s.csv"), "ur5_trio_omni", "B", log, progress=False)
+    run = analyze_path(log)
+    assert run.metrics["pos_err_mm"]["p99"] < 1.0
+    assert all(b["path_m"] > 0.5 for b in run.metrics["bases"].values())
+    assert run.metrics["manipulability_with_base"]["mean"] > run.metrics["manipulability"]["mean"]
+    out = tmp_path / "run.rrd"
+    view(log, out)
+    _, _, batches = rrd(out)
+    cell = CellModel.load("ur5_trio_omni")
+    commands = read_log(log).by_arm("command")
+    for a in cell.arms:
+        sticks = column(batches[f"/world/arms/{a.name}/links"], "LineStrips3D:strips")
+        for k in (0, len(sticks) - 1):
+            start = np.array(sticks[k][0][0])
+            np.testing.assert_allclose(start[:2], commands[a.name][k].q[:2], atol=1e-6)  # the stick rides the base

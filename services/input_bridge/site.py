@@ -69,6 +69,13 @@ def _placement_pose(placement) -> dict:
     return {"xyz": t.translation.tolist(), "quat_xyzw": t.quat_xyzw().tolist()}
 
 
+def _mount_pose(placement) -> dict:
+    """A robot on a mobile base as mounted on it: the placement's height, roll and pitch (the base joints give
+    x, y and yaw; the page's js/base.js puts the two together)."""
+    roll, pitch, _ = placement.rpy_deg
+    return _placement_pose(type(placement)(xyz=(0.0, 0.0, placement.xyz[2]), rpy_deg=(roll, pitch, 0.0)))
+
+
 def _package_roots(urdf: Path) -> dict[str, Path]:
     roots = {}
     for name in sorted(set(_PACKAGE_REF.findall(urdf.read_text()))):
@@ -100,6 +107,7 @@ def cell_description(
         packages.update(_package_roots(path))
     robots = [
         {"name": r.name, "kind": r.kind, "base": _placement_pose(r.base), "urdf": f"/robots/{r.kind}.urdf"}
+        | ({} if r.mobile_base is None else {"mobile_base": r.mobile_base.kind, "mount": _mount_pose(r.base)})
         for r in cell.robots
     ]
     radius = cell.payload.handle_radius

@@ -5,6 +5,7 @@ import * as THREE from 'three';
 import URDFLoader from 'urdf-loader';
 import { cellFrameInXr } from './xrinput.js';
 import { manipulabilityColor } from './manip.js';
+import { basePose } from './base.js';
 
 const v3 = (a) => new THREE.Vector3(a[0], a[1], a[2]);
 const quat = (q) => new THREE.Quaternion(q[0], q[1], q[2], q[3]);
@@ -122,6 +123,13 @@ export class CellView {
     const robot = arm && this.robots.get(arm.robot);
     if (!robot) return 0;
     let moved = 0;
+    const mount = this.cell.robots.find((r) => r.name === arm.robot)?.mount;
+    const pose = basePose(mount, names, q);
+    if (pose) {
+      moved = robot.position.distanceTo(v3(pose.xyz));
+      robot.position.copy(v3(pose.xyz));
+      robot.quaternion.copy(quat(pose.quat_xyzw));
+    }
     names.forEach((name, i) => {
       const joint = robot.joints[name];
       if (!joint) return;

@@ -1,0 +1,163 @@
+"""The mobile cells against their fixed cell on the long payload paths: every cell of ``CELLS`` on ``carry`` and
+``square2m`` in scenarios A-D (rest regularization, no limiter), replayed offline and measured as every other run
+(``analysis.report.analyze_path``), into a report of its own so the paper's tables stay as they are.
+
+    python -m analysis.mobile --out out/reproduce/mobile [--jobs 2]
+
+Writes ``<out>/logs/*.mcap``, ``<out>/mobile.md``, ``<out>/mobile.json`` and ``<out>/plots/base_paths_*.png``
+(each base's path in the plane beside the handle targets', scenario B). m in the table is each arm's own joints'
+(as in the main report); m over arm + base is the JSON's ``manipulability_with_base``. The targets (issue 12):
+a mobile cell tracks every handle at mean <= 1 mm and p99 <= 5 mm where the fixed cell's p99 is > 100 mm; a
+differential-drive base never moves sideways (<= 1e-6 m/s) and keeps its velocity bounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from kinematics.cell_model import CellModel
+from schemas.ranges import Workers
+from services.runtime.argtypes import ranged
+
+from .reproduce import Job, run_job
+from .runs import RunResult
+
+CELLS = ("ur5_trio", "ur5_trio_omni", "ur5_trio_diffdrive")
+TRAJECTORIES = ("carry", "square2m")
+SCENARIOS = ("A", "B", "C", "D")
+MEAN_MM, P99_MM, FIXED_P99_MM, SIDEWAYS_M_S = 1.0, 5.0, 100.0, 1e-6
+
+
+def jobs() -> list[Job]:
+    return [Job(c, t, s, "rest") for c in CELLS for t in TRAJECTORIES for s in SCENARIOS]
+
+
+def base_checks(run: RunResult) -> dict:
+    """Per base: the largest |dx/dt|, |dy/dt| and |dyaw/dt| over its velocity bounds (<= 1 is within them)."""
+    cell = CellModel.load(run.cell)
+    t = run.series.t[:, 0]
+    dt = np.diff(t)
+    out = {}
+    for arm, q in zip(cell.arms, run.series.q_arms):
+        if not arm.n_base:
+            continue
+        rate = np.abs(np.diff(q[:, :3], axis=0))[dt > 0] / dt[dt > 0, None]
+        out[arm.name] = float(np.max(rate / arm.velocity[:3]))
+    return out
+
+
+def targets(run: RunResult) -> dict:
+    e = run.metrics["pos_err_mm"]
+    if run.cell == "ur5_trio":
+        return {"fixed_p99_over_100mm": e["p99"] > FIXED_P99_MM}
+    out = {"mean_le_1mm": e["mean"] <= MEAN_MM, "p99_le_5mm": e["p99"] <= P99_MM}
+    bases = run.metrics.get("bases", {})
+    if any(b["kind"] == "diff_drive" for b in bases.values()):
+        out["never_sideways"] = all(b["max_sideways_m_s"] <= SIDEWAYS_M_S for b in bases.values())
+        out["within_velocity_bounds"] = all(v <= 1.0 + 1e-9 for v in base_checks(run).values())
+    return out
+
+
+def table(runs: list[RunResult]) -> list[str]:
+    rows = [
+        "| cell | trajectory | scenario | pos. error mean / p99 / max [mm] | m arm (arm + base) | "
+        "base speed max [m/s] | yaw rate max [rad/s] | sideways max [m/s] | velocity use | targets |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+        e, bases = r.metrics["pos_err_mm"], r.metrics.get("bases", {})
+        m, mb = r.metrics["manipulability"]["mean"], r.metrics.get("manipulability_with_base", {}).get("mean")
+        use = base_checks(r)
+        met = targets(r)
+        rows.append(
+            f"| {r.cell} | {r.trajectory} | {r.scenario} | {e['mean']:.3g} / {e['p99']:.3g} / {e['max']:.3g} | "
+            f"{m:.4f}"
+            + (f" ({mb:.4f})" if mb is not None else "")
+            + " | "
+            + (f"{max(b['max_speed_m_s'] for b in bases.values()):.3g}" if bases else "-")
+            + " | "
+            + (f"{max(b['max_yaw_rate_rad_s'] for b in bases.values()):.3g}" if bases else "-")
+            + " | "
+            + (f"{max(b['max_sideways_m_s'] for b in bases.values()):.2g}" if bases else "-")
+            + " | "
+            + (f"{max(use.values()):.2f}" if use else "-")
+            + " | "
+            + ", ".join(f"{k} {'✓' if v else '✗'}" for k, v in met.items())
+            + " |"
+        )
+    return rows
+
+
+def plot_base_paths(run: RunResult, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cell = CellModel.load(run.cell)
+    fig, ax = plt.subplots(figsize=(7, 6))
+    for i, (arm, q) in enumerate(zip(cell.arms, run.series.q_arms)):
+        (line,) = ax.plot(q[:, 0], q[:, 1], lw=1.2, label=f"base {arm.name}")
+        ax.plot(q[0, 0], q[0, 1], "o", color=line.get_color())
+        ax.plot(run.series.target_xyz[:, i, 0], run.series.target_xyz[:, i, 1], ":", color=line.get_color(), lw=0.8)
+        step = max(1, len(q) // 25)
+        ax.quiver(
+            q[::step, 0],
+            q[::step, 1],
+            np.cos(q[::step, 2]),
+            np.sin(q[::step, 2]),
+            color=line.get_color(),
+            scale=30,
+            width=0.003,
+        )
+    ax.set(
+        title=f"{run.cell} {run.trajectory} {run.scenario}: bases (solid, arrows: heading), handles (dotted)",
+        xlabel="x [m]",
+        ylabel="y [m]",
+        aspect="equal",
+    )
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.mobile", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="output directory")
+    ap.add_argument("--jobs", type=ranged(Workers), default=2, help="worker processes (default 2)")
+    ap.add_argument("--reuse-logs", action="store_true", help="measure the logs already in <out>/logs")
+    args = ap.parse_args(argv)
+    logs = args.out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    plan = jobs()
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(run_job, j, logs / f"{j.name}.mcap", args.reuse_logs) for j in plan]
+        runs = [f.result()[0] for f in futures]
+    for r in runs:
+        if r.scenario == "B" and r.cell != "ur5_trio":
+            plot_base_paths(r, args.out / "plots" / f"base_paths_{r.cell}_{r.trajectory}.png")
+    summary = [r.to_json() | {"targets": targets(r), "base_velocity_use": base_checks(r)} for r in runs]
+    (args.out / "mobile.json").write_text(json.dumps({"runs": summary}, indent=1) + "\n")
+    lines = [
+        "# Mobile bases: the long payload paths",
+        "",
+        (__doc__ or "").split("\n\n", 2)[2].strip(),
+        "",
+        *table(runs),
+    ]
+    (args.out / "mobile.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(table(runs)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
