@@ -145,7 +145,8 @@ def test_differential_drive_bases_never_move_sideways(diff):
         sideways = -np.sin(mid) * d[:, 0] + np.cos(mid) * d[:, 1]
         forward = np.cos(mid) * d[:, 0] + np.sin(mid) * d[:, 1]
         assert np.abs(sideways).max() < 1e-12
-        assert np.abs(forward).sum() > 0.5  # it did drive
+        assert np.abs(forward).sum() > 0.2  # it did drive (the arm takes the rest: the cell's base weight is 1e4)
+        assert np.all(np.abs(d) * 144 <= a.velocity[:3])  # within its velocity bounds
     assert planner.sideways_removed_m < 1e-4  # the IK's own constraint already held it to that
 
 

@@ -31,10 +31,11 @@ from . import kernels, manip_gradient
 
 # A differential-drive base's sideways motion is one more residual of its arm, weighted this much over the pose
 # error's w_err; the planner then removes what is left exactly (planner.py, ``nonholonomic``), moving the tool by
-# as much. Measured on ur5_trio_diffdrive, a straight 3 m carry, scenario B: weight 1e2 -> step p50 0.14 ms, at
-# most 0.42 um removed in a frame; 1e4 -> 0.21 ms, 0.90 um; 1e6 -> 2.6 ms, 1.0 um (the Newton system that stiff
-# runs to max_iterations). The IK with the constraint alone (no projection) would leave that much sideways motion
-# in the commands; the projection alone (weight 0) dropped up to 165 mm in a frame, i.e. as much tool error.
+# as much. Measured on ur5_trio_diffdrive (base weight 1), a straight 3 m carry, scenario B: weight 1e2 -> step
+# p50 0.14 ms, at most 0.42 um removed in a frame; 1e4 -> 0.21 ms, 0.90 um; 1e6 -> 2.6 ms, 1.0 um (the Newton
+# system that stiff runs to max_iterations). The IK with the constraint alone (no projection) would leave that
+# much sideways motion in the commands; the projection alone (weight 0) dropped up to 165 mm in a frame, i.e. as
+# much tool error.
 NH_WEIGHT = 1e2
 NH_SCALE = float(np.sqrt(NH_WEIGHT))
 
