@@ -143,12 +143,13 @@ class Liveliness:
 
 
 # The services' health tokens: the launcher and the container health check wait for them, a live replay waits for
-# its listeners'. (The bus router of an authenticated bus declares one too, health/router, inside itself.)
+# its listeners', the planner watches the simulator's (a restarted one: its commands go on from the measured
+# state). (The bus router of an authenticated bus declares one too, health/router, inside itself.)
 HEALTH = Liveliness(
     "health",
     "health/{role}",
     holders=("recorder", "simulator", "planner", "input_bridge", "foxglove_view"),
-    watchers=("launcher", "health_check", "replay"),
+    watchers=("launcher", "health_check", "replay", "planner"),
 )
 
 

@@ -504,3 +504,90 @@ def test_a_start_payload_from_the_command_line(capsys):
     with pytest.raises(SystemExit):
         _parse_args(["--cell", CELL, "--start-payload", "nan", "0", "0.3", "0", "0", "0", "1"])
     assert "finite" in capsys.readouterr().err
+
+
+# --- a restarted driver ----------------------------------------------------------------------------------------
+class FakeDriver:
+    """Arms that follow every command at once and report it as their state, behind the simulator's health token;
+    ``stop()`` is a killed driver (token gone, the arms standing still), ``start()`` its restart from there."""
+
+    def __init__(self, session, cell: CellModel):
+        self.session, self.cell = session, cell
+        self.q = cell.rest_q.copy()
+        self.pubs = {a.name: TypedPublisher(session, "state", CELL, a.name) for a in cell.arms}
+        self.up = threading.Event()
+        self.done = threading.Event()
+        self.token = None
+        TypedSubscriber(session, "command", CELL, self._on_command, arm="*")
+        self.thread = threading.Thread(target=self._publish, daemon=True)
+        self.thread.start()
+
+    def _on_command(self, c: JointCommand) -> None:
+        if self.up.is_set():
+            self.q[self.cell.arm(c.arm).q_idx] = c.q
+
+    def _publish(self) -> None:
+        while not self.done.wait(0.004):
+            if self.up.is_set():
+                for a in self.cell.arms:
+                    pub = self.pubs[a.name]
+                    q = self.q[a.q_idx].tolist()
+                    pub.put(
+                        JointState(
+                            header=pub.next_header(), arm=a.name, names=list(a.joint_names), q=q, dq=[0.0] * len(q)
+                        )
+                    )
+
+    def start(self) -> None:
+        self.up.set()
+        self.token = self.session.liveliness().declare_token(f"teleop/{CELL}/health/simulator")
+
+    def stop(self) -> None:
+        self.up.clear()
+        if self.token is not None:
+            self.token.undeclare()
+
+    def close(self) -> None:
+        self.stop()
+        self.done.set()
+        self.thread.join(5)
+
+
+def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(ur5):
+    """The driver (its health token) goes away while targets keep coming: the planner's commands move on without
+    the arms. When it is back, the next command is one frame's step from where the arms stood, not from the last
+    command (which the driver would refuse as too far from them), and the arms are walked to the solution."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint))
+    frame_s = 1.0 / config.catch_up_rate_hz
+    with open_session(BusConfig(rendezvous=endpoint)) as session:
+        obs = Observer(session, ur5)
+        targets = TypedPublisher(session, "payload_target", CELL)
+        driver = FakeDriver(session, ur5)
+        driver.start()
+        planner = RunningPlanner(config, ur5)
+        try:
+            svc = planner.svc
+            assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+            stream(targets, ur5, 0.0, 0.3)
+            driver.stop()
+            stood = driver.q.copy()
+            assert until(lambda: svc._driver_gone, timeout=10)
+            stream(targets, ur5, 0.3, 1.0)  # the payload moves on; the arms do not
+            assert until(lambda: not svc.behind, timeout=30)
+            last = svc.q_command.copy()
+            idx = np.concatenate([a.q_idx for a in ur5.arms])
+            assert np.abs(last - stood)[idx].max() > 0.01  # the commands left the arms behind
+            n = len(obs.commands)
+            driver.start()
+            assert until(lambda: svc.driver_resyncs == 1, timeout=30)
+            assert until(lambda: len(obs.commands) > n + 3 * len(ur5.arms), timeout=30)
+            for a in ur5.arms:
+                first = obs.commands_of(a.name, since=n)[0]
+                step = np.abs(np.subtract(first.q, stood[a.q_idx]))
+                assert np.all(step <= a.velocity * frame_s + 1e-9), (a.name, step.max())
+            assert until(lambda: not svc.behind, timeout=30)  # walked back to the planner's solution
+            assert np.abs(svc.q_command - last)[idx].max() < 1e-6
+        finally:
+            planner.stop()
+            driver.close()

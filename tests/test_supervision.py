@@ -13,6 +13,8 @@ The restart policy itself (limit, window, doubling delay) and the segments' name
 
 from __future__ import annotations
 
+import ast
+import bisect
 import itertools
 import json
 import os
@@ -156,13 +158,19 @@ def test_each_service_killed_comes_back_and_no_command_jumps(tmp_path):
 
     # --- no command beyond the bound -----------------------------------------------------------------------
     frame_s = 1.0 / planner_cfg.catch_up_rate_hz
-    worst_ratio, restart_steps = 0.0, []
+    worst_ratio, restart_steps, resync_steps = 0.0, [], []
     for arm in cell.arms:
         v = arm.velocity
         commands = sorted(
             (m.msg for m in messages if m.topic_name == "command" and m.arm == arm.name),
             key=lambda c: c.header.stamp_ns,
         )
+        states = sorted(
+            (m.msg for m in messages if m.topic_name == "state" and m.arm == arm.name),
+            key=lambda st: st.header.stamp_ns,
+        )
+        state_stamps = [st.header.stamp_ns for st in states]
+        resyncs = 0
         starts = [i for i, c in enumerate(commands) if c.header.seq == 0]
         assert len(starts) == 2, (arm.name, starts)  # the first planner and the restarted one
         for prev, cur in itertools.pairwise(commands):
@@ -173,10 +181,20 @@ def test_each_service_killed_comes_back_and_no_command_jumps(tmp_path):
                 assert np.all(step <= v * frame_s + 2e-3), (arm.name, step, v * frame_s)
             elif cur.header.seq == prev.header.seq + 1:  # the guard's bound over the time since the last one
                 bound = v * min(dt, planner_cfg.guard_max_dt_s)
+                if cur.header.stamp_ns > killed_at["simulator"] and not np.all(step <= bound * (1 + 1e-9) + 1e-12):
+                    # the restarted simulator's arms stood still while it was away: the planner's commands go on
+                    # from their measured state (the newest state before the command), one frame's step from it
+                    measured = states[bisect.bisect_right(state_stamps, cur.header.stamp_ns) - 1]
+                    from_arm = np.abs(np.subtract(cur.q, measured.q))
+                    resync_steps.append(float(from_arm.max()))
+                    assert np.all(from_arm <= v * frame_s + 2e-3), (arm.name, from_arm, v * frame_s)
+                    resyncs += 1
+                    continue
                 assert np.all(step <= bound * (1 + 1e-9) + 1e-12), (arm.name, cur.step, step, bound)
                 worst_ratio = max(worst_ratio, float(np.max(step / np.maximum(bound, 1e-12))))
             else:  # commands the recorder missed while it restarted: only the uncapped bound is checkable
                 assert np.all(step <= v * dt * (1 + 1e-9) + 1e-12), (arm.name, step, v * dt)
+        assert resyncs <= 1, (arm.name, resyncs)  # once, after the simulator's restart (if the arms had moved)
 
     # --- the restarted simulator's arms where they were; the restarted bridge's payload where it was --------
     sim_restart_ns = killed_at["simulator"]
@@ -191,6 +209,12 @@ def test_each_service_killed_comes_back_and_no_command_jumps(tmp_path):
         np.linalg.norm(np.subtract(targets[k].pose.position.as_list(), targets[k - 1].pose.position.as_list()))
     )
     assert sim_jump < 0.01, sim_jump  # the arms did not fall back to rest
+    # and it followed the commands after that, instead of refusing them as too far from where its arms stood (it
+    # refuses those the planner sent before it learnt that the simulator was back: a few per arm)
+    stopped = re.findall(r"(\d+) commands applied \(refused: (none|\{.*?\})\)", (run_dir / "simulator.log").read_text())
+    assert len(stopped) == 1, stopped  # the killed one said nothing, the restarted one when the run stopped
+    applied, refused = int(stopped[0][0]), {} if stopped[0][1] == "none" else ast.literal_eval(stopped[0][1])
+    assert refused.get("too_fast", 0) * 20 < applied, stopped[-1]
     assert target_jump_m < 0.01, target_jump_m  # the payload did not fall back to home
 
     # --- one run in the report --------------------------------------------------------------------------------
@@ -219,5 +243,7 @@ def test_each_service_killed_comes_back_and_no_command_jumps(tmp_path):
         + f"\nplanner's first command {first_command_after['planner']:.1f} s after its kill; restarted planner's "
         f"first step {max(restart_steps):.4f} rad (one frame's bound {cell.arms[0].velocity.min() * frame_s:.4f}); "
         f"largest step / guard bound {worst_ratio:.3f}; simulator's state jump at its restart {sim_jump:.2e} rad; "
-        f"payload target jump at the bridge's restart {target_jump_m * 1e3:.2f} mm"
+        f"payload target jump at the bridge's restart {target_jump_m * 1e3:.2f} mm; the planner's first command after "
+        f"the simulator's restart {max(resync_steps, default=0.0):.4f} rad from the measured state; the restarted "
+        f"simulator applied {applied} commands, refused {refused}"
     )

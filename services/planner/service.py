@@ -71,6 +71,7 @@ from services.runtime.bus import (
     bus_config_from_args,
     declare_health,
     decode_payload,
+    health_key,
     open_session,
 )
 from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
@@ -84,6 +85,9 @@ from .velocity_guard import GuardStep, VelocityGuard, VelocityLimitExceeded
 log = logging.getLogger("planner")
 
 SERVICE_NAME = "planner"
+# The service that drives the arms: when its health token goes and comes back (it restarted), the arms stood
+# still meanwhile and its commands' baseline is where they are, so the commands go on from the measured state.
+DRIVER = "simulator"
 # Lifecycle and control are looked at least this often while no target comes.
 IDLE_POLL_S = 0.05
 GUARD_REPORT_PERIOD_S = 1.0
@@ -206,6 +210,9 @@ class PlannerService:
         self.behind = True  # the last command was limited: the arms still lag the planner's solution
         self.q_command: np.ndarray | None = None
         self.started = threading.Event()
+        self._driver_gone = False  # the driver's health token went
+        self.driver_back = threading.Event()  # ... and came back: resync() before the next command
+        self.driver_resyncs = 0
         self.switches: list[tuple[int, str, str]] = []  # (step, from, to)
         self.control_errors = 0
         self.check_target = TargetCheck(self.cell.config.workspace)
@@ -234,6 +241,7 @@ class PlannerService:
             self.sub_target: LatestSubscriber[PayloadTarget] = LatestSubscriber(s, "payload_target", n)
             self.sub_control = s.declare_subscriber(control_key(n), zenoh.handlers.RingChannel(1))
             self.token = declare_health(s, n, SERVICE_NAME)
+            self.sub_driver = s.liveliness().declare_subscriber(health_key(n, DRIVER), self._on_driver_token)
         except BaseException:
             self._close()
             raise
@@ -256,6 +264,7 @@ class PlannerService:
                 self.token.undeclare()
                 self.sub_target.undeclare()
                 self.sub_control.undeclare()
+                self.sub_driver.undeclare()
         finally:
             self._close()
         g = self.guard
@@ -356,11 +365,47 @@ class PlannerService:
         return measured
 
     # --- running ------------------------------------------------------------------------------------------
+    def _on_driver_token(self, sample: zenoh.Sample) -> None:
+        # zenoh's thread: only flags, the serving loop does the rest
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._driver_gone = True
+        elif self._driver_gone:
+            self._driver_gone = False
+            self.driver_back.set()
+
+    def resync(self, life: Lifecycle | None = None) -> np.ndarray | None:
+        """The driver is back after a restart: the commands go on from the arms' measured state as after a start
+        (the guard's and the limiter's credit one frame, the arms walked to the planner's current solution at
+        their pace), instead of from the last command, which the arms did not follow while it was away and which
+        the restarted driver would refuse as too far from where they are. None if ``life`` stopped first."""
+        measured = self.wait_for_states(life)
+        if measured is None:
+            return None
+        last = self.q_command
+        self.guard.reset(measured[self._guard_idx], time.time_ns())
+        if self.limiter is not None:
+            self.limiter.reset(measured[self._guard_idx])
+        self._stamp_last = None
+        self.q_command = measured
+        self.behind = True
+        self.driver_resyncs += 1
+        log.warning(
+            "the %s is back (restarted): commands go on from the measured state, %.3g rad (largest joint) from "
+            "the last command",
+            DRIVER,
+            float(np.max(np.abs(measured - last))) if last is not None else 0.0,
+        )
+        return measured
+
     def serve(self, life: Lifecycle) -> None:
         if not self.started.is_set() and self.start(life) is None:
             return
         catch_up_period = 1.0 / self.config.catch_up_rate_hz
         while life.running:
+            if self.driver_back.is_set():
+                self.driver_back.clear()
+                if self.resync(life) is None:
+                    return
             target = self.sub_target.wait(catch_up_period if self.behind else IDLE_POLL_S)
             self.poll_control()
             if target is not None:
