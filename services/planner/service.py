@@ -2,8 +2,9 @@
 
     python -m services.planner.service --cell ur5_trio [--scenario D] [--no-limit-commands]
 
-Under teleop/<cell>/ it reads ``arm/*/state`` (only until it has started), ``payload/target`` (latest wins) and
-``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
+Under teleop/<cell>/ it reads ``arm/*/state`` (only until it has started, and once after the simulator's health
+token went and came back: a restarted simulator, whose arms the commands go on from), ``payload/target`` (latest
+wins) and ``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
 ``arm/<arm>/command`` and ``arm/<arm>/handle_target``, and ``planner/diagnostics``, and holds the liveliness token
 ``health/planner``.
 
