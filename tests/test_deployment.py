@@ -390,8 +390,8 @@ def test_health_on_the_authenticated_bus_needs_the_health_check_login(tmp_path):
         bus = ["--bus-mode", "client", "--bus-connect", endpoint, "--bus-credentials"]
         ok = health("--cell", "ur5_trio", "planner", *bus, str(role_dir(root, HEALTH_ROLE)))
         assert ok.returncode == 0, ok.stderr
-        blind = health("--cell", "ur5_trio", "planner", *bus, str(role_dir(root, "planner")), timeout="1")
-        assert blind.returncode == 1  # the planner's login is not a watcher's: it is sent no tokens
+        blind = health("--cell", "ur5_trio", "planner", *bus, str(role_dir(root, "simulator")), timeout="1")
+        assert blind.returncode == 1  # the simulator's login is not a watcher's: it is sent no tokens
         anonymous = health("--cell", "ur5_trio", "planner", "--bus-mode", "client", "--bus-connect", endpoint)
         assert anonymous.returncode == 2 and "cannot join the bus" in anonymous.stderr
         token.undeclare()
