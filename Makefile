@@ -11,7 +11,7 @@ SCENARIO ?= D
 
 RUN_ARGS ?=
 
-.PHONY: setup web-setup foxglove-client-setup deploy-setup lint test test-fast lock bench reproduce run credentials clean
+.PHONY: setup web-setup foxglove-client-setup deploy-setup lint test test-fast lock bench reproduce reproduce-mobile run credentials clean
 
 WEB := services/input_bridge/web
 WEB_STAMP := $(WEB)/node_modules/.installed
@@ -104,6 +104,10 @@ credentials: setup
 
 reproduce: setup
 	$(BIN)/python -m analysis.reproduce --out out/reproduce $(REPRODUCE_ARGS)
+
+# The mobile cells against ur5_trio on the long payload paths (docs/mobile_bases.md), a report of their own
+reproduce-mobile: setup
+	$(BIN)/python -m analysis.mobile --out out/mobile
 
 clean:
 	rm -rf out $(VENV)
