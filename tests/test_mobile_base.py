@@ -176,3 +176,24 @@ def test_a_base_under_two_arms_is_refused():
     data["robots"][0]["mobile_base"]["velocity"] = [0.0, 1.0]
     with pytest.raises(ValueError, match="velocity must be finite and positive"):
         CellConfig.model_validate(data)
+
+
+def test_on_arcs_drops_only_the_sideways_motion_and_keeps_within_its_bounds(rng):
+    from kinematics.mobile_base import on_arcs
+
+    prev = rng.normal(0, 1, (50, 3))
+    new = prev + rng.normal(0, 0.05, (50, 3))
+    arcs, dropped = on_arcs(prev, new)
+    d = arcs - prev
+    mid = prev[:, 2] + 0.5 * d[:, 2]
+    np.testing.assert_allclose(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(arcs[:, 2], new[:, 2])  # the turn is kept
+    again, none = on_arcs(prev, arcs)  # a step on its arc stays as it is
+    np.testing.assert_allclose(again, arcs, atol=1e-15)
+    assert none.max() < 1e-15 and dropped.max() > 1e-3
+    bound = np.full((50, 3), 0.01)
+    short, _ = on_arcs(prev, new, bound)
+    assert np.all(np.abs(short - prev) <= bound + 1e-15)
+    d = short - prev
+    mid = prev[:, 2] + 0.5 * d[:, 2]
+    np.testing.assert_allclose(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0], 0.0, atol=1e-15)

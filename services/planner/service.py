@@ -39,6 +39,7 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from kinematics.cell_model import Arm, CellModel
+from kinematics.mobile_base import on_arcs
 from schemas.cell import CellFileError
 from schemas.geometry import Pose
 from schemas.messages import (
@@ -189,6 +190,9 @@ class PlannerService:
             raise PlannerServiceError(str(exc)) from None
         v_max = np.concatenate([a.velocity for a in self.cell.arms])
         self._guard_idx = np.concatenate([a.q_idx for a in self.cell.arms])
+        diff = [a for a in self.cell.arms if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
+        self._diff_q = np.array([a.base_idx for a in diff], dtype=int).reshape(-1, 3)
+        self._diff_velocity = np.array([a.velocity[:3] for a in diff]).reshape(-1, 3) * config.velocity_factor
         # After a (re)start the first command is credited one frame at most, however long the settling took.
         frame_s = min(1.0 / config.catch_up_rate_hz, config.guard_max_dt_s)
         self.guard = VelocityGuard(
@@ -488,6 +492,11 @@ class PlannerService:
             self.limiter.hold(g.q)  # the guard cut the step: the limiter goes on from where the arms are sent
         q = last.copy()
         q[self._guard_idx] = g.q
+        if len(self._diff_q):
+            # The limiter and the guard bound each joint on its own, which can move a differential-drive base
+            # sideways: its step goes back on its arc (kinematics/mobile_base.py), within the guard's bounds.
+            d = self._diff_q
+            q[d], _ = on_arcs(last[d], q[d], self._diff_velocity * g.dt_s)
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
         self.q_command = q
         self.behind = g.limited or limited

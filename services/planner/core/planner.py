@@ -42,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinematics.cell_model import CellModel
+from kinematics.mobile_base import on_arcs
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS, Regularization, Scenario, WarmStart
 
 from . import kernels, manip_gradient
@@ -350,15 +351,10 @@ class Planner:
         d = self.ik.diff_q
         if not len(d) or self.q is None:
             return q
-        ref = self.q
-        dx, dy = q[d[:, 0]] - ref[d[:, 0]], q[d[:, 1]] - ref[d[:, 1]]
-        mid = 0.5 * (q[d[:, 2]] + ref[d[:, 2]])
-        c, s = np.cos(mid), np.sin(mid)
-        forward = c * dx + s * dy
-        self.sideways_removed_m = max(self.sideways_removed_m, float(np.max(np.abs(c * dy - s * dx))))
+        arcs, dropped = on_arcs(self.q[d], q[d])
+        self.sideways_removed_m = max(self.sideways_removed_m, float(dropped.max()))
         out = q.copy()
-        out[d[:, 0]] = ref[d[:, 0]] + forward * c
-        out[d[:, 1]] = ref[d[:, 1]] + forward * s
+        out[d] = arcs
         return self.ik.clip(out)
 
     def _recover(self, r: IKResult, targets: list[pin.SE3], q_ref: np.ndarray) -> tuple[IKResult, np.ndarray]:
