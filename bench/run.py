@@ -1,4 +1,5 @@
 """``python -m bench.run``: planner step time per cell and scenario, pink on the same targets, ratios, targets;
+then teleop-replay's speed against real time (``bench/replay_speed.py``, the ``replay_speed`` key);
 then the live pipeline's end-to-end latency (``bench/latency.py``, the ``latency_ms`` key), the WebXR page's
 load-to-motion time and drawn state rate (``bench/browser.py``, the ``browser`` key) and how fast each service
 killed with SIGKILL is back under the launcher (``bench/restart.py``, the ``restart_s`` key), and the mobile
@@ -256,6 +257,12 @@ def main(argv: list[str] | None = None) -> int:
         help="rounds over the buses (samples pooled per bus)",
     )
     ap.add_argument(
+        "--replay",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also time teleop-replay per cell and scenario (bench/replay_speed.py; default: not with --frames)",
+    )
+    ap.add_argument(
         "--browser",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -293,6 +300,10 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"mobile cells' step p50 over ur5_trio's: {results['mobile_step_ms']['ratio_p50']}")
     with_latency = args.latency if args.latency is not None else args.frames is None
     rc = 0
+    if args.replay if args.replay is not None else args.frames is None:
+        from .replay_speed import run as run_replay
+
+        results["replay_speed"] = run_replay(list(CELLS), list(SCENARIOS), log=_log)
     if with_latency:
         # After the planner bench, so its timings never share the cores with the pipeline's processes.
         from .latency import run as run_latency
@@ -330,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
             rc = 1
     write_merged(args.out, results)
     print(table(results))
+    if "replay_speed" in results:
+        rs = results["replay_speed"]
+        print(f"replay: min {rs['min_real_time_factor']:.1f}x, median {rs['median_real_time_factor']:.1f}x real time")
     if "latency_ms" in results:
         print(latency_table(results["latency_ms"]))
     if "browser" in results:

@@ -27,6 +27,11 @@ class FoxgloveLog:
         self._last_time = log_time_ns
         self._write(self.stream.feed(topic_name, arm, msg, log_time_ns))
 
+    def feed_step(self, step, stamp_ns, payload, targets, qs, log_time_ns: int) -> None:
+        """A whole planner step at once (FoxgloveStream.feed_step)."""
+        self._last_time = log_time_ns
+        self._write(self.stream.feed_step(step, stamp_ns, payload, targets, qs, log_time_ns))
+
     def finish(self) -> None:
         """Writes the last step and a ``foxglove`` metadata record: what was written, skipped, not drawn."""
         self._write(self.stream.finish(self._last_time))

@@ -114,6 +114,28 @@ class FoxgloveStream:
             return self._emit(TARGETS_TF, self._targets.add(key, arm, msg.pose.as_list(), log_time_ns))
         return []
 
+    def feed_step(
+        self,
+        step: int,
+        stamp_ns: int,
+        payload: list[float],
+        targets: list[list[float]],
+        qs: list[np.ndarray],
+        log_time_ns: int,
+    ) -> Out:
+        """One whole planner step of every arm, as :meth:`feed` of its payload target, then each arm's handle
+        target and command (arm order) would answer; for a writer that holds the step's values, not messages
+        (the offline replay). ``qs`` in each arm's joint order, every value finite (the caller checked)."""
+        if self._commands.key is not None or self._targets.key is not None:
+            raise RuntimeError("feed_step after an incomplete step fed message by message")
+        self._payload_posed = True
+        out = self._emit(
+            TARGETS_TF, [(pose_transforms_json([(ROOT_FRAME, "payload", payload)], stamp_ns), log_time_ns)]
+        )
+        names = [a.name for a in self.cell.arms]
+        out += self._emit(TARGETS_TF, [(self._handle_targets(step, stamp_ns, dict(zip(names, targets))), log_time_ns)])
+        return out + self._emit(ROBOTS_TF, [(self._robots(step, stamp_ns, dict(zip(names, qs))), log_time_ns)])
+
     def finish(self, log_time_ns: int = 0) -> Out:
         """The last groups, if they never completed (and the payload at home, if nothing ever posed it)."""
         out = self._emit(ROBOTS_TF, self._commands.flush()) + self._emit(TARGETS_TF, self._targets.flush())

@@ -2,16 +2,19 @@
 
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from mcap.reader import make_reader
 
 from kinematics.cell_model import CellModel
 from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
-from schemas.topics import topic
+from schemas.topics import resolve, topic
 from services.planner.replay import ReplayError, main, replay
+from services.planner.replay_messages import check_message
 from services.runtime.mcap_log import read_log
 
 REPO = Path(__file__).resolve().parents[1]
@@ -109,6 +112,24 @@ def test_log_has_every_topic_per_arm_with_one_message_a_frame(runs, scenario, sh
         assert steps == {"none"}
     else:
         assert steps <= {"none", "plus", "minus"}
+
+
+@pytest.mark.parametrize("limited", [False, True])
+def test_every_message_is_what_its_validated_model_writes(short_csv, tmp_path, limited):
+    """The replay writes JSON it builds without models: each message must be byte for byte what pydantic writes
+    of it after validation, so the log reads as the live planner's (and as the replay's of before)."""
+    path = tmp_path / "D.mcap"
+    replay(short_csv, CELL, "D", path, progress=False, limit_commands=limited)
+    checked = Counter()
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.topic.startswith("/"):
+                continue  # the Foxglove channels: test_foxglove.py
+            name = resolve(channel.topic)[0].name
+            check_message(name, message.data)
+            checked[name] += 1
+    n = len(load_trajectory(short_csv))
+    assert checked == {"payload_target": n, "handle_target": 3 * n, "command": 3 * n, "planner_diagnostics": n}
 
 
 def test_two_runs_give_identical_commands(runs, short_csv, tmp_path):

@@ -27,18 +27,16 @@ from foxglove_scene.log_sink import FoxgloveLog
 from kinematics.cell_model import CellModel, se3_from_xyz_quat
 from kinematics.trajectory import Trajectory, TrajectoryError, load_trajectory
 from schemas.cell import CellFileError
-from schemas.geometry import Pose
-from schemas.messages import HandleTarget, Header, JointCommand, PayloadTarget, PlannerDiagnostics
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS
 from schemas.ranges import RateHz, Threshold
 from schemas.topics import topic
 from services.runtime.argtypes import ranged
 from services.runtime.mcap_log import LogWriter, is_mcap
 
+from . import replay_messages as msg
 from .core.limiter import JointLimiter, LimiterError
 from .core.planner import RESEED_POS_M, Planner
 from .log_targets import Frames, ReplayError, carried_over, read_targets
-from .pose_conversions import arm_diagnostics, pose_of
 
 SOURCE = "replay"
 # A frame whose solver position residual exceeds this missed its target (an arm on its grasp solves to ~1e-5 m):
@@ -250,16 +248,18 @@ def _run(
         disable=not progress or not sys.stderr.isatty(),
         desc=f"{name} {scenario}",
     )
+    arm_names = [a.name for a in arms]
+    q_slices = [a.q_idx for a in arms]
+    planner_s, t_loop = 0.0, time.perf_counter()
     for k in range(len(frames)):
         stamp = int(frames.t_ns[k])
-        header = Header(seq=k, stamp_ns=stamp)
+        header = msg.header(k, stamp)
         p, q = frames.position[k], frames.quat_xyzw[k]
         # the frame's duration: the stamps' own spacing (a log's targets), the rate's for the first frame
         dt = (stamp - t_prev) * 1e-9 if k > 0 and stamp > t_prev else 1.0 / frames.rate_hz
         t_prev = stamp
         out = planner.step(se3_from_xyz_quat(p, q), dt)
-        target = PayloadTarget(header=header, pose=Pose.from_xyz_quat(p, q), source=SOURCE)
-        log.write(payload_key, target, stamp)
+        planner_s += out.frame_time_s
         q_cmd, lag = out.q, None
         if limiter is not None:
             try:
@@ -269,36 +269,30 @@ def _run(
             q_cmd, lag = step.q, step.lag
         dq = (q_cmd - q_prev) * frames.rate_hz
         q_prev = q_cmd.copy()
-        handles, commands = [], []
-        for i, a in enumerate(arms):
-            handles.append(HandleTarget(header=header, arm=a.name, pose=pose_of(out.targets[i]), step=k))
-            log.write(handle_keys[i], handles[-1], stamp)
-            commands.append(
-                JointCommand(
-                    header=header,
-                    arm=a.name,
-                    names=joint_names[i],
-                    q=q_cmd[a.q_idx].tolist(),
-                    dq=dq[a.q_idx].tolist(),
-                    scenario=scenario,
-                    step=k,
+        if not (np.isfinite(q_cmd).all() and np.isfinite(dq).all()):
+            raise ReplayError(f"frame {k}: the planner's command is not finite")
+        payload = p.tolist() + q.tolist()
+        targets = [msg.se3_values(t) for t in out.targets]
+        try:
+            data = [("payload_target", payload_key, msg.payload_target(header, payload, SOURCE))]
+            for i, a in enumerate(arm_names):
+                idx = q_slices[i]
+                data.append(("handle_target", handle_keys[i], msg.handle_target(header, a, targets[i], k)))
+                command = msg.joint_command(
+                    header, a, joint_names[i], q_cmd[idx].tolist(), dq[idx].tolist(), scenario, k
                 )
-            )
-            log.write(command_keys[i], commands[-1], stamp)
+                data.append(("command", command_keys[i], command))
+            data.append(("planner_diagnostics", diag_key, msg.diagnostics(header, arm_names, out, scenario, k, lag)))
+        except msg.NotFinite as e:
+            raise ReplayError(f"frame {k}: {e}") from None
+        if k == 0:  # the models' own check, once: the dicts must stay what model_dump_json writes
+            for topic_name, _, d in data:
+                msg.check_message(topic_name, d)
+        for _, key, d in data[:-1]:
+            log.write_json(key, d, stamp)
         if fox is not None:  # as the recorder feeds it: the step's target, then each arm's messages
-            fox.feed("payload_target", None, target, stamp)
-            for a, h, c in zip(arms, handles, commands):
-                fox.feed("handle_target", a.name, h, stamp)
-                fox.feed("command", a.name, c, stamp)
-        diag = PlannerDiagnostics(
-            header=header,
-            step=k,
-            scenario=scenario,
-            frame_time_us=out.frame_time_s * 1e6,
-            arms=arm_diagnostics(cell, out),
-            limiter_lag_rad=lag,
-        )
-        log.write(diag_key, diag, stamp)
+            fox.feed_step(k, stamp, payload, targets, [q_cmd[i] for i in q_slices], stamp)
+        log.write_json(diag_key, data[-1][2], stamp)
         m_sum += float(np.mean(out.manipulability))
         err = float(np.max(out.pos_err))
         if err > pos_err_max:
@@ -307,8 +301,13 @@ def _run(
             missed.append(k)
         manip_steps += int(np.count_nonzero(out.manip_choice))
         bar.update()
+    loop_s = time.perf_counter() - t_loop
     bar.close()
     return {
+        "loop_s": loop_s,
+        "loop_frames_per_s": len(frames) / loop_s if loop_s > 0 else float("inf"),
+        # the planner steps' own time (StepOutput.frame_time_s) within loop_s: the rest is the log's
+        "planner_s": planner_s,
         "limited_frames": limiter.limited_steps if limiter else 0,
         "mean_manipulability": m_sum / len(frames),
         "max_pos_err_m": pos_err_max,

@@ -41,6 +41,8 @@ from schemas.topics import Topic, resolve
 from schemas.topics import topic as lookup_topic
 from schemas.validation import first_error
 
+from .mcap_append import MessageAppender
+
 FORMAT_VERSION = "1"
 LIBRARY_NAME = "multiarm-teleop log"
 LIBRARY = f"{LIBRARY_NAME} v{FORMAT_VERSION}; {LIBRARY_IDENTIFIER}"
@@ -169,6 +171,7 @@ class LogWriter:
         stream = cast(IO[bytes], self._stream)
         self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(library=LIBRARY)
+        self._append = MessageAppender(self._writer, chunk_size).add
         self._schemas: dict[type[BaseModel], int] = {}
         self._channels: dict[str, tuple[int, Topic]] = {}
         self._extra: dict[str, int] = {}
@@ -205,9 +208,7 @@ class LogWriter:
         self._add(key, self._channel(key)[0], data, log_time_ns)
 
     def _add(self, key: str, channel_id: int, data: bytes, log_time_ns: int) -> None:
-        self._writer.add_message(
-            channel_id, log_time=int(log_time_ns), data=data, publish_time=int(log_time_ns), sequence=self.counts[key]
-        )
+        self._append(channel_id, int(log_time_ns), data, self.counts[key])
         self.counts[key] += 1
 
     def extra_channel(self, topic: str, schema_name: str, schema: bytes, metadata: dict[str, str] | None = None) -> int:
@@ -223,13 +224,7 @@ class LogWriter:
 
     def write_extra(self, topic: str, data: bytes, log_time_ns: int) -> None:
         """A message, as JSON bytes, on a channel made by :meth:`extra_channel`."""
-        self._writer.add_message(
-            self._extra[topic],
-            log_time=int(log_time_ns),
-            data=data,
-            publish_time=int(log_time_ns),
-            sequence=self.extra_counts[topic],
-        )
+        self._append(self._extra[topic], int(log_time_ns), data, self.extra_counts[topic])
         self.extra_counts[topic] += 1
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:

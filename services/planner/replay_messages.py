@@ -1,0 +1,137 @@
+"""One offline replay frame's messages as JSON bytes, built without pydantic models.
+
+Their values come from the planner in this process, not from outside, and building ~24 validated models a frame
+(every Pose is three) cost a replay more than the planner step itself. Here each message is a plain dict in its
+model's field order, serialised by pydantic-core's own ``to_json`` (the same number formatting as
+``model_dump_json``), so a log reads byte for byte as one of validated messages. What validation would have
+caught is checked here instead: every number finite (the models refuse NaN and inf). ``check_frame`` validates a
+frame's messages against their models and compares the re-dump, which the replay does on its first frame and the
+tests on every frame of a run, so a model that gains a field fails at once rather than writing stale messages.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from pydantic import BaseModel
+from pydantic_core import to_json
+
+from schemas.messages import HandleTarget, JointCommand, PayloadTarget, PlannerDiagnostics
+
+from .core.planner import StepOutput
+from .pose_conversions import MANIP_STEP
+
+
+class NotFinite(ValueError):
+    """A frame whose planner output holds NaN or inf; the message says which."""
+
+
+def pose(values: list[float]) -> dict[str, Any]:
+    x, y, z, qx, qy, qz, qw = values
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+
+
+def se3_values(m: pin.SE3) -> list[float]:
+    """As pose_conversions.pose_of: the translation, and the quaternion of the rotation (x, y, z, w)."""
+    return m.translation.tolist() + pin.Quaternion(m.rotation).coeffs().tolist()
+
+
+def header(seq: int, stamp_ns: int) -> dict[str, int]:
+    return {"seq": seq, "stamp_ns": stamp_ns}
+
+
+def payload_target(h: dict, values: list[float], source: str) -> bytes:
+    _finite(values, "payload target")
+    return to_json({"header": h, "pose": pose(values), "source": source, "origin_stamp_ns": None})
+
+
+def handle_target(h: dict, arm: str, values: list[float], step: int) -> bytes:
+    _finite(values, f"handle target of {arm}")
+    return to_json({"header": h, "arm": arm, "pose": pose(values), "step": step})
+
+
+def joint_command(h: dict, arm: str, names: list[str], q: list[float], dq: list[float], scenario: str, step: int):
+    """q and dq must be finite (the replay checks the whole command at once)."""
+    return to_json(
+        {
+            "header": h,
+            "arm": arm,
+            "names": names,
+            "q": q,
+            "dq": dq,
+            "scenario": scenario,
+            "step": step,
+            "target_seq": None,
+            "origin_stamp_ns": None,
+        }
+    )
+
+
+def diagnostics(h: dict, arms: list[str], out: StepOutput, scenario: str, step: int, lag: float | None) -> bytes:
+    """As the live planner's (pose_conversions.arm_diagnostics), without the velocity guard's figures."""
+    solve_us = float(out.solve_time_s * 1e6)
+    frame_us = float(out.frame_time_s * 1e6)
+    per_arm = zip(
+        arms,
+        out.manipulability.tolist(),
+        out.pos_err.tolist(),
+        out.rot_err.tolist(),
+        out.free_angle.tolist(),
+        out.iterations.tolist(),
+        np.sign(out.manip_choice).astype(int).tolist(),
+    )
+    rows = []
+    for arm, m, pos, rot, free, iterations, choice in per_arm:
+        _finite([m, pos, rot, free], f"diagnostics of {arm}")
+        rows.append(
+            {
+                "arm": arm,
+                "manipulability": m,
+                "pos_err_m": pos,
+                "rot_err_rad": rot,
+                "free_angle_rad": free,
+                "iterations": int(iterations),
+                "solve_time_us": solve_us,
+                "manip_step": MANIP_STEP[choice],
+            }
+        )
+    _finite([frame_us, solve_us] + ([] if lag is None else [lag]), "diagnostics")
+    return to_json(
+        {
+            "header": h,
+            "step": step,
+            "scenario": scenario,
+            "frame_time_us": frame_us,
+            "arms": rows,
+            "guard_scale": 1.0,
+            "guard_limited_total": 0,
+            "targets_clamped": 0,
+            "targets_refused": 0,
+            "reseeds": 0,
+            "limiter_lag_rad": None if lag is None else float(lag),
+        }
+    )
+
+
+MODELS: dict[str, type[BaseModel]] = {
+    "payload_target": PayloadTarget,
+    "handle_target": HandleTarget,
+    "command": JointCommand,
+    "planner_diagnostics": PlannerDiagnostics,
+}
+
+
+def check_message(topic_name: str, data: bytes) -> None:
+    """``data`` is a valid message of the topic's model, and exactly what ``model_dump_json`` writes of it."""
+    model = MODELS[topic_name]
+    again = model.model_validate_json(data).model_dump_json().encode()
+    if again != data:
+        raise AssertionError(f"{topic_name}: replay's JSON {data[:200]!r} is not the model's {again[:200]!r}")
+
+
+def _finite(values: list[float], what: str) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise NotFinite(f"{what} is not finite: {values}")

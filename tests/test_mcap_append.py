@@ -1,0 +1,53 @@
+"""The fast message path of the log writer: byte for byte what mcap's own Writer.add_message writes."""
+
+import io
+import random
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from services.runtime.mcap_append import MessageAppender
+
+
+def _file(fast: bool, chunk_size: int) -> bytes:
+    out = io.BytesIO()
+    w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+    w.start(library="test")
+    schema = w.register_schema(name="S", encoding="jsonschema", data=b"{}")
+    channels = [w.register_channel(topic=f"t{i}", message_encoding="json", schema_id=schema) for i in range(5)]
+    append = MessageAppender(w, chunk_size).add
+    rng = random.Random(7)
+    t = 1_000
+    seq = [0] * len(channels)
+    for k in range(3000):
+        # mostly increasing times, some repeated and some earlier, as a recorder's arrivals can be
+        t += rng.choice([0, 0, 1, 7, 1000, -3])
+        c = rng.randrange(len(channels))
+        data = ('{"k":' + str(k) + ',"pad":"' + "x" * rng.randrange(0, 300) + '"}').encode()
+        if fast:
+            append(channels[c], t, data, seq[c])
+        else:
+            w.add_message(channels[c], log_time=t, data=data, publish_time=t, sequence=seq[c])
+        seq[c] += 1
+        if k == 1500:
+            w.flush()  # a flush mid-chunk, as the recorder's
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 256 * 1024])
+def test_appended_messages_make_the_same_file_as_add_message(chunk_size):
+    fast, slow = _file(True, chunk_size), _file(False, chunk_size)
+    assert fast == slow
+    reader = make_reader(io.BytesIO(fast))
+    summary = reader.get_summary()
+    assert summary is not None and summary.statistics.message_count == 3000
+    assert len(list(reader.iter_messages())) == 3000
+
+
+def test_an_unchunked_writer_is_refused():
+    w = Writer(io.BytesIO(), use_chunking=False)
+    w.start()
+    with pytest.raises(ValueError, match="chunked"):
+        MessageAppender(w, 1024)
