@@ -1,5 +1,7 @@
 """``python -m bench.run``: planner step time per cell and scenario, pink on the same targets, ratios, targets;
-then teleop-replay's speed against real time (``bench/replay_speed.py``, the ``replay_speed`` key);
+then the 8-arm cell's step beside the 3-arm cell's (``bench/cell_scale.py``, the ``cell_scale`` key), teleop-replay's
+speed against real time (``bench/replay_speed.py``, ``replay_speed``), the report's time and memory on generated
+logs of two lengths (``bench/report_scale.py``, ``report_scale``);
 then the live pipeline's end-to-end latency (``bench/latency.py``, the ``latency_ms`` key), the WebXR page's
 load-to-motion time and drawn state rate (``bench/browser.py``, the ``browser`` key) and how fast each service
 killed with SIGKILL is back under the launcher (``bench/restart.py``, the ``restart_s`` key), and the mobile
@@ -263,6 +265,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also time teleop-replay per cell and scenario (bench/replay_speed.py; default: not with --frames)",
     )
     ap.add_argument(
+        "--cell-scale",
+        action="store_true",
+        help="with --frames: also time the 8-arm cell beside the 3-arm one (bench/cell_scale.py; always without)",
+    )
+    ap.add_argument(
         "--browser",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -304,6 +311,10 @@ def main(argv: list[str] | None = None) -> int:
         from .replay_speed import run as run_replay
 
         results["replay_speed"] = run_replay(list(CELLS), list(SCENARIOS), log=_log)
+    if args.frames is None or args.cell_scale:
+        from .cell_scale import run as run_cell_scale
+
+        results["cell_scale"] = run_cell_scale(list(args.scenarios), args.trajectory, args.frames, log=_log)
     if with_latency:
         # After the planner bench, so its timings never share the cores with the pipeline's processes.
         from .latency import run as run_latency
@@ -341,6 +352,12 @@ def main(argv: list[str] | None = None) -> int:
             rc = 1
     write_merged(args.out, results)
     print(table(results))
+    if "cell_scale" in results:
+        cs = results["cell_scale"]
+        for sc, r in cs["scenarios"].items():
+            print(
+                f"8 arms {sc}: p50 {r['ur5_ring8']['p50_ms']:.3f} ms, per arm x{r['per_arm_ratio']:.2f} of ur5_trio's"
+            )
     if "replay_speed" in results:
         rs = results["replay_speed"]
         print(f"replay: min {rs['min_real_time_factor']:.1f}x, median {rs['median_real_time_factor']:.1f}x real time")

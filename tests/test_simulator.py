@@ -26,7 +26,7 @@ from services.simulator.service import CommandInbox, Simulator
 from services.simulator.world import World, WorldError
 
 REPO = Path(__file__).resolve().parent.parent
-CELLS = ("ur5_trio", "yumi_pair")
+CELLS = ("ur5_trio", "yumi_pair", "ur5_ring8")  # ur5_ring8: the world copes with 8 arms
 
 
 @pytest.fixture(scope="module", params=CELLS)
