@@ -21,8 +21,9 @@ from tqdm import tqdm
 from services.runtime.mcap_log import LogReadError
 
 from . import claims, d_report, markdown, paper_values, plots, selection
-from .runs import RunAnalysisError, RunResult, analyze
-from .segments import read_run, runs_of
+from .run_stream import Collector
+from .runs import RunAnalysisError, RunResult, analyze_collected
+from .segments import runs_of, stream_run
 from .selection import Selection
 
 PROG = "teleop-report"
@@ -38,8 +39,10 @@ def analyze_path(path: str | Path) -> RunResult:
     """Read and measure one log (with its later segments, if the recorder restarted); every failure becomes a
     ReportError naming the file."""
     try:
-        data, notes = read_run(path, topics=TOPICS)
-        run = analyze(data, path)
+        # streamed: the messages go into the collector's columns as they are read, none is kept
+        collector = Collector()
+        data, notes = stream_run(path, TOPICS, collector)
+        run = analyze_collected(data, collector.result(), path)
         run.notes.extend(notes)
     except (LogReadError, RunAnalysisError) as e:
         raise ReportError(str(e)) from None

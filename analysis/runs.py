@@ -8,11 +8,9 @@ the diagnostics' own m is kept only to cross-check.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -20,6 +18,9 @@ from kinematics.batch_fk import MissingJoints, batch_fk, cell_configurations, jo
 from kinematics.cell_model import CellModel
 
 from . import metrics
+from .run_stream import PLANNER_TOPICS, Collected, Collector
+
+FK_BLOCK = 20_000  # frames per forward-kinematics block
 
 
 class RunAnalysisError(ValueError):
@@ -123,6 +124,19 @@ def _median_dt(t: np.ndarray) -> float | None:
 
 def analyze(log_data, path: str | Path) -> RunResult:
     """Measure one log (as returned by ``services.runtime.mcap_log.read_log``)."""
+    collector = Collector()
+    try:
+        for m in log_data.messages():
+            if m.topic_name in PLANNER_TOPICS:
+                collector(m)
+    except Exception as e:  # a truncated or corrupt file fails inside the MCAP reader
+        raise RunAnalysisError(f"{path}: cannot read messages: {e}") from e
+    return analyze_collected(log_data, collector.result(), path)
+
+
+def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunResult:
+    """Measure one log whose planner messages were gathered by a :class:`Collector` (read_log's sink, while
+    streaming it); ``log_data`` gives the log's metadata (its messages are not used)."""
     path = str(path)
     meta = log_data.run_meta or {}
     cell_meta = log_data.cell_meta
@@ -133,40 +147,45 @@ def analyze(log_data, path: str | Path) -> RunResult:
     except Exception as e:  # pydantic, Pinocchio and URDF parsing each raise their own types
         raise RunAnalysisError(f"{path}: cannot rebuild the cell from the log's metadata: {e}") from e
     names = [a.name for a in cell.arms]
-    frames = _collect(log_data, names, path)
-    steps = np.array(sorted(frames["complete"]), dtype=int)
+    frames = collected.frames(names)
+    steps = frames.steps
     if len(steps) == 0:
         raise RunAnalysisError(
             f"{path}: no planner step with a command and handle target for every arm and diagnostics"
         )
+    c = collected.c
+    if c.ragged:
+        raise RunAnalysisError(f"{path}: {c.ragged}")
     notes = []
-    if len(frames["planner_starts"]) > 1:
+    if frames.planner_starts > 1:
         notes.append(
-            f"the planner started {len(frames['planner_starts'])} times (restarted); each restart's steps are "
+            f"the planner started {frames.planner_starts} times (restarted); each restart's steps are "
             f"numbered on from the last step before it"
         )
-    if frames["incomplete"]:
+    if frames.incomplete:
         notes.append(
-            f"{frames['incomplete']} step(s) without a command, target or diagnostics for every arm were left out"
+            f"{frames.incomplete} step(s) without a command, target or diagnostics for every arm were left out"
         )
 
-    cmd, tgt, diag = frames["command"], frames["handle_target"], frames["diagnostics"]
-    stamps = np.array([[cmd[(s, a)].header.stamp_ns for a in names] for s in steps], dtype=np.int64)
+    cmd_rows = frames.cmd_rows
+    stamps = _column(c.cmd_stamp, np.int64)[cmd_rows]
     t = (stamps - stamps[0].min()).astype(float) * 1e-9
+    names_id = _column(c.names_id, np.int64)
     q_arms = []
-    for _i, arm in enumerate(cell.arms):
-        order = _joint_order(cmd[(steps[0], arm.name)].names, arm, path)
-        q_arms.append(np.array([np.asarray(cmd[(s, arm.name)].q)[order] for s in steps], dtype=float))
-    target_xyz = np.array([[tgt[(s, a)].pose.position.as_list() for a in names] for s in steps], dtype=float)
+    for i, arm in enumerate(cell.arms):
+        order = _joint_order(list(c.names[names_id[cmd_rows[0, i]]]), arm, path)
+        q_arms.append(np.ascontiguousarray(collected.q_rows(arm.name, cmd_rows[:, i])[:, order], dtype=float))
+    target_xyz = _column(c.xyz, np.float64).reshape(-1, 3)[frames.tgt_rows]
+    m_by_arm, fired_by_arm = collected.diagnostics_by_arm(names)
+    m_logged, fired = m_by_arm[frames.diag_rows], fired_by_arm[frames.diag_rows]
+    frame_time_us = _column(c.frame_time, np.float64)[frames.diag_rows]
+    series_parts = (steps, t, q_arms, target_xyz)
+    scenario_id = _column(c.scenario_id, np.int8)[cmd_rows]
     tool_xyz, m, m_with_base = _kinematics(cell, q_arms)
-    by_arm = [{d.arm: d for d in diag[s].arms} for s in steps]
-    m_logged = np.array([[ba[a].manipulability if a in ba else np.nan for a in names] for ba in by_arm])
-    fired = np.array([[a in ba and ba[a].manip_step != "none" for a in names] for ba in by_arm], dtype=bool)
-    frame_time_us = np.array([diag[s].frame_time_us for s in steps], dtype=float)
-    series = RunSeries(steps, t, q_arms, target_xyz, tool_xyz, m, m_logged, fired, frame_time_us)
+    series = RunSeries(*series_parts, tool_xyz, m, m_logged, fired, frame_time_us)
 
-    scenario = meta.get("scenario") or cmd[(steps[0], names[0])].scenario
-    logged_scenarios = {cmd[(s, a)].scenario for s in steps for a in names}
+    scenario = meta.get("scenario") or c.scenarios[scenario_id[0, 0]]
+    logged_scenarios = {c.scenarios[i] for i in np.unique(scenario_id).tolist()}
     if logged_scenarios != {scenario}:
         notes.append(f"run metadata says scenario {scenario}, commands say {sorted(logged_scenarios)}")
     default_reg = cell.config.ik.regularization
@@ -210,62 +229,6 @@ def analyze(log_data, path: str | Path) -> RunResult:
     )
 
 
-def _collect(log_data, arms: list[str], path: str) -> dict:
-    command, handle_target, diagnostics = {}, {}, {}
-    try:
-        planner_messages = [
-            (topic_name, arm, msg)
-            for _key, topic_name, arm, _log_time, msg in log_data.messages()
-            if topic_name in ("command", "handle_target", "planner_diagnostics")
-        ]
-    except Exception as e:  # a truncated or corrupt file fails inside the MCAP reader
-        raise RunAnalysisError(f"{path}: cannot read messages: {e}") from e
-    frame_of = _FrameNumbers(planner_messages)
-    for topic_name, arm, msg in planner_messages:
-        k = frame_of(msg)
-        if topic_name == "command":
-            command[(k, arm or msg.arm)] = msg
-        elif topic_name == "handle_target":
-            handle_target[(k, arm or msg.arm)] = msg
-        else:
-            diagnostics[k] = msg
-    steps = {s for s, _ in command} | {s for s, _ in handle_target} | set(diagnostics)
-    complete = {
-        s for s in steps if s in diagnostics and all((s, a) in command and (s, a) in handle_target for a in arms)
-    }
-    return {
-        "command": command,
-        "handle_target": handle_target,
-        "diagnostics": diagnostics,
-        "complete": complete,
-        "incomplete": len(steps - complete),
-        "planner_starts": frame_of.starts,
-    }
-
-
-class _FrameNumbers:
-    """A planner step's number in the whole run: a restarted planner counts its steps from 0 again, so each
-    of its steps follows on from the last step of the planner before it. A planner's first command has header
-    seq 0 (every instance numbers its messages from 0), and all of its messages are stamped after that command,
-    so an instance's messages are those stamped from its first command on."""
-
-    def __init__(self, messages: list[tuple[str, str | None, Any]]):
-        self.starts = sorted({m.header.stamp_ns for t, _, m in messages if t == "command" and m.header.seq == 0})
-        self._offsets = [0]
-        last = [0] * max(1, len(self.starts))
-        for _, _, m in messages:
-            e = self._instance(m)
-            last[e] = max(last[e], m.step)
-        for e in range(1, len(last)):
-            self._offsets.append(self._offsets[-1] + last[e - 1] + 1)
-
-    def _instance(self, msg) -> int:
-        return max(0, bisect.bisect_right(self.starts, msg.header.stamp_ns) - 1)
-
-    def __call__(self, msg) -> int:
-        return msg.step if len(self.starts) < 2 else self._offsets[self._instance(msg)] + msg.step
-
-
 def _joint_order(names: list[str], arm, path: str) -> np.ndarray:
     try:
         return joint_order(names, arm)
@@ -275,12 +238,24 @@ def _joint_order(names: list[str], arm, path: str) -> np.ndarray:
 
 def _kinematics(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tool positions (N, A, 3), m (N, A) of each arm's own joints and m over its joints and its mobile base's
-    (the same where the base is fixed) at the commanded configurations."""
-    q = cell_configurations(cell, cell.arms, q_arms)
-    fk = batch_fk(cell, q, frames=[a.tool_frame for a in cell.arms], jacobian_arms=cell.arms)
-    m = np.stack([metrics.manipulability(j[:, :, a.n_base :]) for j, a in zip(fk.jacobians, cell.arms)], axis=1)
-    m_with_base = np.stack([metrics.manipulability(j) for j in fk.jacobians], axis=1)
-    return fk.frame_xyz, m, m_with_base
+    (the same where the base is fixed) at the commanded configurations, a block of frames at a time (the
+    Jacobians of a whole hour would take gigabytes; each frame's values are its own, so blocks change nothing)."""
+    n, n_arms = len(q_arms[0]), len(cell.arms)
+    xyz, m, m_with_base = np.empty((n, n_arms, 3)), np.empty((n, n_arms)), np.empty((n, n_arms))
+    for lo in range(0, n, FK_BLOCK):
+        hi = min(n, lo + FK_BLOCK)
+        q = cell_configurations(cell, cell.arms, [qa[lo:hi] for qa in q_arms])
+        fk = batch_fk(cell, q, frames=[a.tool_frame for a in cell.arms], jacobian_arms=cell.arms)
+        xyz[lo:hi] = fk.frame_xyz
+        m[lo:hi] = np.stack(
+            [metrics.manipulability(j[:, :, a.n_base :]) for j, a in zip(fk.jacobians, cell.arms)], axis=1
+        )
+        m_with_base[lo:hi] = np.stack([metrics.manipulability(j) for j in fk.jacobians], axis=1)
+    return xyz, m, m_with_base
+
+
+def _column(values, dtype) -> np.ndarray:
+    return np.frombuffer(values, dtype=dtype) if len(values) else np.zeros(0, dtype=dtype)
 
 
 def _trajectory_name(value: str | None) -> str:

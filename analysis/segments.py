@@ -6,10 +6,10 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from services.runtime.mcap_log import LogData, read_log
+from services.runtime.mcap_log import LogData, LogMessage, read_log, read_log_metadata
 from services.runtime.segments import RUN_ID_KEY, first_segment, later_segments, segment_number
 
 
@@ -47,6 +47,46 @@ def read_run(path: str | Path, topics: Iterable[str] | None = None) -> tuple[Log
         ends, starts = [m.log_time_ns for m in a.messages()], [m.log_time_ns for m in b.messages()]
         if ends and starts:
             gaps.append(f"{(min(starts) - max(ends)) * 1e-9:.1f} s")
+    notes.append(
+        f"read as one run from {len(segments)} segments ({', '.join(d.path.name for d in segments)}): the recorder "
+        f"restarted; nothing was recorded for {', '.join(gaps) or 'an unknown time'} between them"
+    )
+    return join(segments), notes
+
+
+def stream_run(
+    path: str | Path, topics: Iterable[str] | None, sink: Callable[[LogMessage], None]
+) -> tuple[LogData, list[str]]:
+    """As :func:`read_run`, but each decoded message goes to ``sink`` as it is read (segment after segment, each
+    in file order) and none is kept: the returned LogData holds the run's metadata, counts and truncation."""
+    path = Path(path)
+    span: list[list[int]] = []
+
+    def timed(m: LogMessage) -> None:
+        s = span[-1]
+        if not s:
+            s.extend((m.log_time_ns, m.log_time_ns))
+        elif m.log_time_ns < s[0]:
+            s[0] = m.log_time_ns
+        elif m.log_time_ns > s[1]:
+            s[1] = m.log_time_ns
+        sink(m)
+
+    span.append([])
+    first = read_log(path, topics, sink=timed)
+    run_id = first.run_meta.get(RUN_ID_KEY)
+    segments, spans, notes = [first], [span[-1]], []
+    for p in later_segments(path) if segment_number(path) == 1 else []:
+        # a later segment's run id is in its metadata, before any message: read that much first
+        if run_id is None or read_log_metadata(p).get("run", {}).get(RUN_ID_KEY) != run_id:
+            notes.append(f"{p.name} is named as a later segment of this log but is not of its run: left out")
+            continue
+        span.append([])
+        segments.append(read_log(p, topics, sink=timed))
+        spans.append(span[-1])
+    if len(segments) == 1:
+        return first, notes
+    gaps = [f"{(b[0] - a[1]) * 1e-9:.1f} s" for a, b in itertools.pairwise(spans) if a and b]
     notes.append(
         f"read as one run from {len(segments)} segments ({', '.join(d.path.name for d in segments)}): the recorder "
         f"restarted; nothing was recorded for {', '.join(gaps) or 'an unknown time'} between them"

@@ -24,7 +24,7 @@ import json
 import os
 import struct
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, NamedTuple, TypeVar, cast
@@ -346,12 +346,16 @@ def is_mcap(path: str | Path) -> bool:
         return False
 
 
-def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
+def read_log(
+    path: str | Path, topics: Iterable[str] | None = None, sink: Callable[[LogMessage], None] | None = None
+) -> LogData:
     """Read a log written by :class:`LogWriter` (or any MCAP with registry keys and a ``cell`` record).
 
     ``topics``: registry topic names to decode (default all); others are only counted. The file is scanned
     linearly rather than through its summary, so a file cut short yields every message of its complete chunks
     (``truncated`` tells). Messages that do not decode into their registry model are counted, not raised.
+    ``sink``: each decoded message is handed to it as it is read, in file order, and none is kept (the
+    returned LogData has no messages): a reader of an hour-long log holds what the sink keeps, not the log.
     """
     path = Path(path)
     wanted = None if topics is None else {lookup_topic(n).name for n in topics}
@@ -368,6 +372,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     extra: Counter[str] = Counter()
     errors: Counter[tuple[str, str]] = Counter()
     decoded: list[LogMessage] = []
+    out = _SinkList(sink) if sink is not None else decoded
     truncated = True
     reason: str | None = "no footer"
     ours = False
@@ -377,7 +382,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
         try:
             for record in records:
                 if isinstance(record, Message):
-                    _decode(record, channels, wanted, counts, extra, errors, decoded)
+                    _decode(record, channels, wanted, counts, extra, errors, out)
                 elif isinstance(record, Channel):
                     channels[record.id] = (record, *_channel_topic(record))
                 elif isinstance(record, Schema):
@@ -401,7 +406,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
             truncated = True
             detail = f": {e}" if str(e) else ""
             reason = f"stopped at an incomplete or damaged record ({type(e).__name__}{detail})"
-        if truncated and not decoded and not metadata:
+        if truncated and not decoded and not metadata and not (sink is not None and out):
             raise LogReadError(f"{path}: an MCAP file with nothing readable ({reason})")
 
     cell_record = metadata.get("cell")
@@ -433,6 +438,37 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
         _messages=decoded,
         extra_counts=extra,
     )
+
+
+class _SinkList(list):
+    """A list that keeps nothing: each message appended goes to the sink; true once one has."""
+
+    def __init__(self, sink: Callable[[LogMessage], None]):
+        super().__init__()
+        self._sink, self._any = sink, False
+
+    def append(self, m: LogMessage) -> None:
+        self._any = True
+        self._sink(m)
+
+    def __bool__(self) -> bool:
+        return self._any
+
+
+def read_log_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata records a log holds before its first message (a LogWriter writes them all there), without
+    reading on; {} for a file that is not an MCAP or is cut before them."""
+    metadata: dict[str, dict[str, str]] = {}
+    try:
+        with open(path, "rb") as f:
+            for record in StreamReader(f).records:
+                if isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, (Message, Channel)):
+                    break
+    except (OSError, McapError, ZstdError, struct.error, ValueError):
+        pass
+    return metadata
 
 
 def _channel_topic(channel: Channel) -> tuple[Topic | None, str | None, str | None]:
@@ -482,4 +518,5 @@ __all__ = [
     "LogWriter",
     "is_mcap",
     "read_log",
+    "read_log_metadata",
 ]
