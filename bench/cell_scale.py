@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from kinematics.cell_model import CellModel
-from schemas.options import SCENARIOS
+from schemas.options import SCENARIOS, Scenario
 from schemas.ranges import Frames, Rounds
 from services.runtime.argtypes import ranged
 
@@ -26,7 +26,9 @@ TARGETS = {"big_p50_ms": 1.0, "per_arm_ratio_max": 1.5}
 ROUNDS = 3
 
 
-def run(scenarios: list[str], trajectory: str = "circle", frames: int | None = None, rounds: int = ROUNDS, log=print):
+def run(
+    scenarios: list[Scenario], trajectory: str = "circle", frames: int | None = None, rounds: int = ROUNDS, log=print
+):
     cells = {name: CellModel.load(name) for name in (SMALL, BIG)}
     poses = {name: payload_poses(c, trajectory, frames) for name, c in cells.items()}
     by: dict[tuple[str, str], list[dict]] = {(n, sc): [] for n in cells for sc in scenarios}

@@ -265,6 +265,14 @@ def main(argv: list[str] | None = None) -> int:
         help="also time teleop-replay per cell and scenario (bench/replay_speed.py; default: not with --frames)",
     )
     ap.add_argument(
+        "--report-minutes",
+        type=float,
+        nargs=2,
+        metavar=("SHORT", "LONG"),
+        help="the two generated log lengths the report is timed on (bench/report_scale.py; default 3 12; "
+        "6 60 for the full hour, ~15 min more)",
+    )
+    ap.add_argument(
         "--cell-scale",
         action="store_true",
         help="with --frames: also time the 8-arm cell beside the 3-arm one (bench/cell_scale.py; always without)",
@@ -311,6 +319,11 @@ def main(argv: list[str] | None = None) -> int:
         from .replay_speed import run as run_replay
 
         results["replay_speed"] = run_replay(list(CELLS), list(SCENARIOS), log=_log)
+    if args.frames is None or args.report_minutes:
+        from .report_scale import MINUTES
+        from .report_scale import run as run_report_scale
+
+        results["report_scale"] = run_report_scale(tuple(args.report_minutes or MINUTES), log=_log)
     if args.frames is None or args.cell_scale:
         from .cell_scale import run as run_cell_scale
 
@@ -358,6 +371,12 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"8 arms {sc}: p50 {r['ur5_ring8']['p50_ms']:.3f} ms, per arm x{r['per_arm_ratio']:.2f} of ur5_trio's"
             )
+    if "report_scale" in results:
+        h = results["report_scale"]["hour"]
+        print(
+            f"report: one hour {'measured' if h['measured'] else 'extrapolated'} {h['report_s']:.0f} s, "
+            f"{h['peak_rss_mb']:.0f} MB peak"
+        )
     if "replay_speed" in results:
         rs = results["replay_speed"]
         print(f"replay: min {rs['min_real_time_factor']:.1f}x, median {rs['median_real_time_factor']:.1f}x real time")

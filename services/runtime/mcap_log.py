@@ -31,7 +31,7 @@ from typing import IO, NamedTuple, TypeVar, cast
 
 from mcap.data_stream import RecordBuilder
 from mcap.exceptions import InvalidMagic, McapError
-from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from pydantic import BaseModel, ValidationError
@@ -42,6 +42,7 @@ from schemas.topics import topic as lookup_topic
 from schemas.validation import first_error
 
 from .mcap_append import MessageAppender
+from .mcap_chunks import ChunkMessage, chunk_records
 
 FORMAT_VERSION = "1"
 LIBRARY_NAME = "multiarm-teleop log"
@@ -378,10 +379,18 @@ def read_log(
     ours = False
 
     with open(path, "rb") as f:
-        records = StreamReader(f).records
+        records = StreamReader(f, emit_chunks=True).records
         try:
             for record in records:
-                if isinstance(record, Message):
+                if isinstance(record, Chunk):
+                    for r in chunk_records(record):
+                        if isinstance(r, ChunkMessage):
+                            _decode(r, channels, wanted, counts, extra, errors, out)
+                        elif isinstance(r, Channel):
+                            channels[r.id] = (r, *_channel_topic(r))
+                        else:
+                            schemas[r.id] = r
+                elif isinstance(record, Message):
                     _decode(record, channels, wanted, counts, extra, errors, out)
                 elif isinstance(record, Channel):
                     channels[record.id] = (record, *_channel_topic(record))
@@ -482,7 +491,7 @@ def _channel_topic(channel: Channel) -> tuple[Topic | None, str | None, str | No
     return t, arm, None
 
 
-def _decode(record: Message, channels, wanted, counts, extra, errors, out: list[LogMessage]) -> None:
+def _decode(record: Message | ChunkMessage, channels, wanted, counts, extra, errors, out: list[LogMessage]) -> None:
     entry = channels.get(record.channel_id)
     if entry is None:
         errors[(f"channel {record.channel_id}", "message before its channel record")] += 1

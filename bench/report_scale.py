@@ -1,0 +1,112 @@
+"""``python -m bench.report_scale``: ``teleop-report``'s time and peak memory on generated session logs of two
+lengths (``bench/long_log.py``: the teleop trajectory back and forth with joint states at 250 Hz).
+
+Each report runs as its own process (``python -m analysis.report LOG --json --md``), timed by the wall clock
+and measured by its peak resident set (``wait4``'s ru_maxrss); the figures are those of the median of
+``rounds`` runs per length. Time per logged minute at both lengths says whether the time grows linearly; the
+hour's figures are measured with ``--minutes 6 60`` and otherwise extrapolated from the longer log (say so).
+Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS. Writes the ``report_scale`` key of bench.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .long_log import write_long_log
+from .output import write_merged
+
+MINUTES = (3.0, 12.0)  # the default: a few minutes of CPU in make bench; --minutes 6 60 for the full hour
+TARGETS = {"hour_s": 60.0, "hour_peak_rss_mb": 1024.0}
+
+
+def _report(log: Path, tmp: Path) -> tuple[float, float]:
+    """(wall seconds, peak RSS in MB) of one teleop-report process."""
+    cmd = [sys.executable, "-m", "analysis.report", str(log), "--json", str(tmp / "r.json"), "--md", str(tmp / "r.md")]
+    cmd.append("--force")
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"teleop-report exited {proc.returncode}: {err.strip().splitlines()[-1:]}")
+    return wall, usage.ru_maxrss / 1024.0  # Linux: kilobytes
+
+
+def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dict:
+    out: dict[str, dict] = {}
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="bench_report_") as tmp_name:
+        tmp = Path(tmp_name)
+        for m in minutes:
+            path = tmp / f"long_{m:g}min.mcap"
+            made = write_long_log(path, m, log=lambda s: None)
+            runs = [_report(path, tmp) for _ in range(rounds)]
+            wall = statistics.median(w for w, _ in runs)
+            rss = statistics.median(r for _, r in runs)
+            out[f"{m:g}min"] = {
+                "minutes": m,
+                "messages": made["messages"],
+                "bytes": made["bytes"],
+                "generate_s": made["write_s"],
+                "report_s": wall,
+                "report_s_per_min": wall / m,
+                "peak_rss_mb": rss,
+                "report_s_rounds": [w for w, _ in runs],
+            }
+            path.unlink()
+            log(
+                f"report of a {m:g} min log ({made['messages'] / 1e6:.2f} M messages, {made['bytes'] / 1e6:.0f} MB): "
+                f"{wall:.1f} s, peak RSS {rss:.0f} MB"
+            )
+    short, long_ = (out[f"{m:g}min"] for m in (min(minutes), max(minutes)))
+    # linear model through the two lengths: fixed start-up cost plus a cost per minute
+    per_min = (long_["report_s"] - short["report_s"]) / (long_["minutes"] - short["minutes"])
+    fixed = short["report_s"] - per_min * short["minutes"]
+    rss_per_min = (long_["peak_rss_mb"] - short["peak_rss_mb"]) / (long_["minutes"] - short["minutes"])
+    measured_hour = max(minutes) >= 60.0
+    hour_s = long_["report_s"] if measured_hour else fixed + 60.0 * per_min
+    hour_rss = long_["peak_rss_mb"] if measured_hour else short["peak_rss_mb"] + rss_per_min * (60.0 - short["minutes"])
+    return {
+        "config": {"minutes": list(minutes), "rounds": rounds, "cell": "ur5_trio", "joint_state_hz": 250.0},
+        "load_avg_before": list(load_before),
+        "load_avg_after": list(os.getloadavg()),
+        "logs": out,
+        "fit": {"fixed_s": fixed, "s_per_min": per_min, "rss_mb_per_min": rss_per_min},
+        "hour": {"report_s": hour_s, "peak_rss_mb": hour_rss, "measured": measured_hour},
+        "targets": TARGETS,
+        "meets_targets": {"hour_s": bool(hour_s <= TARGETS["hour_s"]), "hour_peak_rss_mb": bool(hour_rss <= 1024.0)},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.report_scale", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("out/bench/bench.json"))
+    ap.add_argument("--minutes", type=float, nargs=2, default=list(MINUTES), metavar=("SHORT", "LONG"))
+    ap.add_argument("--rounds", type=int, default=1)
+    args = ap.parse_args(argv)
+    if not all(0.5 <= m <= 240 for m in args.minutes) or args.minutes[0] >= args.minutes[1]:
+        ap.error("--minutes: two lengths in [0.5, 240], the shorter first")
+    if not 1 <= args.rounds <= 5:
+        ap.error("--rounds must be in [1, 5]")
+    r = run(tuple(args.minutes), args.rounds)
+    write_merged(args.out, {"report_scale": r})
+    h = r["hour"]
+    print(
+        f"report: {r['fit']['s_per_min']:.2f} s a logged minute + {r['fit']['fixed_s']:.1f} s; one hour "
+        f"{'measured' if h['measured'] else 'extrapolated'}: {h['report_s']:.0f} s, {h['peak_rss_mb']:.0f} MB peak; "
+        f"meets targets: {r['meets_targets']}; wrote {args.out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
