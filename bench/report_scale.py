@@ -2,7 +2,7 @@
 lengths (``bench/long_log.py``: the teleop trajectory back and forth with joint states at 250 Hz).
 
 Each report runs as its own process (``python -m analysis.report LOG --json --md``), timed by the wall clock
-and measured by its peak resident set (``wait4``'s ru_maxrss); the figures are those of the median of
+and measured by its peak resident set (its VmHWM); the figures are those of the median of
 ``rounds`` runs per length. Time per logged minute at both lengths says whether the time grows linearly; the
 hour's figures are measured with ``--minutes 6 60`` and otherwise extrapolated from the longer log (say so).
 Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS. Writes the ``report_scale`` key of bench.json.
@@ -26,19 +26,29 @@ MINUTES = (3.0, 12.0)  # the default: a few minutes of CPU in make bench; --minu
 TARGETS = {"hour_s": 60.0, "hour_peak_rss_mb": 1024.0}
 
 
+# The report's main, then its own peak RSS: VmHWM of the process's memory after exec. (wait4's ru_maxrss would
+# carry the parent's RSS at the fork, which Linux records into the child's maximum at exec.)
+_CHILD = (
+    "import sys\n"
+    "from analysis.report import main\n"
+    "rc = main(sys.argv[1:])\n"
+    "hwm = [line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:')]\n"
+    "print('VmHWM_kB', hwm[0] if hwm else -1, file=sys.stderr)\n"
+    "sys.exit(rc)\n"
+)
+
+
 def _report(log: Path, tmp: Path) -> tuple[float, float]:
     """(wall seconds, peak RSS in MB) of one teleop-report process."""
-    cmd = [sys.executable, "-m", "analysis.report", str(log), "--json", str(tmp / "r.json"), "--md", str(tmp / "r.md")]
-    cmd.append("--force")
+    args = [str(log), "--json", str(tmp / "r.json"), "--md", str(tmp / "r.md"), "--force"]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
-    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.decode(errors="replace").strip().splitlines()
     if proc.returncode != 0:
-        raise RuntimeError(f"teleop-report exited {proc.returncode}: {err.strip().splitlines()[-1:]}")
-    return wall, usage.ru_maxrss / 1024.0  # Linux: kilobytes
+        raise RuntimeError(f"teleop-report exited {proc.returncode}: {err[-1:]}")
+    hwm = [float(line.split()[1]) for line in err if line.startswith("VmHWM_kB")]
+    return wall, (hwm[-1] / 1024.0 if hwm else float("nan"))
 
 
 def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dict:
