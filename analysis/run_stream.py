@@ -5,7 +5,7 @@ diagnostics' frame time, m and step kind per arm); a decoded pydantic message is
 memory. The collector keeps the numbers in typed arrays (8 bytes a value) and drops the message, so reading an
 hour-long log holds its numbers, not its messages. After the stream, :meth:`Collected.frames` numbers the planner
 steps across restarts and keeps the last message per step and arm, as the in-memory reading did
-(``runs._FrameNumbers``, a dict per (step, arm)).
+(a dict per (step, arm), filled in file order).
 """
 
 from __future__ import annotations
@@ -172,7 +172,7 @@ class Collected:
         row = np.frombuffer(c.row, dtype=np.int64) if len(c.row) else np.zeros(0, np.int64)
         starts = np.unique(stamp[(kind == 0) & seq0])
         k = step
-        if len(starts) >= 2:  # as runs._FrameNumbers: each instance's steps follow on from the last one's
+        if len(starts) >= 2:  # a restarted planner counts from 0 again: its steps follow on from the last instance's
             inst = np.maximum(0, np.searchsorted(starts, stamp, side="right") - 1)
             last = np.zeros(len(starts), dtype=np.int64)
             np.maximum.at(last, inst, step)
