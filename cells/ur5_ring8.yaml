@@ -1,14 +1,15 @@
-# Eight UR5 (example-robot-data) on a ring of 1.9 m diameter around a payload sphere of 0.8 m, each facing the
+# Eight UR5 (example-robot-data) on a ring of 2.2 m diameter around a payload sphere of 1.0 m, each facing the
 # centre: a larger cell than the paper's (issue 10), for the planner's and the pipeline's scaling. Robot i sits at
 # azimuth 45 i degrees, its base x axis pointing at the centre (yaw = azimuth + 180), and holds the handle on the
-# payload equator that faces it, 0.5 m from its base axis as in ur5_trio (0.55 m there). The payload centre is at
-# 0.45 m, so the sphere clears the floor. Arms, rest pose, limits and solver parameters are ur5_trio's.
+# payload equator that faces it, 0.55 m from its base axis as in ur5_trio. Neighbours' handles are 0.42 m apart
+# (on a 1.9 m ring around a 0.8 m sphere, 0.34 m, two simulated arms touched under D). The payload centre is at
+# 0.55 m, so the sphere clears the floor. Arms, rest pose, limits and solver parameters are ur5_trio's.
 name: ur5_ring8
-description: 8 UR5 on a 1.9 m ring facing the centre, payload sphere 0.8 m at 0.45 m height
+description: 8 UR5 on a 2.2 m ring facing the centre, payload sphere 1.0 m at 0.55 m height
 robots:
   - name: ur5_0
     kind: ur5
-    base: {xyz: [0.95, 0.0, 0.0], rpy_deg: [0, 0, 180]}
+    base: {xyz: [1.1, 0.0, 0.0], rpy_deg: [0, 0, 180]}
     arms:
       - &ur5arm
         name: ur5_0
@@ -23,60 +24,60 @@ robots:
                  wrist_1_joint: 100.0, wrist_2_joint: 100.0, wrist_3_joint: 100.0}
   - name: ur5_1
     kind: ur5
-    base: {xyz: [0.671751, 0.671751, 0.0], rpy_deg: [0, 0, 225]}
+    base: {xyz: [0.777817, 0.777817, 0.0], rpy_deg: [0, 0, 225]}
     arms:
       - <<: *ur5arm
         name: ur5_1
         handle_azimuth_deg: 45
   - name: ur5_2
     kind: ur5
-    base: {xyz: [0.0, 0.95, 0.0], rpy_deg: [0, 0, 270]}
+    base: {xyz: [0.0, 1.1, 0.0], rpy_deg: [0, 0, 270]}
     arms:
       - <<: *ur5arm
         name: ur5_2
         handle_azimuth_deg: 90
   - name: ur5_3
     kind: ur5
-    base: {xyz: [-0.671751, 0.671751, 0.0], rpy_deg: [0, 0, 315]}
+    base: {xyz: [-0.777817, 0.777817, 0.0], rpy_deg: [0, 0, 315]}
     arms:
       - <<: *ur5arm
         name: ur5_3
         handle_azimuth_deg: 135
   - name: ur5_4
     kind: ur5
-    base: {xyz: [-0.95, 0.0, 0.0], rpy_deg: [0, 0, 0]}
+    base: {xyz: [-1.1, 0.0, 0.0], rpy_deg: [0, 0, 0]}
     arms:
       - <<: *ur5arm
         name: ur5_4
         handle_azimuth_deg: 180
   - name: ur5_5
     kind: ur5
-    base: {xyz: [-0.671751, -0.671751, 0.0], rpy_deg: [0, 0, 45]}
+    base: {xyz: [-0.777817, -0.777817, 0.0], rpy_deg: [0, 0, 45]}
     arms:
       - <<: *ur5arm
         name: ur5_5
         handle_azimuth_deg: 225
   - name: ur5_6
     kind: ur5
-    base: {xyz: [0.0, -0.95, 0.0], rpy_deg: [0, 0, 90]}
+    base: {xyz: [0.0, -1.1, 0.0], rpy_deg: [0, 0, 90]}
     arms:
       - <<: *ur5arm
         name: ur5_6
         handle_azimuth_deg: 270
   - name: ur5_7
     kind: ur5
-    base: {xyz: [0.671751, -0.671751, 0.0], rpy_deg: [0, 0, 135]}
+    base: {xyz: [0.777817, -0.777817, 0.0], rpy_deg: [0, 0, 135]}
     arms:
       - <<: *ur5arm
         name: ur5_7
         handle_azimuth_deg: 315
 payload:
-  diameter: 0.8
+  diameter: 1.0
   handle_offset: 0.05
-  home: {xyz: [0.0, 0.0, 0.45], rpy_deg: [0, 0, 0]}
+  home: {xyz: [0.0, 0.0, 0.55], rpy_deg: [0, 0, 0]}
 ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1.0e-5,
      limit_margin: 0.05, free_angle_bound_deg: 45.0, regularization: rest}
 manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
 free_angle: {formulation: objective, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
              max_jerk_deg_s3: 600.0, switching: true, switch_margin: 0.1, switch_valley: 0.15}
-workspace: {min: [-0.3, -0.3, 0.25], max: [0.3, 0.3, 0.65]}
+workspace: {min: [-0.3, -0.3, 0.35], max: [0.3, 0.3, 0.75]}

@@ -23,12 +23,12 @@ def ring() -> CellModel:
 def test_eight_ur5_on_a_ring_facing_the_centre(ring):
     assert len(ring.arms) == 8 and ring.nq == 48
     bases = np.array([r.base.xyz[:2] for r in ring.config.robots])
-    np.testing.assert_allclose(np.linalg.norm(bases, axis=1), 0.95, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(bases, axis=1), 1.1, atol=1e-5)
     for robot, xy in zip(ring.config.robots, bases):
         yaw = np.deg2rad(robot.base.rpy_deg[2])
         assert np.array([np.cos(yaw), np.sin(yaw)]) @ (-xy / np.linalg.norm(xy)) == pytest.approx(1.0, abs=1e-6)
     gaps = np.linalg.norm(bases - np.roll(bases, 1, axis=0), axis=1)
-    assert gaps.min() > 0.7  # neighbours' bases 0.73 m apart
+    assert gaps.min() > 0.8  # neighbours' bases 0.84 m apart
     bottom = ring.config.payload.home.xyz[2] - ring.config.payload.diameter / 2
     assert bottom > 0.0  # the sphere clears the floor
 
