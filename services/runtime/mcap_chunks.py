@@ -21,7 +21,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
@@ -63,3 +63,14 @@ def chunk_records(chunk: Chunk) -> list:
             out.append(Schema.read(ReadDataStream(BytesIO(data[body:nxt]))))
         pos = nxt
     return out
+
+
+class LogStreamReader(StreamReader):
+    """mcap's StreamReader without the MessageIndex records: a linear reader finds every message in its chunk,
+    and parsing an index (a (time, offset) pair per message, eight bytes at a time) was a fifth of reading a log."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)

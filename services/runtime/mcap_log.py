@@ -42,7 +42,7 @@ from schemas.topics import topic as lookup_topic
 from schemas.validation import first_error
 
 from .mcap_append import MessageAppender
-from .mcap_chunks import ChunkMessage, chunk_records
+from .mcap_chunks import ChunkMessage, LogStreamReader, chunk_records
 
 FORMAT_VERSION = "1"
 LIBRARY_NAME = "multiarm-teleop log"
@@ -379,7 +379,7 @@ def read_log(
     ours = False
 
     with open(path, "rb") as f:
-        records = StreamReader(f, emit_chunks=True).records
+        records = LogStreamReader(f, emit_chunks=True).records
         try:
             for record in records:
                 if isinstance(record, Chunk):
