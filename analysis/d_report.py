@@ -18,6 +18,7 @@ from .selection import Selection
 
 M_FACTOR = {"ur5_trio": 1.05, "yumi_pair": 1.3}
 ERR_SLACK_MM = 0.01
+POSITION_SLACK_RAD = 1e-9  # a command on a joint limit, to rounding, is within it
 LIMITED = ", limited"
 
 
@@ -80,8 +81,12 @@ def _target_row(cell: str, traj: str, d: RunResult, b: RunResult, c: RunResult |
     if d_lim is not None:
         use = d_lim.metrics.get("limit_use") or {}
         row["limit_use_D_limited"] = use
-        vals = [v for v in use.values() if v is not None and math.isfinite(v)]
-        row["passed"]["within_limits_D_limited"] = bool(vals) and max(vals) <= 1.0 + 1e-6
+        vals = [use.get(k) for k in ("vel", "acc", "jerk")]
+        vals = [v for v in vals if v is not None and math.isfinite(v)]
+        past = use.get("position")
+        row["passed"]["within_limits_D_limited"] = (
+            bool(vals) and max(vals) <= 1.0 + 1e-6 and (past is None or past <= POSITION_SLACK_RAD)
+        )
     if pink is not None:
         m_p, err_p = _metric(pink, "manipulability", "mean"), _metric(pink, "pos_err_mm", "mean")
         row.update(
@@ -145,6 +150,9 @@ def limiter_rows(sel: Selection, runs: list[RunResult]) -> list[dict]:
                             "drift_mm_p99_off": _metric(off, "payload_drift_mm", "p99"),
                             "drift_mm_p99_on": _metric(on, "payload_drift_mm", "p99"),
                             "drift_mm_max_on": _metric(on, "payload_drift_mm", "max"),
+                            "deformation_mm_p99_off": _metric(off, "payload_deformation_mm", "p99"),
+                            "deformation_mm_p99_on": _metric(on, "payload_deformation_mm", "p99"),
+                            "deformation_mm_max_on": _metric(on, "payload_deformation_mm", "max"),
                             "limit_use_off": off.metrics.get("limit_use"),
                             "limit_use_on": on.metrics.get("limit_use"),
                         }
@@ -158,7 +166,7 @@ TARGET_COLUMNS = [
     ("min_m_D>=B", "min m D ≥ B"),
     ("pos_err_D<=B+0.01mm", "pos. error D ≤ B + 0.01 mm"),
     ("jerk_p99_D<=B", "jerk p99 D ≤ B"),
-    ("within_limits_D_limited", "D, limited: within v/a/j limits"),
+    ("within_limits_D_limited", "D, limited: within v/a/j and position limits"),
     ("m_D>pink", "mean m D > pink"),
     ("pos_err_D<=pink", "pos. error D ≤ pink"),
 ]
@@ -167,7 +175,7 @@ TARGET_COLUMNS = [
 def _use(u: dict | None) -> str:
     if not u:
         return "n/a"
-    return " / ".join(_fmt(u.get(k), 3) for k in ("vel", "acc", "jerk"))
+    return " / ".join(_fmt(u.get(k), 3) for k in ("vel", "acc", "jerk")) + f" / {_fmt(u.get('position'), 3)}"
 
 
 def section(sel: Selection, runs: list[RunResult]) -> list[str]:
@@ -207,14 +215,17 @@ def section(sel: Selection, runs: list[RunResult]) -> list[str]:
             "The same runs without and with the limiter (`services/planner/core/limiter.py`; the cells' per-joint "
             "limits). Payload drift: per frame, the largest departure of a tool from the others' arrangement "
             "against the targets' (each tool relative to the tools' centroid, against the same for the targets); "
-            "a lag common to all arms is not drift. Limit use: the largest |velocity|, |acceleration| and |jerk| "
+            "a lag common to all arms is not drift. Payload deformation: the same against the best rigid copy of "
+            "the targets' arrangement (the payload lagging as a whole, turned as well as shifted, is not "
+            "deformation; what is left would crush or stretch a rigid payload). Limit use: the largest |velocity|, |acceleration| and |jerk| "
             "of any joint over its limit (backward differences of the commands, as the tables), above 1 a command "
-            "broke a limit.",
+            "broke a limit; then the largest excursion of any joint past its position limits [rad], 0 when every "
+            "command is within them.",
             "",
             "| cell | trajectory | scenario | jerk p99 off → on [rad/s^3] | acc p99 off → on [rad/s^2] | "
             "mean pos. error off → on [mm] (p99 on) | payload drift p99 off → on (max on) [mm] | "
-            "limit use v / a / j, off | on |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "payload deformation p99 off → on (max on) [mm] | limit use v / a / j / position past, off | on |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in lim:
             out.append(
@@ -225,6 +236,8 @@ def section(sel: Selection, runs: list[RunResult]) -> list[str]:
                 f"({_fmt(r['pos_err_mm_p99_on'], 3)}) | "
                 f"{_fmt(r['drift_mm_p99_off'], 3)} → {_fmt(r['drift_mm_p99_on'], 3)} "
                 f"({_fmt(r['drift_mm_max_on'], 3)}) | "
+                f"{_fmt(r['deformation_mm_p99_off'], 3)} → {_fmt(r['deformation_mm_p99_on'], 3)} "
+                f"({_fmt(r['deformation_mm_max_on'], 3)}) | "
                 f"{_use(r['limit_use_off'])} | {_use(r['limit_use_on'])} |"
             )
         out += [""]

@@ -138,9 +138,34 @@ def payload_drift_mm(tool_xyz: np.ndarray, target_xyz: np.ndarray) -> np.ndarray
     return 1000.0 * np.linalg.norm(rel, axis=-1).max(axis=1)
 
 
-def limit_use(q_arms: list[np.ndarray], t: np.ndarray, limits: list[tuple[np.ndarray, ...]]) -> dict[str, float]:
+def payload_deformation_mm(tool_xyz: np.ndarray, target_xyz: np.ndarray) -> np.ndarray:
+    """(N,): per frame, how far the tools' arrangement is from a rigid copy of the targets' [mm]: the largest over
+    the arms of |R (p*_a - c*) - (p_a - c)| with R the rotation that fits the targets' arrangement best onto the
+    tools' (Kabsch), c, c* the centroids. The payload lagging as a whole, in position or in orientation, moves the
+    arrangement rigidly and is not deformation; what is left would crush or stretch a rigid payload."""
+    tool_xyz, target_xyz = np.asarray(tool_xyz, dtype=float), np.asarray(target_xyz, dtype=float)
+    p = tool_xyz - tool_xyz.mean(axis=1, keepdims=True)
+    r = target_xyz - target_xyz.mean(axis=1, keepdims=True)
+    h = np.einsum("nai,naj->nij", r, p)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", vt, u)))  # det(V U^T): no reflection
+    fix = np.ones((len(h), 3))
+    fix[:, 2] = np.where(d == 0, 1.0, d)
+    rot = np.einsum("nji,nj,nkj->nik", vt, fix, u)  # V diag(1, 1, d) U^T
+    rel = np.einsum("nij,naj->nai", rot, r) - p
+    return 1000.0 * np.linalg.norm(rel, axis=-1).max(axis=1)
+
+
+def limit_use(
+    q_arms: list[np.ndarray],
+    t: np.ndarray,
+    limits: list[tuple[np.ndarray, ...]],
+    bounds: list[tuple[np.ndarray, np.ndarray]] | None = None,
+) -> dict[str, float]:
     """The largest |derivative| / limit over every joint and frame, for velocity, acceleration and jerk (the
-    report's backward differences, per joint rather than per arm norm): above 1 a command broke a limit.
+    report's backward differences, per joint rather than per arm norm): above 1 a command broke a limit. With
+    ``bounds`` (per arm (lower, upper), each (n_a,)) also ``position``: the largest excursion past [lower, upper]
+    of any joint in any frame [rad], 0 when every command is within its joint's limits.
 
     ``limits`` holds per arm (v_max, a_max, j_max), each (n_a,)."""
     t = np.asarray(t, dtype=float)
@@ -154,6 +179,9 @@ def limit_use(q_arms: list[np.ndarray], t: np.ndarray, limits: list[tuple[np.nda
             ratio = float(np.max(np.abs(backward_derivative(q, t_of(i), order)) / lim[order - 1]))
             worst = ratio if not worst >= ratio else worst
         out[key] = worst
+    if bounds is not None:
+        past = [np.max(np.maximum(lo - q, q - hi), initial=0.0) for q, (lo, hi) in zip(q_arms, bounds) if len(q)]
+        out["position"] = float(max(past, default=float("nan")))
     return out
 
 

@@ -204,12 +204,16 @@ def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunRe
     # each derivative needs order + 1 frames; with fewer its statistics stay NaN, which the report prints as n/a
     result_metrics = metrics.run_metrics(t, q_arms, tool_xyz, target_xyz, m, frame_time_us)
     result_metrics["payload_drift_mm"] = metrics.distribution(metrics.payload_drift_mm(tool_xyz, target_xyz))
+    result_metrics["payload_deformation_mm"] = metrics.distribution(
+        metrics.payload_deformation_mm(tool_xyz, target_xyz)
+    )
     if cell.mobile:
         result_metrics["manipulability_with_base"] = metrics.mean_std_min(m_with_base)
         result_metrics["bases"] = metrics.base_motion(t, cell.arms, q_arms)
     if cell.has_limits:
         limits = [(a.velocity, a.acceleration, a.jerk) for a in cell.arms]
-        result_metrics["limit_use"] = metrics.limit_use(q_arms, t, limits)  # type: ignore[arg-type]
+        bounds = [(a.lower, a.upper) for a in cell.arms]
+        result_metrics["limit_use"] = metrics.limit_use(q_arms, t, limits, bounds)  # type: ignore[arg-type]
     return RunResult(
         path,
         cell.config.name,

@@ -100,7 +100,10 @@ def test_no_command_passes_a_joint_position_limit():
     # has no position limits) swings past while braking; the limiter's commands never leave [lower, upper].
     v, a, j = _limits(2)
     lower, upper = np.array([-1.0, -0.2]), np.array([1.0, 0.2])
-    lim = JointLimiter(v, a, j, lower=lower, upper=upper)
+    # the limiter's tracking before (a 0.1 s velocity loop on the three-point fit, no rest test): it reaches for the limit
+    # hard enough to swing past it, so the invariant has to brake
+    eager = {"catch_up_s": 0.1, "window": 3, "over_limit": "rest", "rest_tol": 0.0}
+    lim = JointLimiter(v, a, j, lower=lower, upper=upper, **eager)
     lim.reset(np.zeros(2))
     t = np.arange(300) * DT
     ramp = np.minimum(2.5 * t, 1.0)[:, None] * np.array([1.0, -0.2])  # 2.5 rad/s into the limit, then on it
@@ -111,6 +114,28 @@ def test_no_command_passes_a_joint_position_limit():
     # by braking in time, within the velocity, acceleration and jerk limits, not by clipping
     assert lim.braked > 0 and lim.position_clipped == 0
     assert max(_within(out, v, a, j, np.zeros(2))) <= 1.0 + 1e-6
-    free = JointLimiter(v, a, j)  # the same stream with no position limits does swing past the limit
+    free = JointLimiter(v, a, j, **eager)  # the same stream with no position limits does swing past the limit
     free.reset(np.zeros(2))
     assert np.max(_run(free, ramp[:, :])[:, 0]) > 1.0 + 1e-4
+
+
+@pytest.mark.parametrize("window", [3, 7])
+def test_a_target_that_jumps_and_stays_is_reached_exactly_without_circling_it(window):
+    # the fit of a target at rest leaves rounding in its derivatives; taken for motion, the velocity loop circled
+    # the target instead of ruckig's time-optimal move to it
+    v, a, j = _limits()
+    lim = JointLimiter(v, a, j, window=window)
+    lim.reset(np.zeros(6))
+    goal = np.array([0.15, -0.1, 0.1, 0.3, -0.2, 0.6])
+    out = _run(lim, [goal] * 300)
+    gap = np.max(np.abs(out - goal), axis=1)
+    arrived = int(np.argmax(gap == 0.0))
+    assert gap[arrived] == 0.0 and np.all(gap[arrived:] == 0.0)
+    assert np.all(np.diff(gap[:arrived]) <= 1e-12)  # closing in all the way, never past the goal and back
+    assert max(_within(out, v, a, j, np.zeros(6))) <= 1.0 + 1e-6
+
+
+def test_bad_tracking_options_are_refused():
+    v, a, j = _limits(2)
+    with pytest.raises(ValueError, match="over_limit"):
+        JointLimiter(v, a, j, over_limit="zero")

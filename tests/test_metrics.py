@@ -157,3 +157,29 @@ def test_commands_in_another_joint_order_are_reordered(ur5_solution):
     assert [names[i] for i in order] == list(arm.joint_names)
     with pytest.raises(ValueError, match="lack joints"):
         _joint_order(names[1:], arm, "x.mcap")
+
+
+def test_limit_use_says_how_far_a_command_went_past_a_position_limit():
+    t = np.arange(5) / 144.0
+    lim = (np.full(2, 10.0), np.full(2, 1e4), np.full(2, 1e7))
+    bounds = (np.array([-1.0, -0.5]), np.array([1.0, 0.5]))
+    inside = np.array([[0.0, 0.0], [0.5, -0.5], [1.0, 0.2], [0.9, 0.5], [0.0, 0.0]])
+    assert metrics.limit_use([inside], t, [lim], [bounds])["position"] == 0.0
+    past = inside.copy()
+    past[2, 0], past[3, 1] = 1.03, -0.6  # 0.03 over the upper limit of joint 0, 0.1 under the lower of joint 1
+    use = metrics.limit_use([inside, past], t, [lim, lim], [bounds, bounds])
+    assert use["position"] == pytest.approx(0.1)
+    assert "position" not in metrics.limit_use([inside], t, [lim])  # no bounds given, no check
+
+
+def test_payload_deformation_is_zero_for_a_rigidly_moved_arrangement_and_the_bend_otherwise():
+    rng = np.random.default_rng(2)
+    targets = rng.normal(0, 0.3, (5, 3, 3))  # 5 frames, 3 arms
+    rot = pin.exp3(np.array([0.3, -0.2, 0.5]))
+    tools = targets @ rot.T + np.array([0.1, 0.0, -0.2])  # the payload lagging, turned and shifted as a whole
+    assert np.max(metrics.payload_deformation_mm(tools, targets)) < 1e-9
+    assert np.max(metrics.payload_drift_mm(tools, targets)) > 10.0  # the drift counts the turn, deformation not
+    bent = tools.copy()
+    bent[:, 0] += [0.0, 0.0, 0.01]  # one tool 10 mm off the rigid arrangement
+    d = metrics.payload_deformation_mm(bent, targets)
+    assert np.all(d > 2.0) and np.all(d <= 10.0 + 1e-9)  # the best fit spreads the bend over the arms

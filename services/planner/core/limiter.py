@@ -39,12 +39,21 @@ for rounding only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 # Target derivatives are kept this far inside the limits: ruckig refuses a target state it could not hold.
 TARGET_SLACK = 0.98
+# The target-derivative fit's length (frames, 49 ms at 144 Hz), the velocity loop's time to close a gap, and the
+# share of a limit below which a fitted derivative is rounding (a target at rest): measured against each other
+# on the teleoperation runs (docs/results.md, "The acceleration- and jerk-limiter"; analysis/limiter_candidates.py).
+WINDOW = 7
+CATCH_UP_S = 0.5
+REST_TOL = 1e-9
+# A target derivative beyond the limits: clipped to them ("clip"), or the target aimed at at rest ("rest", before)
+OverLimit = Literal["clip", "rest"]
 
 
 @dataclass(frozen=True)
@@ -67,14 +76,20 @@ class JointLimiter:
         v_max: np.ndarray,
         a_max: np.ndarray,
         j_max: np.ndarray,
-        window: int = 3,
-        catch_up_s: float = 0.1,
+        window: int = WINDOW,
+        catch_up_s: float = CATCH_UP_S,
         lower: np.ndarray | None = None,
         upper: np.ndarray | None = None,
+        over_limit: OverLimit = "clip",
+        rest_tol: float = REST_TOL,
     ):
         if not (np.isfinite(catch_up_s) and catch_up_s > 0):
             raise ValueError(f"catch_up_s must be a positive number of seconds, got {catch_up_s!r}")
         self.catch_up_s = catch_up_s
+        if over_limit not in ("clip", "rest"):
+            raise ValueError(f"over_limit is clip or rest, got {over_limit!r}")
+        self.over_limit = over_limit
+        self.rest_tol = rest_tol
         limits = [np.asarray(x, dtype=float) for x in (v_max, a_max, j_max)]
         n = limits[0].shape[0]
         for name, x in zip(("velocity", "acceleration", "jerk"), limits):
@@ -173,17 +188,40 @@ class JointLimiter:
         """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
         self.reset(q)
 
-    def target_derivatives(self, q_target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    def target_derivatives(
+        self, q_target: np.ndarray, dt: float, window: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Velocity and acceleration at the newest target of the least-squares parabola through the last
-        ``window`` targets (it included): a frame-to-frame jitter of the targets (a tracker's noise) would
-        otherwise enter the acceleration amplified by 1/dt^2."""
-        hist = self._targets[-(self.window - 1) :] + [q_target]
+        ``window`` targets (it included; default the limiter's): a frame-to-frame jitter of the targets (a
+        tracker's noise) would otherwise enter the acceleration amplified by 1/dt^2."""
+        window = self.window if window is None else window
+        hist = self._targets[-(window - 1) :] + [q_target]
         k = len(hist)
         if k < 3:
             return np.zeros(self.n), np.zeros(self.n)
         W = self._fit[k]
         X = np.asarray(hist)
         return W[1] @ X / dt, W[2] @ X / (dt * dt)
+
+    def _target_state(self, v_t: np.ndarray, a_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A fitted target velocity and acceleration as a state ruckig can be asked to reach."""
+        if self.rest_tol > 0:
+            # the fit of a target at rest leaves rounding (1e-14 rad/s); taken as motion, it would send a target
+            # at rest to the velocity loop, which circles it (measured: 0.1 rad of a 0.6 rad jump left after 1 s)
+            v_t = np.where(np.abs(v_t) < self.rest_tol * self.v_max, 0.0, v_t)
+            a_t = np.where(np.abs(a_t) < self.rest_tol * self.a_max, 0.0, a_t)
+        if self.over_limit == "clip":
+            # beyond the limits (a jump, a corner, a tracker's jitter): the nearest motion within them
+            v_t = np.clip(v_t, -TARGET_SLACK * self.v_max, TARGET_SLACK * self.v_max)
+            a_t = np.clip(a_t, -TARGET_SLACK * self.a_max, TARGET_SLACK * self.a_max)
+        elif np.any(np.abs(v_t) > TARGET_SLACK * self.v_max) or np.any(np.abs(a_t) > TARGET_SLACK * self.a_max):
+            # (the limiter before: their motion is no motion to join, so aim at the target at rest)
+            v_t, a_t = np.zeros(self.n), np.zeros(self.n)
+        # a target state must be one the limits can hold: accelerating outwards near the velocity limit, the
+        # velocity would pass it before the acceleration could be brought to zero at max jerk
+        room = np.maximum(self.v_max - np.abs(v_t), 0.0)
+        outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
+        return v_t, np.where(v_t * a_t > 0, np.clip(a_t, -outward, outward), a_t)
 
     def __call__(self, q_target: np.ndarray, dt: float) -> LimiterStep:
         if self.q is None:
@@ -194,16 +232,9 @@ class JointLimiter:
         q_target = np.clip(q_target, self.lower, self.upper)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        v_t, a_t = self.target_derivatives(q_target, dt)
-        if np.any(np.abs(v_t) > TARGET_SLACK * self.v_max) or np.any(np.abs(a_t) > TARGET_SLACK * self.a_max):
-            # the targets themselves move faster than the limits allow (a jump, a corner, a tracker's jitter):
-            # their motion is no motion to join, so aim at the target at rest
-            v_t, a_t = np.zeros(self.n), np.zeros(self.n)
-        # a target state must be one the limits can hold: accelerating outwards near the velocity limit, the
-        # velocity would pass it before the acceleration could be brought to zero at max jerk
-        room = np.maximum(self.v_max - np.abs(v_t), 0.0)
-        outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
-        a_t = np.where(v_t * a_t > 0, np.clip(a_t, -outward, outward), a_t)
+        # first the parabola through the last three targets: exact for a target moving with constant
+        # acceleration, so a stream within the limits passes through untouched
+        v_t, a_t = self._target_state(*self.target_derivatives(q_target, dt, 3))
         inp = self._inp
         inp.current_position = self.q.tolist()
         inp.current_velocity = self.v.tolist()
@@ -217,6 +248,10 @@ class JointLimiter:
         if planned and not reached and not (np.any(v_t) or np.any(a_t)):
             pass  # a target at rest: ruckig's own time-optimal, synchronised move to it, sampled at the frame
         elif not reached:
+            if self.window > 3:
+                # catching up: the fit over the longer window, whose derivatives carry less of the jitter (a
+                # loop on the three-point fit chased the tracker's noise: 12.0 against 5.9 mm mean lag, UR5 teleop)
+                v_t, a_t = self._target_state(*self.target_derivatives(q_target, dt))
             # Out of reach within the frame: close the gap with a velocity loop instead, the target's velocity
             # plus the gap over ``catch_up_s`` (with its acceleration), under the same limits. Planning to the
             # exact target state from behind makes ruckig back off for a run-up, and with every joint
