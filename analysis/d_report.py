@@ -217,10 +217,10 @@ def section(sel: Selection, runs: list[RunResult]) -> list[str]:
             "against the targets' (each tool relative to the tools' centroid, against the same for the targets); "
             "a lag common to all arms is not drift. Payload deformation: the same against the best rigid copy of "
             "the targets' arrangement (the payload lagging as a whole, turned as well as shifted, is not "
-            "deformation; what is left would crush or stretch a rigid payload). Limit use: the largest |velocity|, |acceleration| and |jerk| "
-            "of any joint over its limit (backward differences of the commands, as the tables), above 1 a command "
-            "broke a limit; then the largest excursion of any joint past its position limits [rad], 0 when every "
-            "command is within them.",
+            "deformation; what is left would crush or stretch a rigid payload). Limit use: the largest "
+            "|velocity|, |acceleration| and |jerk| of any joint over its limit (backward differences of the "
+            "commands, as the tables), above 1 a command broke a limit; then the largest excursion of any joint "
+            "past its position limits [rad], 0 when every command is within them.",
             "",
             "| cell | trajectory | scenario | jerk p99 off → on [rad/s^3] | acc p99 off → on [rad/s^2] | "
             "mean pos. error off → on [mm] (p99 on) | payload drift p99 off → on (max on) [mm] | "

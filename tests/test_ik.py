@@ -174,3 +174,24 @@ def test_free_angle_stays_within_its_bound(cell):
     targets = cell.handle_targets(cell.home)
     r = planner.ik.solve(targets, planner.q, cell.rest_q, True, max_iterations=200)
     assert np.all(np.abs(r.free_angle) < bound + 0.02)
+
+
+def test_an_arm_whose_newton_system_is_not_finite_stays_put_and_the_others_converge(cell, rng):
+    # D's log m term at a singular configuration (m = 0) has no finite gradient; a NaN step would reach the
+    # kinematics, whose rotation kernel then raised (seen on D's twin after an upside-down payload target)
+    from services.planner.core.ik import FreeAngleTerms
+
+    ik = CellIK(cell)
+    q_star = Planner(cell, "B").start()
+    targets = cell.handle_targets(cell.home)
+    q0 = q_star + rng.normal(0, 0.05, q_star.shape)
+    grad = np.zeros(cell.nq)
+    stuck = cell.arms[1].q_idx
+    grad[stuck] = np.nan
+    A = len(cell.arms)
+    terms = FreeAngleTerms(np.zeros(A), np.zeros(A), w_m=1e-4, tangent=(q0.copy(), grad))
+    r = ik.solve(targets, q0, q0, True, max_iterations=30, terms=terms)
+    assert np.all(np.isfinite(r.q))
+    np.testing.assert_array_equal(r.q[stuck], ik.clip(q0)[stuck])
+    others = [i for i in range(A) if i != 1]
+    assert r.pos_err[others].max() < 1e-4

@@ -100,8 +100,8 @@ def test_no_command_passes_a_joint_position_limit():
     # has no position limits) swings past while braking; the limiter's commands never leave [lower, upper].
     v, a, j = _limits(2)
     lower, upper = np.array([-1.0, -0.2]), np.array([1.0, 0.2])
-    # the limiter's tracking before (a 0.1 s velocity loop on the three-point fit, no rest test): it reaches for the limit
-    # hard enough to swing past it, so the invariant has to brake
+    # the limiter's tracking before (a 0.1 s velocity loop on the three-point fit, no rest test): it reaches for
+    # the limit hard enough to swing past it, so the invariant has to brake
     eager = {"catch_up_s": 0.1, "window": 3, "over_limit": "rest", "rest_tol": 0.0}
     lim = JointLimiter(v, a, j, lower=lower, upper=upper, **eager)
     lim.reset(np.zeros(2))

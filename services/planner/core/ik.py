@@ -302,7 +302,16 @@ class CellIK:
             dec,
             step,
         )
-        return cost, np.where(dec < DECREMENT_FLOOR, 0.0, gnorm), step
+        gnorm = np.where(dec < DECREMENT_FLOOR, 0.0, gnorm)
+        if not np.isfinite(step).all():
+            # an arm whose system is not finite (its log m term at a singular configuration, m = 0) has no step:
+            # it stays where it is, counted converged, and no NaN reaches the kinematics (seen: D's twin, after
+            # an upside-down payload target, stepped to NaN and the next evaluation raised)
+            bad = np.zeros(A, dtype=bool)
+            np.logical_or.at(bad, self.arm_of, ~np.isfinite(step))
+            step[bad[self.arm_of]] = 0.0
+            gnorm[bad] = 0.0
+        return cost, gnorm, step
 
     def solve(
         self,

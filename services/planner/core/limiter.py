@@ -5,12 +5,19 @@ Each frame, ruckig plans from the last command's state (position, velocity, acce
 continuous trajectory, carried from frame to frame) to the new target, with the target's velocity and
 acceleration estimated from the last three targets (the derivatives of the parabola through them, exact for a
 target moving with constant acceleration), under per-joint velocity, acceleration and jerk limits, and with the
-frame's duration as the shortest duration allowed (where that estimate is itself beyond the limits, the target
-is aimed at at rest instead). Where the target can be reached within the frame, the command is the target itself
-and nothing changes. Where it cannot, a target at rest is approached by ruckig's own time-optimal move to it; a
-moving one by a velocity loop under the same limits (the target's velocity plus the remaining gap over
-``catch_up_s``, 0.1 s). The command is where that trajectory is after the frame; the next frame plans on from
-there, and passes the target through again once it is in reach within a frame.
+frame's duration as the shortest duration allowed. Where the target can be reached within the frame, the command
+is the target itself and nothing changes. Where it cannot, a target at rest (every fitted derivative below
+``rest_tol`` of its limit: the fit of a held target leaves rounding) is approached by ruckig's own time-optimal
+move to it; a moving one by a velocity loop under the same limits: the target's velocity, now from the parabola
+fitted over the last ``window`` targets (7, 49 ms at 144 Hz: the three-point fit carries a tracker's jitter
+amplified by 1/dt and 1/dt^2) and clipped into the limits, plus the remaining gap over ``catch_up_s`` (0.5 s).
+The command is where that trajectory is after the frame; the next frame plans on from there, and passes the
+target through again once it is in reach within a frame.
+
+The tracking parameters were measured against each other on D's teleoperation runs (analysis/limiter_candidates.py,
+docs/results.md): the limiter before (a 0.1 s loop on the three-point fit, and a target whose fitted derivatives
+exceeded the limits aimed at at rest) lagged the operator by 12.0 / 10.9 mm mean (UR5 / YuMi) and deformed the
+tools' arrangement by 26 / 36 mm p99; the loop chased the jitter and, being eager, overshot what it caught up with.
 
 All joints of all arms are one ruckig problem, phase-synchronised: where the motion allows it (from a state at
 rest, or moving along the line to the target) every joint's profile is the same profile scaled, so all arms move
@@ -18,8 +25,11 @@ along the straight line between the two configurations with one common time scal
 falls back to time synchronisation, every joint of every arm arriving at its target at the same instant. The
 arms hold one payload, so a lag that let one arm arrive before another would strain it; arriving together, the
 tools' relative poses are those of the targets again at every arrival, and in between they deviate only by how
-differently the joints' profiles progress (``analysis.metrics`` measures that drift: each tool's position
-relative to the tools' centroid against the same for the targets).
+differently the joints' profiles progress (``analysis.metrics`` measures that: the drift, each tool's position
+relative to the tools' centroid against the same for the targets, and the deformation, against the best rigid
+copy of the targets' arrangement, which is what would strain a rigid payload). While the velocity loop catches
+up, the joints do not progress in proportion; a payload stage before the IK (``payload_limiter.py``) was measured
+as the alternative and did not do better at limits that keep the lag comparable (docs/results.md).
 
 Every command lies on that one trajectory, whose jerk, acceleration and velocity are within the limits at every
 instant, so the backward differences of the commands at any frame rate are within them too (a backward

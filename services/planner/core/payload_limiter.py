@@ -1,13 +1,15 @@
-"""The payload target under velocity, acceleration and jerk limits, before the IK sees it: the first stage of the
-command limiter, the joint limiter (``limiter.py``) the last.
+"""The payload target under velocity, acceleration and jerk limits, before the IK sees it: a candidate first stage
+of the command limiter, the joint limiter (``limiter.py``) staying the last. Measured, not used by the planner
+(analysis/limiter_candidates.py, docs/results.md).
 
 The arms hold one rigid payload. A joint limiter alone lags a fast operator arm by arm: every joint is within its
-limits, but the arms' joints progress unequally while they catch up, and the tools' arrangement departs from the
-payload's (measured: 44-118 mm p99 on the teleoperation runs). Limiting the payload's own motion first keeps that
-arrangement by construction: every frame's IK solves for one payload pose, so every frame's solution holds one
-rigid payload, and the lag behind the operator is the payload's, common to all arms. The joint limiter after it
-stays the safety layer (joint position, velocity, acceleration and jerk limits); it binds only where the
-payload's limits ask more of a joint than its own (near a singularity, a branch jump, D's side switch).
+limits, but the arms' joints progress unequally while they catch up, and the tools' arrangement deforms. Limiting
+the payload's own motion first keeps the arrangement wherever the joint limiter then does not bind: every
+frame's IK solves for one payload pose, so every frame's solution holds one rigid payload, and the lag behind
+the operator is the payload's, common to all arms. Where the payload's limits still ask more of a joint than its
+own (the UR5's 5 rad/s^2 against a payload's 2 m/s^2 at the reach's far end, the tracker's jitter at any
+payload jerk limit that does not add lag of its own), the joint limiter binds, and deforms again: on the
+teleoperation runs it did not beat the joint limiter alone with its tuned tracking.
 
 The payload pose is six numbers: its position and the rotation vector of its orientation relative to the
 orientation it was reset at, in the cell frame (a fixed chart: the rotation vector's rate is the angular
@@ -65,4 +67,3 @@ class PayloadLimiter:
             raise RuntimeError("call reset() with the payload's pose before the first target")
         self.last = self.joint(self._chart(target, self.joint.q[3:]), dt)
         return self._pose(self.last.q)
-
