@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,14 +26,15 @@ from services.planner.replay import _prepare
 
 from . import metrics
 
-BEFORE = {"window": 3, "catch_up_s": 0.1, "over_limit": "rest", "rest_tol": 0.0}
-JOINT_CANDIDATES = {
-    "before (3-point fit, at rest beyond the limits, 0.1 s loop)": BEFORE,
-    "+ rest test": {**BEFORE, "rest_tol": 1e-9},
-    "+ 7-point fit": {**BEFORE, "rest_tol": 1e-9, "window": 7},
-    "+ clip beyond the limits": {**BEFORE, "rest_tol": 1e-9, "over_limit": "clip"},
-    "0.25 s loop, 7-point fit, clip": {"window": 7, "catch_up_s": 0.25, "over_limit": "clip"},
+BEFORE: dict[str, Any] = {"window": 3, "catch_up_s": 0.1, "over_limit": "rest", "rest_tol": 0.0}
+JOINT_CANDIDATES: dict[str, dict[str, Any]] = {
+    "before: 3-point fit, at rest beyond the limits, 0.1 s loop": BEFORE,
+    "+ rest test (held targets reached)": {**BEFORE, "rest_tol": 1e-9},
+    "7-point fit, 0.1 s loop": {**BEFORE, "window": 7},
+    "clip beyond the limits, 0.1 s loop": {**BEFORE, "over_limit": "clip"},
+    "0.5 s loop, 3-point fit, at rest beyond the limits": {**BEFORE, "rest_tol": 1e-9, "catch_up_s": 0.5},
     "0.5 s loop, 3-point fit, clip": {"window": 3, "catch_up_s": 0.5, "over_limit": "clip"},
+    "0.25 s loop, 7-point fit, clip": {"window": 7, "catch_up_s": 0.25, "over_limit": "clip"},
     "0.5 s loop, 7-point fit, clip (chosen)": {},
     "1.0 s loop, 7-point fit, clip": {"catch_up_s": 1.0},
 }
@@ -47,9 +49,9 @@ def evaluate(cell: CellModel, q: np.ndarray, handle_xyz: np.ndarray, dt: float) 
     q_arms = [q[:, a.q_idx] for a in cell.arms]
     tool = np.array([[m.translation for m in cell.tool_poses(qk)] for qk in q])
     lag = metrics.position_error_mm(tool, handle_xyz)
-    use = metrics.limit_use(
-        q_arms, t, [(a.velocity, a.acceleration, a.jerk) for a in cell.arms], [(a.lower, a.upper) for a in cell.arms]
-    )
+    v, acc, jerk = cell.joint_limits()
+    limits: list[tuple[np.ndarray, ...]] = [(v[a.q_idx], acc[a.q_idx], jerk[a.q_idx]) for a in cell.arms]
+    use = metrics.limit_use(q_arms, t, limits, [(a.lower, a.upper) for a in cell.arms])
     return {
         "lag_mm": metrics.distribution(lag),
         "drift_mm": metrics.distribution(metrics.payload_drift_mm(tool, handle_xyz)),
@@ -83,7 +85,8 @@ def run(cells: list[str], trajectory: str) -> list[dict]:
         cell, q0, solutions, handles, dt = _plan(cell_name, trajectory, None, None)
         rows.append({"cell": cell_name, "candidate": "no limiter", **evaluate(cell, solutions, handles, dt)})
         for name, kw in JOINT_CANDIDATES.items():
-            lim = JointLimiter(*cell.joint_limits(), lower=cell.lower, upper=cell.upper, **kw)
+            v, a, j = cell.joint_limits()
+            lim = JointLimiter(v, a, j, lower=cell.lower, upper=cell.upper, **kw)
             lim.reset(q0)
             q = np.array([lim(s, dt).q for s in solutions])
             rows.append({"cell": cell_name, "candidate": name, **evaluate(cell, q, handles, dt)})

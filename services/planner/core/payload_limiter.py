@@ -34,8 +34,8 @@ class PayloadLimiter:
         lin, ang = (np.asarray(x, dtype=float) for x in (linear, angular))
         if lin.shape != (3,) or ang.shape != (3,):
             raise ValueError("payload limits are (velocity, acceleration, jerk), linear and angular")
-        limits = [np.concatenate([np.full(3, lin[k]), np.full(3, ang[k])]) for k in range(3)]
-        self.joint = JointLimiter(*limits, **kwargs)
+        v, a, j = (np.concatenate([np.full(3, lin[k]), np.full(3, ang[k])]) for k in range(3))
+        self.joint = JointLimiter(v, a, j, **kwargs)
         self._r0 = np.eye(3)
         self.last: LimiterStep | None = None
 
