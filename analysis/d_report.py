@@ -81,8 +81,9 @@ def _target_row(cell: str, traj: str, d: RunResult, b: RunResult, c: RunResult |
     if d_lim is not None:
         use = d_lim.metrics.get("limit_use") or {}
         row["limit_use_D_limited"] = use
-        vals = [use.get(k) for k in ("vel", "acc", "jerk")]
-        vals = [v for v in vals if v is not None and math.isfinite(v)]
+        vals: list[float] = [
+            v for v in (use.get(k) for k in ("vel", "acc", "jerk")) if v is not None and math.isfinite(v)
+        ]
         past = use.get("position")
         row["passed"]["within_limits_D_limited"] = (
             bool(vals) and max(vals) <= 1.0 + 1e-6 and (past is None or past <= POSITION_SLACK_RAD)
