@@ -42,7 +42,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,7 @@ from services.runtime.bus import BusConfig, add_bus_arguments, bus_config_from_a
 from services.runtime.lifecycle import Lifecycle
 
 from .common import free_port
+from .latency_floor import floor_figures, measure_floor, udp_relay, zenoh_relay
 from .latency_stats import (  # noqa: F401  (grabbed_mask, phase_figures: the bench's tests read them here)
     BUS_AUTHS,
     NO_AUTH,
@@ -75,7 +76,17 @@ from .output import write_merged
 CELL = "ur5_trio"
 SCENARIO: Scenario = "C"
 RATES_HZ = (144.0, 1000.0)
-TARGETS = {"packet_to_command_p50_ms": 1.5, "packet_to_command_p99_ms": 7.0, "lost_1khz": 0}
+# issue 10's, the ratios within one run: at 1 kHz input, packet -> command p99 at most 20 ms and 3x the 144 Hz p99,
+# the recorder's lag p99 at most 50 ms (packet -> recorder, and its own receive -> write), nothing lost between
+# bridge and recorder; at 144 Hz, p50 within 1 ms of the floor (latency_floor.py) and p99 at most 7 ms.
+TARGETS = {
+    "packet_to_command_1khz_p99_ms": 20.0,
+    "packet_to_command_1khz_p99_over_144hz_p99": 3.0,
+    "recorder_lag_1khz_p99_ms": 50.0,
+    "recorder_lost_1khz": 0,
+    "packet_to_command_144hz_p50_over_floor_ms": 1.0,
+    "packet_to_command_144hz_p99_ms": 7.0,
+}
 # A registered topic under a cell of its own: on the authenticated bus the rules allow it for the two logins the hop
 # uses (replay writes payload targets, recorder reads them), and no service of the pipeline's cell subscribes to it.
 HOP_CELL = "latency_hop"
@@ -254,8 +265,9 @@ class _Collector:
             ),
         ]
 
-    def accepted_after(self, t_ns: int, timeout_s: float) -> int | None:
-        """The bridge's accepted count from its first diagnostics stamped after ``t_ns`` (they come every 1 s)."""
+    def bridge_counts_after(self, t_ns: int, timeout_s: float) -> tuple[int | None, int | None]:
+        """(accepted, targets superseded) from the bridge's first diagnostics stamped after ``t_ns`` (they come
+        every 1 s); (None, None) if none came."""
         from schemas.messages import BridgeDiagnostics
 
         deadline = time.monotonic() + timeout_s
@@ -263,9 +275,9 @@ class _Collector:
             for raw in list(self.diagnostics):
                 d = BridgeDiagnostics.model_validate_json(raw)
                 if d.header.stamp_ns > t_ns:
-                    return d.accepted
+                    return d.accepted, d.counts.get("targets_superseded", 0)
             time.sleep(0.05)
-        return None
+        return None, None
 
     def undeclare(self) -> None:
         for s in self._subs:
@@ -274,12 +286,16 @@ class _Collector:
 
 @dataclass
 class BusRun:
-    """One pipeline on one bus: each rate's samples, and the hop's."""
+    """One pipeline on one bus: each rate's samples, the hop's, the floor's three hops and the planner's step
+    times at 144 Hz, and the recorder's lag (receive to write, its metadata)."""
 
     bus_auth: str
     phases: dict[str, PhaseSamples]
     hop: tuple[np.ndarray, int]
     up_s: float
+    floor: tuple[np.ndarray, int] = (np.array([]), 0)
+    step_us_144hz: np.ndarray = field(default_factory=lambda: np.array([]))
+    recorder_lag_ms: dict[str, float] = field(default_factory=dict)
 
 
 def measure(
@@ -291,7 +307,7 @@ def measure(
     run_dir: Path | None = None,
 ) -> BusRun:
     """Start the pipeline on ``bus_auth``'s bus, run the phases and the hop, stop it (recorder last), read the log."""
-    from schemas.messages import JointCommand, PayloadTarget
+    from schemas.messages import ControllerState, JointCommand, PayloadTarget
     from services.runtime.mcap_log import read_log
 
     with tempfile.TemporaryDirectory(prefix="latency_") as tmp:
@@ -325,8 +341,8 @@ def measure(
                 phase = _run_phase(run_dir, rate, seconds, first_seq, udp_port, cell, pipeline.pairing)
                 # 0.1 s later than the last packet: a report stamped then has counted it (the bridge
                 # reports once a second, between reads of its socket)
-                accepted = collector.accepted_after(phase["end_ns"] + 100_000_000, timeout_s=5.0)
-                phase["accepted_total"] = accepted
+                accepted, superseded = collector.bridge_counts_after(phase["end_ns"] + 100_000_000, timeout_s=5.0)
+                phase["accepted_total"], phase["superseded_total"] = accepted, superseded
                 phases.append(phase)
                 first_seq += len(phase["packets"])
                 pipeline.check("died during the measurement")
@@ -334,11 +350,20 @@ def measure(
                     f"{rate_label(rate)}: sent {len(phase['packets'])} packets ({phase['achieved_hz']:.0f} Hz achieved)"
                 )
             time.sleep(0.3)  # the last commands and targets still in flight
+            floor = measure_floor(observer, _floor_relay(cfg, run_dir), run_dir, floor_count(phases))
+            _log(f"floor: {len(floor[0])} samples over three hops")
             hop = measure_hop(hop_writer, role_bus(cfg, HOP_READER), run_dir, hop_count)
             _log(f"zenoh hop: {len(hop[0])} samples")
             collector.undeclare()
 
-        log = read_log(mcap, topics=["payload_target"])
+        log = read_log(mcap, topics=["payload_target", "controller", "planner_diagnostics"])
+        controllers = {c.sender_stamp_ns for c in log.by_topic_as("controller", ControllerState)}
+        lag = {
+            k[len("lag_ms_") :]: float(v)
+            for k, v in log.metadata.get("recorder", {}).items()
+            if k.startswith("lag_ms_")
+        }
+        step_us = _step_times_us(log, phases, 144.0)
         targets = zip(log.by_topic_as("payload_target", PayloadTarget), log.log_times("payload_target"))
         # a target without an origin stamp (none from the bridge has one missing) cannot be timed
         recorded = {t.header.seq: (t.origin_stamp_ns, log_ns) for t, log_ns in targets if t.origin_stamp_ns is not None}
@@ -362,16 +387,47 @@ def measure(
         complete = {s: rx for s, rx in step_rx.items() if all((s, a) in first_rx for a in arms)}
 
     samples: dict[str, PhaseSamples] = {}
-    previous_accepted = 0
+    previous_accepted = previous_superseded = 0
     for phase in phases:
-        ps = phase_samples([tuple(p) for p in phase["packets"]], seen, recorded, complete)
-        accepted = phase["accepted_total"]
-        ps.counts["accepted"] = None if accepted is None else accepted - previous_accepted
-        previous_accepted = accepted or previous_accepted
+        total, total_superseded = phase["accepted_total"], phase["superseded_total"]
+        accepted = None if total is None else total - previous_accepted
+        superseded = 0 if total_superseded is None else total_superseded - previous_superseded
+        previous_accepted, previous_superseded = total or previous_accepted, total_superseded or previous_superseded
+        packets = [tuple(p) for p in phase["packets"]]
+        ps = phase_samples(packets, seen, recorded, complete, superseded, controllers, accepted)
+        ps.counts["accepted"] = accepted
         ps.counts["rate_hz"] = phase["rate_hz"]
         ps.counts["achieved_hz"] = phase["achieved_hz"]
         samples[rate_label(phase["rate_hz"])] = ps
-    return BusRun(bus_auth, samples, hop, up_s)
+    return BusRun(bus_auth, samples, hop, up_s, floor, step_us, lag)
+
+
+def floor_count(phases: list[dict]) -> int:
+    """As many datagrams through the floor's hops as the 144 Hz phase sent packets (600 without one)."""
+    return next((len(p["packets"]) for p in phases if p["rate_hz"] == 144.0), 600)
+
+
+def _step_times_us(log, phases: list[dict], rate_hz: float) -> np.ndarray:
+    """The planner's step times (its diagnostics) while the phase at ``rate_hz`` was sending."""
+    from schemas.messages import PlannerDiagnostics
+
+    phase = next((p for p in phases if p["rate_hz"] == rate_hz and p["packets"]), None)
+    if phase is None:
+        return np.array([])
+    t0, t1 = phase["packets"][0][1], phase["end_ns"]
+    diags = zip(log.by_topic_as("planner_diagnostics", PlannerDiagnostics), log.log_times("planner_diagnostics"))
+    return np.array([d.frame_time_us for d, t in diags if t0 <= t <= t1], dtype=float)
+
+
+def _floor_relay(cfg: LaunchConfig, run_dir: Path):
+    """Starts one of the floor's relays as a process, logged in as the service whose hop it stands for."""
+    roles = {"udp": "input_bridge", "zenoh": "planner"}
+
+    def start(kind: str, ready: Path) -> subprocess.Popen:
+        argv = ["floor-relay", "--kind", kind, "--ready", str(ready), "--seconds", "120"]
+        return _python([*argv, *bus_argv(role_bus(cfg, roles[kind]))], run_dir / f"floor_{kind}.log", {})
+
+    return start
 
 
 def bus_figures(runs: list[BusRun]) -> dict:
@@ -385,10 +441,18 @@ def bus_figures(runs: list[BusRun]) -> dict:
             counts,
         )
     out["zenoh_hop"] = hop_figures([r.hop for r in runs], HOP_PAYLOAD_BYTES, 1000.0)
+    out["floor"] = floor_figures([r.floor for r in runs], [r.step_us_144hz for r in runs])
+    lags = [r.recorder_lag_ms for r in runs if r.recorder_lag_ms]
+    out["recorder_lag"] = {
+        "what": "receive to write, every message of the run (the recorder's metadata); the worst round's",
+        **{k: max(lag[k] for lag in lags) for k in ("p50", "p99", "max") if all(k in lag for lag in lags) and lags},
+    }
     out["rounds"] = [
         {
             **{f"packet_to_command_{label}_p50": figures([ps])[0]["p50"] for label, ps in r.phases.items()},
             "zenoh_hop_p50": hop_figures([r.hop], HOP_PAYLOAD_BYTES, 1000.0)["p50"],
+            "floor_p50": floor_figures([r.floor], [r.step_us_144hz])["p50"],
+            "recorder_lag_p99": r.recorder_lag_ms.get("p99"),
             "pipeline_up_s": round(r.up_s, 1),
         }
         for r in runs
@@ -457,27 +521,37 @@ def run(
 
 
 def _meets(result: dict) -> dict:
-    def ok(value, limit):
+    """Each target of TARGETS: True or False, or None when the run did not measure it."""
+
+    def get(*path):
+        value = result
+        for key in path:
+            if not isinstance(value, dict) or value.get(key) is None:
+                return None
+            value = value[key]
+        return value
+
+    def at_most(value, limit):
         return None if value is None else bool(value <= limit)
 
-    cmd = result["packet_to_command"]
-    p50 = [r["p50"] for r in cmd.values()]
-    p99 = [r["p99"] for r in cmd.values()]
-    khz = cmd.get("1khz")
-    lost_1khz = None
-    if khz is not None:
-        lost_1khz = khz["lost"] + result["packet_to_recorder"]["1khz"]["lost"]
-        accepted = result["packets"]["1khz"].get("accepted")
-        if accepted is not None:
-            lost_1khz += result["packets"]["1khz"]["sent"] - accepted
-
-    def worst(values):
-        return None if not values or None in values else max(values)
-
+    khz_p99, hz_p99 = get("packet_to_command", "1khz", "p99"), get("packet_to_command", "144hz", "p99")
+    hz_p50, floor = get("packet_to_command", "144hz", "p50"), get("floor", "p50")
+    rec_p99, lag_p99 = get("packet_to_recorder", "1khz", "p99"), get("recorder_lag", "p99")
     return {
-        "packet_to_command_p50_ms": ok(worst(p50), TARGETS["packet_to_command_p50_ms"]),
-        "packet_to_command_p99_ms": ok(worst(p99), TARGETS["packet_to_command_p99_ms"]),
-        "lost_1khz": None if lost_1khz is None else lost_1khz == 0,
+        "packet_to_command_1khz_p99_ms": at_most(khz_p99, TARGETS["packet_to_command_1khz_p99_ms"]),
+        "packet_to_command_1khz_p99_over_144hz_p99": None
+        if khz_p99 is None or not hz_p99
+        else at_most(khz_p99 / hz_p99, TARGETS["packet_to_command_1khz_p99_over_144hz_p99"]),
+        "recorder_lag_1khz_p99_ms": None
+        if rec_p99 is None or lag_p99 is None
+        else at_most(max(rec_p99, lag_p99), TARGETS["recorder_lag_1khz_p99_ms"]),
+        "recorder_lost_1khz": None
+        if get("packet_to_recorder", "1khz", "lost") is None
+        else get("packet_to_recorder", "1khz", "lost") == 0,
+        "packet_to_command_144hz_p50_over_floor_ms": None
+        if hz_p50 is None or floor is None
+        else at_most(hz_p50 - floor, TARGETS["packet_to_command_144hz_p50_over_floor_ms"]),
+        "packet_to_command_144hz_p99_ms": at_most(hz_p99, TARGETS["packet_to_command_144hz_p99_ms"]),
     }
 
 
@@ -545,6 +619,24 @@ def table(latency: dict) -> str:
         f"{'zenoh_hop':<20} {hop['rate_hz']:>5g}h {f(hop['p50']):>8} {f(hop['p99']):>8} {hop['samples']:>8} "
         f"{hop['lost']:>5}"
     )
+    floor = latency.get("floor", {})
+    hops = floor.get("three_hops", {})
+    if hops:
+        rows.append(
+            f"{'floor: three hops':<20} {'144hz':>6} {f(hops['p50']):>8} {f(hops['p99']):>8} {hops['samples']:>8} "
+            f"{hops['lost']:>5}; paced planner step p50 {f(floor['paced_step']['p50'])} ms; floor {f(floor['p50'])} ms"
+        )
+    lag = latency.get("recorder_lag", {})
+    if "p99" in lag:
+        rows.append(
+            f"recorder lag (receive -> write, worst round): p50 {f(lag['p50'])} p99 {f(lag['p99'])} "
+            f"max {f(lag['max'])} ms"
+        )
+    for label, r in latency["packet_to_command"].items():
+        if r.get("superseded_by_bridge"):
+            rows.append(
+                f"{label}: {r['superseded_by_bridge']} targets superseded in the bridge (latest wins), not lost"
+            )
     rows.append(
         f"targets {latency['targets']}; meets: {latency['meets_targets']}; load average before/after "
         f"{latency['config']['load_avg_before']} / {latency['config']['load_avg_after']}"
@@ -599,6 +691,11 @@ def main(argv: list[str] | None = None) -> int:
     send.add_argument("--first-seq", type=ranged(SequenceNumber), default=0)
     send.add_argument("--cell", default=CELL)
     send.add_argument("--result", type=Path, required=True)
+    relay = sub.add_parser("floor-relay", help=argparse.SUPPRESS)
+    relay.add_argument("--kind", choices=("udp", "zenoh"), required=True)
+    relay.add_argument("--ready", type=Path, required=True)
+    relay.add_argument("--seconds", type=ranged(TimeoutS), required=True)
+    add_bus_arguments(relay)
     sink = sub.add_parser("hop-sink", help=argparse.SUPPRESS)
     sink.add_argument("--key", required=True)
     sink.add_argument("--count", type=ranged(Messages), required=True)
@@ -611,6 +708,9 @@ def main(argv: list[str] | None = None) -> int:
         host, _, port = args.to.rpartition(":")
         result = send_phase((host, int(port)), args.rate, args.seconds, args.first_seq, args.cell)
         args.result.write_text(json.dumps(result))
+        return 0
+    if args.command == "floor-relay":
+        (udp_relay if args.kind == "udp" else zenoh_relay)(bus_config_from_args(args), args.ready, args.seconds)
         return 0
     if args.command == "hop-sink":
         hop_sink(bus_config_from_args(args), args.key, args.count, args.timeout, args.result)

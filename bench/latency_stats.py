@@ -18,7 +18,15 @@ NO_AUTH = "none"  # the open peer bus the others are compared with
 # how many rounds: a single round on this shared machine moved by up to 50 %.
 BUS_AUTHS: tuple[BusAuth, ...] = ("none", "usrpwd", "mtls")
 ROUNDS = 2
-COUNTED = ("sent", "sent_grabbed", "targets_published", "targets_recorded", "targets_commanded")
+COUNTED = (
+    "sent",
+    "sent_grabbed",
+    "targets_published",
+    "targets_superseded",
+    "targets_recorded",
+    "targets_commanded",
+    "controllers_recorded",
+)
 
 
 def stats_ms(ns) -> dict:
@@ -47,6 +55,7 @@ class PhaseSamples:
     skipped_by_planner: int
     recorder_lost: int
     counts: dict = field(default_factory=dict)
+    superseded_by_bridge: int = 0
 
 
 def phase_samples(
@@ -54,12 +63,18 @@ def phase_samples(
     targets_seen: dict[int, int],
     recorded: dict[int, tuple[int, int]],
     command_rx: dict[int, int],
+    superseded: int = 0,
+    controllers_recorded: set[int] | None = None,
+    accepted: int | None = None,
 ) -> PhaseSamples:
     """``packets``: (seq, sender_time_ns, grip) as sent. ``targets_seen``: payload target seq -> origin_stamp_ns for
     every target anyone saw (this process's subscriber, the recorder, the commands). ``recorded``: target seq ->
     (origin_stamp_ns, log_time_ns) from the recorder's log. ``command_rx``: target seq -> receive time of the step's
     last arm command here. All three may hold other phases' targets: a phase owns the targets whose origin is
-    one of its packets."""
+    one of its packets. ``superseded``: grabbed samples whose target the bridge replaced by a newer one of the
+    same turn (latest wins; its diagnostics count them), so never published and not lost.
+    ``controllers_recorded``: the sender stamps of the controller states in the recorder's log, every accepted
+    sample's (``accepted``, from the bridge's diagnostics): each one missing is lost between bridge and recorder."""
     sent_ns = {ns for _, ns, _ in packets}
     grabbed = grabbed_mask([g for *_, g in packets])
     mine = sorted(s for s, origin in targets_seen.items() if origin in sent_ns)
@@ -70,20 +85,27 @@ def phase_samples(
     last_commanded = commanded[-1] if commanded else None
     skipped = sum(1 for s in published if s not in command_rx and last_commanded is not None and s < last_commanded)
     never_followed = sum(1 for s in published if last_commanded is None or s > last_commanded)
-    no_target = max(0, int(grabbed.sum()) - len(published))
+    no_target = max(0, int(grabbed.sum()) - len(published) - superseded)
+    controllers = None if controllers_recorded is None else sum(1 for ns in sent_ns if ns in controllers_recorded)
+    controllers_lost = 0 if controllers is None or accepted is None else max(0, accepted - controllers)
+    counts = {
+        "sent": len(packets),
+        "sent_grabbed": int(grabbed.sum()),
+        "targets_published": len(published),
+        "targets_superseded": superseded,
+        "targets_recorded": len(rec),
+        "targets_commanded": len(commanded),
+    }
+    if controllers is not None:
+        counts["controllers_recorded"] = controllers
     return PhaseSamples(
         to_command=np.array([command_rx[s] - targets_seen[s] for s in commanded], dtype=float),
         to_recorder=np.array([recorded[s][1] - recorded[s][0] for s in rec], dtype=float),
         command_lost=no_target + never_followed,
         skipped_by_planner=skipped,
-        recorder_lost=len(published) - len(rec),
-        counts={
-            "sent": len(packets),
-            "sent_grabbed": int(grabbed.sum()),
-            "targets_published": len(published),
-            "targets_recorded": len(rec),
-            "targets_commanded": len(commanded),
-        },
+        recorder_lost=len(published) - len(rec) + controllers_lost,
+        counts=counts,
+        superseded_by_bridge=superseded,
     )
 
 
@@ -101,7 +123,9 @@ def figures(rounds: list[PhaseSamples]) -> tuple[dict, dict, dict]:
     """(packet_to_command, packet_to_recorder, packets) of one rate, its rounds' samples pooled and counts summed."""
     to_cmd = np.concatenate([r.to_command for r in rounds]) if rounds else np.array([])
     to_rec = np.concatenate([r.to_recorder for r in rounds]) if rounds else np.array([])
-    counts: dict = {key: sum(r.counts.get(key, 0) for r in rounds) for key in COUNTED}
+    counts: dict = {
+        key: sum(r.counts.get(key, 0) for r in rounds) for key in COUNTED if any(key in r.counts for r in rounds)
+    }
     if any("accepted" in r.counts for r in rounds):
         accepted = [r.counts.get("accepted") for r in rounds]
         counts["accepted"] = None if None in accepted else sum(accepted)
@@ -114,6 +138,7 @@ def figures(rounds: list[PhaseSamples]) -> tuple[dict, dict, dict]:
             "samples": len(to_cmd),
             "lost": sum(r.command_lost for r in rounds),
             "skipped_by_planner": sum(r.skipped_by_planner for r in rounds),
+            "superseded_by_bridge": sum(r.superseded_by_bridge for r in rounds),
         },
         {**stats_ms(to_rec), "samples": len(to_rec), "lost": sum(r.recorder_lost for r in rounds)},
         counts,

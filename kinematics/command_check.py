@@ -1,9 +1,12 @@
 """The contract every consumer of joint commands follows, the simulator now and a robot driver later: a command
 is applied only if it names exactly the arm's joints, every value is finite and within the joint's URDF limits,
 and no joint moves further from the last applied command than its URDF velocity limit allows in
-``max_step_s`` (the planner's velocity guard credits at most that much time per command, so its commands always
-pass). A refused command is not applied, not partly either: the arm holds the last applied one. Refusals are
-counted by reason, for the consumer's diagnostics and log.
+``max_step_s`` per command the move spans (the planner's velocity guard credits at most that much time per
+command, so its commands always pass). A consumer that looks at every command passes one; one that takes the
+newest only (latest wins, as the simulator does) passes how many commands lie between the last applied one and
+this one by their sequence numbers: each of those moved no further than the bound. A refused command is not
+applied, not partly either: the arm holds the last applied one. Refusals are counted by reason, for the
+consumer's diagnostics and log.
 
 No network here; the consumer calls :meth:`CommandCheck.check` for each command it receives.
 """
@@ -65,8 +68,10 @@ class CommandCheck:
         self.accepted = 0
         self.refused: Counter[str] = Counter()
 
-    def __call__(self, arm: str, names: Sequence[str], q: Sequence[float]) -> Verdict:
-        v = self._verdict(arm, names, q)
+    def __call__(self, arm: str, names: Sequence[str], q: Sequence[float], commands: float = 1.0) -> Verdict:
+        """``commands``: how many commands' bounds the move from the last applied one may take (>= 1; the
+        superseded commands in between plus this one)."""
+        v = self._verdict(arm, names, q, max(1.0, float(commands)) if np.isfinite(commands) else 1.0)
         if v.q is not None:
             self._arms[arm].last = v.q
             self.accepted += 1
@@ -78,7 +83,7 @@ class CommandCheck:
         """The last applied command of ``arm`` (its start configuration before any)."""
         return self._arms[arm].last.copy()
 
-    def _verdict(self, arm: str, names: Sequence[str], q: Sequence[float]) -> Verdict:
+    def _verdict(self, arm: str, names: Sequence[str], q: Sequence[float], commands: float) -> Verdict:
         b = self._arms.get(arm)
         if b is None:
             return Verdict(None, "unknown_arm", f"no arm {arm!r}")
@@ -101,13 +106,17 @@ class CommandCheck:
                 f"{b.joints[i]} at {cmd[i]:.6g}, limits [{b.lower[i]:.6g}, {b.upper[i]:.6g}]",
             )
         step = np.abs(cmd - b.last)
-        over = step > b.max_step * (1 + RTOL) + ATOL
+        bound = b.max_step * commands
+        over = step > bound * (1 + RTOL) + ATOL
         if over.any():
-            i = int(np.argmax(step / b.max_step))
+            i = int(np.argmax(step / bound))
+            span = "in one command" if commands == 1 else f"over {commands:g} commands"
             return Verdict(
                 None,
                 "too_fast",
-                f"{b.joints[i]} would move {step[i]:.4g} rad in one command, over its {b.max_step[i]:.4g} "
-                f"({b.max_step[i] / self.max_step_s:.4g} rad/s x {self.max_step_s:g} s)",
+                f"{b.joints[i]} would move {step[i]:.4g} rad {span}, over its {bound[i]:.4g} "
+                f"({b.max_step[i] / self.max_step_s:.4g} rad/s x {self.max_step_s:g} s"
+                + ("" if commands == 1 else f" x {commands:g}")
+                + ")",
             )
         return Verdict(cmd, None)

@@ -149,6 +149,40 @@ def test_latest_subscriber_keeps_only_the_newest(pair):
         assert until(lambda: latest.take() is None and latest.stats.decode_errors == 1)
 
 
+@pytest.mark.parametrize("wake", [True, False])
+def test_latest_subscriber_keeps_the_newest_in_zenoh_with_or_without_its_thread(pair, wake):
+    a, b = pair
+    seen: list[PayloadTarget] = []
+    with (
+        LatestSubscriber(b, "payload_target", CELL, wake=wake) as latest,
+        TypedSubscriber(b, "payload_target", CELL, seen.append),
+        TypedPublisher(a, "payload_target", CELL) as pub,
+    ):
+        warm_up(pub, seen)
+        warm_last = pub._seq - 1
+        assert until(lambda: latest.take() is not None and latest.latest.header.seq == warm_last)  # warm-up's taken
+        before = latest.stats.received
+        for _ in range(50):
+            pub.put(target(pub))
+        last_seq = pub._seq - 1
+        assert until(lambda: seen[-1].header.seq == last_seq)
+        msg = latest.take()
+        assert msg is not None and msg.header.seq == last_seq and latest.take() is None
+        assert (
+            latest.stats.received == before + 1
+        )  # the 49 before it never reached Python: nothing was decoded for them
+        if not wake:
+            with pytest.raises(RuntimeError, match="wake=True"):
+                latest.wait(0.01)
+    if wake:
+        assert latest._pump is not None and not latest._pump.is_alive()  # undeclaring closed the ring
+
+
+def test_latest_subscriber_takes_one_key_only(pair):
+    with pytest.raises(ValueError, match="per arm"):
+        LatestSubscriber(pair[1], "state", CELL, arm="*")
+
+
 def test_per_arm_wildcard_subscription(pair):
     a, b = pair
     got: list[JointState] = []

@@ -154,10 +154,16 @@ def test_the_simulator_refuses_a_jump_a_command_past_the_limits_and_an_oversized
         beyond[0] = arm.upper[0] + 0.01
         huge = json.dumps({"header": {"seq": 0, "stamp_ns": 0}, "arm": arm.name, "names": ["x"] * 10**6}).encode()
 
+        attacks = itertools.cycle([
+            lambda: pub.put(command(pub, arm, jump)),
+            lambda: pub.put(command(pub, arm, beyond)),
+            lambda: session.put(topic("command").key(CELL, arm.name), huge),
+        ])  # fmt: skip
+
         def attack() -> bool:
-            pub.put(command(pub, arm, jump))
-            pub.put(command(pub, arm, beyond))
-            session.put(topic("command").key(CELL, arm.name), huge)
+            # one a poll: the simulator takes the newest command per arm each tick (latest wins), so of three put
+            # back to back it would look at the last only
+            next(attacks)()
             refused = obs.simulator[-1].refused if obs.simulator else {}
             return {"too_fast", "outside_limits", "oversized"} <= refused.keys()
 
@@ -333,7 +339,7 @@ def test_targets_below_the_box_far_away_or_upside_down_leave_the_arms_bounded_an
         ]:
             _stream(targets, bad, 1.0)
             took[name] = _stream(targets, home, 60.0, stop_when=lambda: obs.tool_error_m(home) < 2e-3)
-            assert obs.tool_error_m(home) < 2e-3, (name, obs.tool_error_m(home))
+            assert obs.tool_error_m(home) < 2e-3, (name, obs.tool_error_m(home), obs.simulator[-1:])
         worst = _assert_commands_within_bounds(cell, obs.commands)
         diag = obs.planner[-1]
         print(

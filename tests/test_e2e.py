@@ -2,7 +2,8 @@
 endpoint and UDP port), a few seconds of the teleoperation trajectory sent by the simulated headset over UDP.
 
 From the log alone: every topic is there; nothing was lost between the bridge and the recorder (header seq
-numbers contiguous, counts matching the bridge's own final diagnostics and what the headset sent); every command
+numbers contiguous, every controller sample the headset sent, every payload target the bridge published, and
+those it superseded counted by it); every command
 traces back to the payload target it followed; forward kinematics of the simulator's joint states follows the
 handle targets; the live log goes through teleop-report as it is. Then the two other ways a run ends: Ctrl-C
 (SIGINT to the launcher) and, without restarts, a service dying. Pass/fail never depends on timing.
@@ -177,7 +178,9 @@ def test_no_message_lost_between_bridge_and_recorder(headset_run):
     assert len(controller) == sent  # and none lost on the loopback UDP hop either
     assert [m.sender_seq for m in controller] == list(range(sent))
 
-    # the clutch replayed over the recorded grips: a payload target for every sample the payload was held on
+    # the clutch replayed over the recorded grips: every sample the payload was held on became a payload target,
+    # or was superseded by a newer one that reached the bridge in the same turn (latest wins: the planner is only
+    # ever sent the newest, and the bridge counts the others); the last one always goes out
     grabbed, expected = False, []
     for m in controller:
         grabbed = grip_holds(m.grip, grabbed)
@@ -186,7 +189,9 @@ def test_no_message_lost_between_bridge_and_recorder(headset_run):
     # most of the trajectory is held (a 0.3 s still lead-in and tail, the grip ramps): of what the headset sent,
     # however many frames a busy machine let it send at 144 Hz
     assert len(expected) > 0.5 * sent
-    assert [t.origin_stamp_ns for t in targets] == expected
+    published = [t.origin_stamp_ns for t in targets]
+    assert set(published) <= set(expected) and published == sorted(published) and published[-1] == expected[-1]
+    assert len(published) + final.counts["targets_superseded"] == len(expected)
 
 
 @pytest.mark.slow

@@ -273,18 +273,23 @@ def test_garbage_flood_does_not_starve_a_valid_stream(running_bridge):
         flooder.wait(5)
         replay_thread.join(5) if replay_thread.is_alive() else None
     # Before its source is pinned a valid packet waits in the shared queue behind the flood, where the kernel may
-    # drop it (how many, the machine's load decides); once pinned, every one yields a payload target.
+    # drop it (how many, the machine's load decides); once pinned, every one is accepted (a controller state) and
+    # becomes a payload target, unless a newer one of the same turn superseded it (latest wins: counted)
     assert pinned_sent, "the valid source never got its own queue"
-    assert until(lambda: set(pinned_sent) <= {t.origin_stamp_ns for t in observer.targets}, timeout=30), (
+    assert until(lambda: set(pinned_sent) <= {c.sender_stamp_ns for c in observer.controller}, timeout=30), (
         len(pinned_sent),
-        len(observer.targets),
+        len(observer.controller),
     )
-    diag = observer.wait_diagnostics(lambda d: d.accepted >= len(observer.targets))
+    diag = observer.wait_diagnostics(lambda d: d.accepted >= len(observer.controller))
+    superseded = diag.counts["targets_superseded"]
+    assert diag.accepted == len(observer.controller)
+    assert until(lambda: len(observer.targets) + superseded == diag.accepted), (len(observer.targets), superseded)
     seqs = [t.header.seq for t in observer.targets]
-    assert seqs == sorted(seqs)
+    assert seqs == list(range(len(seqs)))
     dropped = sum(diag.dropped.values())
     print(
-        f"flood: {dropped} dropped by the bridge while {len(observer.targets)}/{n_valid} valid targets arrived;"
+        f"flood: {dropped} dropped by the bridge while {len(observer.controller)}/{n_valid} valid samples arrived"
+        f" ({len(observer.targets)} targets, {superseded} superseded);"
         f" by reason {diag.dropped}"
     )
     assert dropped > 10 * n_valid  # the flood really was one
@@ -324,19 +329,29 @@ def test_grab_move_release_in_the_cell_frame(running_bridge):
     yaw = math.radians(30)
     # in XR, +yaw about +y (up) turns the controller to the operator's left
     turned = (0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2))
-    h.send(grip=0.0)  # released: no target
-    h.send(grip=0.5)  # between the thresholds: still released
-    h.send(grip=0.9)  # grab, at home
-    h.send(grip=0.9, position=(0.0, 0.35, -0.1))  # 0.1 forward, 0.05 up
-    h.send(grip=0.5, position=(0.0, 0.35, -0.1), orientation=turned)  # hysteresis: still held; turned left
-    left.send(grip=1.0, position=(0.5, 0.0, 0.0))  # the other hand moves nothing
-    h.send(grip=0.9, position=(0.0, 0.35, -0.1), tracked=False)  # tracking lost: held still
-    h.send(grip=0.1, position=(0.0, 0.35, -0.1), orientation=turned)  # release
-    h.send(grip=0.0, position=(0.2, 0.1, 0.3))  # moving away released: nothing follows
+    sent = 0
+
+    def send(headset: Headset, **fields) -> None:
+        # one packet a turn: each waits for the last one's controller state (a burst may be one turn, whose
+        # superseded targets are never published: test_one_turn_publishes_the_newest_target_only)
+        nonlocal sent
+        headset.send(**fields)
+        sent += 1
+        assert until(lambda: len(observer.controller) == sent)
+
+    send(h, grip=0.0)  # released: no target
+    send(h, grip=0.5)  # between the thresholds: still released
+    send(h, grip=0.9)  # grab, at home
+    send(h, grip=0.9, position=(0.0, 0.35, -0.1))  # 0.1 forward, 0.05 up
+    send(h, grip=0.5, position=(0.0, 0.35, -0.1), orientation=turned)  # hysteresis: still held; turned left
+    send(left, grip=1.0, position=(0.5, 0.0, 0.0))  # the other hand moves nothing
+    send(h, grip=0.9, position=(0.0, 0.35, -0.1), tracked=False)  # tracking lost: held still
+    send(h, grip=0.1, position=(0.0, 0.35, -0.1), orientation=turned)  # release
+    send(h, grip=0.0, position=(0.2, 0.1, 0.3))  # moving away released: nothing follows
     assert until(lambda: len(observer.controller) == 9)
     assert until(lambda: len(observer.targets) == 4)
     diag = observer.wait_diagnostics(lambda d: d.accepted == 9)
-    assert not diag.grabbed and sum(diag.dropped.values()) == 0
+    assert not diag.grabbed and sum(diag.dropped.values()) == 0 and diag.counts["targets_superseded"] == 0
 
     first, moved, turned_target, held = observer.targets
     assert all(t.source == "headset" for t in observer.targets)
@@ -361,6 +376,42 @@ def test_grab_move_release_in_the_cell_frame(running_bridge):
     assert right[5].tracked is False
     h.close()
     left.close()
+
+
+def test_one_turn_publishes_the_newest_target_only():
+    """Latest wins: samples that arrive together are one turn; every one goes through the clutch and is published
+    as a controller state, but only the newest payload target is, and the others are counted as superseded."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = BridgeConfig(
+        cell=CELL, home=HOME, workspace=BOX, udp_port=0, bus=BusConfig(listen=(endpoint,), rendezvous=None)
+    )
+    with (
+        InputBridge(config) as bridge,
+        open_session(BusConfig(listen=(), connect=(endpoint,), rendezvous=None)) as session,
+    ):
+        observer = Observer(session)
+        assert until(lambda: (bridge.publish_diagnostics() and False) or observer.diagnostics)  # subscriptions matched
+        udp = bridge.udp
+        assert udp is not None
+        h = Headset(bridge.address)
+        h.send(grip=0.9)  # grab at home
+        h.send(grip=0.9, position=(0.0, 0.35, -0.1))
+        h.send(grip=0.9, position=(0.0, 0.30, -0.05))  # the newest while held
+        h.send(grip=0.1, position=(0.0, 0.30, -0.05))  # released in the same turn: no target of its own
+        accepted = bridge.tick(udp, timeout=5.0)
+        assert len(accepted) == 4 and [a.event for a in accepted] == ["grab", None, None, "release"]
+        assert until(lambda: len(observer.controller) == 4 and len(observer.targets) == 1)
+        (target,) = observer.targets
+        assert target.header.seq == 0 and target.origin_stamp_ns == accepted[2].packet.sender_time_ns
+        assert target.pose.position.as_list() == pytest.approx([0.05, 0.0, 0.3], abs=1e-6)
+        assert [c.sender_seq for c in observer.controller] == [0, 1, 2, 3]
+        assert bridge.counts()["targets_superseded"] == 2
+
+        h.send(grip=0.9, position=(0.0, 0.30, -0.05))  # a turn of one sample: its own target
+        assert len(bridge.tick(udp, timeout=5.0)) == 1
+        assert until(lambda: len(observer.targets) == 2) and observer.targets[1].header.seq == 1
+        assert bridge.counts()["targets_superseded"] == 2
+        h.close()
 
 
 def test_bridge_config_from_the_cell_file():

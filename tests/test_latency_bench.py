@@ -9,8 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from bench.latency import grabbed_mask, phase_figures, rate_label
-from bench.latency_stats import PhaseSamples, auth_cost, figures, hop_figures
+from bench.latency import _meets, grabbed_mask, phase_figures, rate_label
+from bench.latency_floor import floor_figures
+from bench.latency_stats import PhaseSamples, auth_cost, figures, hop_figures, phase_samples
 from bench.run import main
 
 STATS = {"p50", "p99"}
@@ -44,9 +45,34 @@ def test_skipped_targets_are_not_lost_and_a_gap_in_the_recorder_is():
         "sent": 20,
         "sent_grabbed": 10,
         "targets_published": 10,
+        "targets_superseded": 0,
         "targets_recorded": 9,
         "targets_commanded": 5,
     }
+
+
+def test_targets_the_bridge_superseded_are_not_lost_but_a_controller_state_the_recorder_missed_is():
+    packets = _packets(20, 5, 15)  # 10 grabbed; the bridge published 4 targets and superseded 6 (latest wins)
+    origin = {k: packets[5 + 2 * k + 1][1] for k in range(4)}
+    recorded = {s: (o, o + 1_000_000) for s, o in origin.items()}
+    commands = {s: o + 2_000_000 for s, o in origin.items()}
+    controllers = {ns for _, ns, _ in packets[:-1]}  # the recorder has every controller state but the last
+    ps = phase_samples(packets, origin, recorded, commands, superseded=6, controllers_recorded=controllers, accepted=20)
+    assert ps.command_lost == 0 and ps.superseded_by_bridge == 6
+    assert ps.recorder_lost == 1 and ps.counts["controllers_recorded"] == 19
+    to_cmd, to_rec, counts = figures([ps])
+    assert to_cmd["superseded_by_bridge"] == 6 and to_cmd["lost"] == 0 and to_rec["lost"] == 1
+    assert counts["targets_superseded"] == 6 and counts["targets_published"] == 4
+    # without the bridge's count those 6 would be grabbed packets without a target: lost
+    assert phase_samples(packets, origin, recorded, commands).command_lost == 6
+
+
+def test_the_floor_is_the_three_hops_p50_plus_the_paced_step():
+    chain = (np.array([0.4e6, 0.5e6, 0.6e6]), 1)
+    fig = floor_figures([chain], [np.array([300.0, 400.0, 500.0])])
+    assert fig["three_hops"]["p50"] == pytest.approx(0.5) and fig["three_hops"]["lost"] == 1
+    assert fig["paced_step"]["p50"] == pytest.approx(0.4) and fig["p50"] == pytest.approx(0.9)
+    assert floor_figures([], [])["p50"] is None
 
 
 def test_a_target_no_command_followed_and_a_packet_without_target_are_lost():
@@ -113,6 +139,12 @@ def test_bench_run_with_latency_writes_the_latency_key_and_keeps_the_others(tmp_
     assert set(hop) >= STATS and hop["samples"] > 0 and 0 <= hop["p50"] <= hop["p99"]
     assert 250 <= hop["payload_bytes"] <= 350
     assert set(lat["meets_targets"]) == set(lat["targets"])
+    floor = lat["floor"]
+    assert floor["three_hops"]["samples"] > 0 and floor["paced_step"]["samples"] > 0
+    assert floor["p50"] == pytest.approx(floor["three_hops"]["p50"] + floor["paced_step"]["p50"])
+    assert 0 <= lat["recorder_lag"]["p50"] <= lat["recorder_lag"]["p99"] <= lat["recorder_lag"]["max"]
+    for label, pk in lat["packets"].items():  # every accepted sample's controller state was recorded, or counted lost
+        assert pk["controllers_recorded"] + lat["packet_to_recorder"][label]["lost"] >= pk["accepted"]
     assert all(v is None or isinstance(v, bool) for v in lat["meets_targets"].values())
     assert np.isfinite([lat["packet_to_command"]["1khz"]["p50"], hop["p99"]]).all()
     # the top-level figures are make run's bus; the open bus's beside them, and the ratio of the two
@@ -156,3 +188,23 @@ def test_rounds_pool_their_samples_and_the_cost_is_a_ratio_of_medians():
         }
     }
     assert auth_cost({"usrpwd": bus(1.5, 0.3)}) == {}  # nothing to compare with
+
+
+def test_the_targets_are_judged_on_one_run_and_unknown_when_not_measured():
+    result = {
+        "packet_to_command": {"144hz": {"p50": 2.0, "p99": 6.0}, "1khz": {"p99": 15.0}},
+        "packet_to_recorder": {"1khz": {"p99": 40.0, "lost": 0}},
+        "recorder_lag": {"p99": 60.0},
+        "floor": {"p50": 1.5},
+    }
+    assert _meets(result) == {
+        "packet_to_command_1khz_p99_ms": True,
+        "packet_to_command_1khz_p99_over_144hz_p99": True,  # 15 / 6 = 2.5
+        "recorder_lag_1khz_p99_ms": False,  # the recorder's own lag is over 50 ms
+        "recorder_lost_1khz": True,
+        "packet_to_command_144hz_p50_over_floor_ms": True,  # 2.0 - 1.5
+        "packet_to_command_144hz_p99_ms": True,
+    }
+    result["packet_to_command"]["144hz"]["p99"] = 4.0  # 15 / 4 > 3
+    assert _meets(result)["packet_to_command_1khz_p99_over_144hz_p99"] is False
+    assert set(_meets({"packet_to_command": {}}).values()) == {None}

@@ -264,9 +264,11 @@ def test_sigterm_closes_a_complete_file_and_reports_where_and_how_much(tmp_path)
     got = [m.header.seq for m in log.by_topic("payload_target")]
     assert got == seqs and got == list(range(got[0], got[-1] + 1))  # contiguous: nothing lost once routed
     assert int(log.metadata["recorder"]["written"]) == len(got)
-    with open(path, "rb") as f:  # and the Foxglove 3D channels: the scene, the static frames, a pose per target
+    with open(path, "rb") as f:  # and the Foxglove 3D channels: the scene, the static frames, the targets' poses
         assert make_reader(f).get_summary().statistics.message_count == len(got) + sum(log.extra_counts.values())
-    assert log.extra_counts["/foxglove/tf/targets"] == len(got)
+    # a pose for each target, or at most one every 5 ms of their stamps (a burst, here), and always the last one
+    drawn, skipped = log.extra_counts["/foxglove/tf/targets"], int(log.metadata["recorder"]["foxglove_targets_skipped"])
+    assert drawn >= 1 and drawn + skipped == len(got)
 
 
 def test_sigkill_leaves_a_readable_prefix_with_every_flushed_chunk(tmp_path):

@@ -154,6 +154,35 @@ def test_inbox_reorders_by_joint_name_and_counts_refusals(cell):
     assert inbox.get(arm.name).tolist() == q.tolist()  # the arm holds the last applied command
 
 
+def test_the_newest_command_may_span_the_superseded_ones_but_no_more_than_the_time_allows(cell):
+    """Latest wins: after a stall the loop takes the newest command only. Each command in between moved at most
+    the per-command bound, so the jump may be as many bounds as the sequence numbers say, capped by the time
+    since the last applied command (a command per max_step_s, plus one for jitter)."""
+    inbox = CommandInbox(cell)
+    arm = cell.arms[0]
+    bound = arm.velocity * inbox.max_step_s
+    direction = np.where(arm.rest_q < (arm.lower + arm.upper) / 2, 1.0, -1.0)  # towards the middle: room to move
+
+    def cmd(seq: int, q: np.ndarray) -> JointCommand:
+        names = list(arm.joint_names)
+        return JointCommand(
+            header=Header(seq=seq, stamp_ns=0), arm=arm.name, names=names, q=q.tolist(), dq=[0.0] * arm.nq,
+            scenario="A", step=seq,
+        )  # fmt: skip
+
+    assert inbox.put(cmd(10, arm.rest_q + 0.9 * bound * direction), now=100.0)
+    start = inbox.get(arm.name)
+    five_on = start + 4.5 * bound * direction  # five commands on, each 0.9 of the bound
+    assert not inbox.put(cmd(11, five_on), now=100.2)  # the next number: one command's bound only
+    assert not inbox.put(cmd(15, five_on), now=100.0 + inbox.max_step_s)  # five numbers, but time for two
+    assert inbox.rejected == {"too_fast": 2}
+    assert inbox.put(cmd(15, five_on), now=100.2)  # five numbers, and time for them: the stalled loop catches up
+    assert inbox.get(arm.name) == pytest.approx(five_on)
+    assert inbox.spans(arm.name, 3, now=200.0) == 1.0  # numbers that went back: a restarted planner, one bound
+    assert inbox.put(cmd(16, five_on), key_arm=cell.arms[1].name) is False  # the key of another arm
+    assert inbox.rejected == {"too_fast": 2, "unknown_arm": 1}
+
+
 # --- the service over zenoh --------------------------------------------------------------------------------
 @pytest.fixture
 def running_sim(request):

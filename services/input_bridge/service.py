@@ -4,8 +4,10 @@ payload-target messages.
     python -m services.input_bridge.service --cell ur5_trio [--web-host 0.0.0.0]
 
 Publishes, under teleop/<cell>/: ``input/controller`` for every accepted packet, ``payload/target`` (source
-"headset") for every accepted packet of the grab hand while it holds the payload, and ``input/diagnostics``
-about once a second and at exit. Holds the liveliness token ``health/input_bridge``. Serves the WebXR page over
+"headset") while the grab hand holds the payload, latest wins: each turn drains the UDP socket, puts every
+datagram through the filters and the clutch, and publishes the newest target of the turn only (the ones it
+superseded are counted in the diagnostics' ``targets_superseded``), and ``input/diagnostics`` about once a
+second and at exit. Holds the liveliness token ``health/input_bridge``. Serves the WebXR page over
 HTTPS (port 8443) and, on localhost, plain HTTP (8080), and relays joint states, planner diagnostics and payload
 targets to it. Pairing is on unless ``--no-pairing``: the page must prove the code printed at start (an HMAC of
 the bridge's challenge), and UDP packets must carry an HMAC under this run's session key, which a sender with the
@@ -58,6 +60,10 @@ SERVICE_NAME = "input_bridge"
 RECV_SIZE = max(2048, 2 * MAX_PACKET_SIZE)
 # How long one wait for datagrams may last: bounds the reaction time to a stop request.
 POLL_S = 0.1
+# Datagrams one turn reads at most before it publishes (two of the socket's batches): a garbage flood holds back
+# the newest target by a turn of that many rejects at most, while a stalled bridge still catches up on a 1 kHz
+# stream's last ~0.1 s in one turn.
+MAX_TICK_DATAGRAMS = 128
 # The web side's counts that say a client was turned away; the log sums them up once a report period.
 REFUSALS = (
     "ws_refused_code",
@@ -102,6 +108,7 @@ class InputBridge:
         self._reported: dict[str, int] = {}
         self._reported_clamped = 0
         self._reported_refusals: dict[str, int] = {}
+        self.targets_superseded = 0  # accepted samples whose payload target a newer one of the same turn replaced
 
     def __enter__(self) -> InputBridge:
         cfg = self.config
@@ -218,53 +225,78 @@ class InputBridge:
         next_diagnostics = time.monotonic() + period
         udp = self._socket()
         while life.running:
-            for data, source in udp.receive(min(max(next_diagnostics - time.monotonic(), 0.0), POLL_S)):
-                if is_session_request(data):
-                    with self._core_lock:
-                        reply = self.core.session_reply(data)
-                    if reply is not None:
-                        udp.send(reply, source)
-                elif self.on_datagram(data, source=("udp", *source)) is not None:
-                    udp.pin(source)
+            self.tick(udp, min(max(next_diagnostics - time.monotonic(), 0.0), POLL_S))
             now = time.monotonic()
             if now >= next_diagnostics:
                 self.publish_diagnostics()
                 # no catch-up burst after a stall: the next report is a period from now
                 next_diagnostics = max(next_diagnostics + period, now)
 
-    def on_datagram(self, data: bytes | memoryview, paired: bool = False, source: tuple = ("udp",)) -> Accepted | None:
+    def tick(self, udp: ControllerSocket, timeout: float) -> list[Accepted]:
+        """One turn: wait up to ``timeout`` for datagrams, then drain the socket (up to ``MAX_TICK_DATAGRAMS``) and
+        put every datagram through the core, so the filters and the clutch see every sample; then publish the
+        newest payload target of the turn (latest wins: a target a newer one superseded within the turn is
+        counted in ``targets_superseded``, never published) and every accepted sample's controller state (the
+        raw record, for the recorder; nobody on the control path reads it). Returns what was accepted."""
+        datagrams: list[tuple[bytes, tuple[str, int]]] = []
+        wait = timeout
+        while len(datagrams) < MAX_TICK_DATAGRAMS:  # outside the lock: the page's packets do not wait on select
+            before = len(datagrams)
+            datagrams.extend((bytes(data), source) for data, source in udp.receive(wait))
+            if len(datagrams) == before:  # drained
+                break
+            wait = 0.0
+        accepted: list[Accepted] = []
         with self._core_lock:
-            return self._publish(self.core.handle(data, paired, source))
+            for data, source in datagrams:
+                if is_session_request(data):
+                    reply = self.core.session_reply(data)
+                    if reply is not None:
+                        udp.send(reply, source)
+                    continue
+                out = self.core.handle(data, False, ("udp", *source))
+                if out is not None:
+                    udp.pin(source)
+                    accepted.append(out)
+            self._publish_turn(accepted)
+        return accepted
 
-    def _publish(self, out: Accepted | None) -> Accepted | None:
-        if out is None:
-            return None
-        p = out.packet
-        if out.payload is not None:  # first: the planner waits for it, the recorder for the rest
+    def on_datagram(self, data: bytes | memoryview, paired: bool = False, source: tuple = ("udp",)) -> Accepted | None:
+        """One datagram or WebSocket message on its own: a turn of one (the page's WebSocket handler calls this per
+        message as it arrives)."""
+        with self._core_lock:
+            out = self.core.handle(data, paired, source)
+            if out is not None:
+                self._publish_turn([out])
+            return out
+
+    def _publish_turn(self, accepted: list[Accepted]) -> None:
+        targets = [(out.payload, out.packet.sender_time_ns) for out in accepted if out.payload is not None]
+        if targets:  # first: the planner waits for it, the recorder for the rest
+            self.targets_superseded += len(targets) - 1
+            pose, origin_ns = targets[-1]
             self.pub_target.put(
                 PayloadTarget(
-                    header=self.pub_target.next_header(),
-                    pose=out.payload,
-                    source="headset",
-                    origin_stamp_ns=p.sender_time_ns,
+                    header=self.pub_target.next_header(), pose=pose, source="headset", origin_stamp_ns=origin_ns
                 )
             )
-        self.pub_controller.put(
-            ControllerState(
-                header=self.pub_controller.next_header(),
-                pose=out.controller,
-                grip=p.grip,
-                trigger=p.trigger,
-                tracked=p.tracked,
-                hand=p.hand,
-                sender_seq=p.seq,
-                sender_stamp_ns=p.sender_time_ns,
-                buttons=p.buttons,
+        for out in accepted:
+            p = out.packet
+            self.pub_controller.put(
+                ControllerState(
+                    header=self.pub_controller.next_header(),
+                    pose=out.controller,
+                    grip=p.grip,
+                    trigger=p.trigger,
+                    tracked=p.tracked,
+                    hand=p.hand,
+                    sender_seq=p.seq,
+                    sender_stamp_ns=p.sender_time_ns,
+                    buttons=p.buttons,
+                )
             )
-        )
-        if out.event:
-            log.info("%s hand: %s at %s", p.hand, out.event, self.core.payload.position.as_list())
-        return out
+            if out.event:
+                log.info("%s hand: %s at %s", p.hand, out.event, self.core.payload.position.as_list())
 
     def publish_diagnostics(self) -> BridgeDiagnostics:
         with self._core_lock:
@@ -309,7 +341,11 @@ class InputBridge:
         return held
 
     def counts(self) -> dict[str, int]:
-        counts = {"sessions_answered": self.core.sessions_answered, "stream_takeovers": self.core.filter.takeovers}
+        counts = {
+            "sessions_answered": self.core.sessions_answered,
+            "stream_takeovers": self.core.filter.takeovers,
+            "targets_superseded": self.targets_superseded,
+        }
         if self.web is not None:
             counts.update(self.web.counters())
         return counts

@@ -68,7 +68,6 @@ from services.runtime.bus import (
     DecodeStats,
     LatestSubscriber,
     TypedPublisher,
-    TypedSubscriber,
     add_bus_arguments,
     bus_config_from_args,
     declare_health,
@@ -298,10 +297,7 @@ class PlannerService:
         states: dict[str, JointState] = {}
         arms = {a.name: a for a in self.cell.arms}
 
-        def on_state(msg: JointState) -> None:
-            arm = arms.get(msg.arm)
-            if arm is None:
-                return
+        def keep(arm: Arm, msg: JointState) -> None:
             try:
                 arm_configuration(arm, msg)
             except PlannerServiceError as exc:  # the latest good state of the arm stays
@@ -310,12 +306,21 @@ class PlannerService:
                     log.warning("refused a joint state (%s); further ones are only counted", exc)
                 self.last_refusal = str(exc)
                 return
-            states[msg.arm] = msg
+            states[arm.name] = msg
 
-        sub: TypedSubscriber[JointState] = TypedSubscriber(self._bus(), "state", self.name, on_state, arm="*")
+        # Latest wins per arm, read at this loop's pace: the states published meanwhile are dropped unread.
+        subs: dict[str, LatestSubscriber[JointState]] = {
+            a.name: LatestSubscriber(self._bus(), "state", self.name, a.name, wake=False) for a in self.cell.arms
+        }
         try:
             deadline = time.monotonic() + self.config.state_timeout_s
-            while not arms.keys() <= states.keys():
+            while True:
+                for name, sub in subs.items():
+                    msg = sub.take()
+                    if msg is not None:
+                        keep(arms[name], msg)
+                if arms.keys() <= states.keys():
+                    break
                 if life is not None and not life.running:
                     return None
                 if time.monotonic() >= deadline:
@@ -326,16 +331,17 @@ class PlannerService:
                         else ""
                     )
                     raise PlannerServiceError(
-                        f"no usable joint state from arm(s) {', '.join(missing)} on {sub.key} within "
+                        f"no usable joint state from arm(s) {', '.join(missing)} on "
+                        f"{topic('state').wildcard(self.name)} within "
                         f"{self.config.state_timeout_s:g} s{refused}: is the simulator (or the robots' driver) "
                         f"running for cell {self.name!r} and on the same bus? e.g. "
                         f"{shlex.quote(sys.executable)} -m services.simulator.service --cell {self.name}"
                     )
                 time.sleep(0.01)
         finally:
-            # The planner only needs them to start; decoding 250 Hz per arm afterwards would take the GIL for nothing.
-            # So no state read after the start can steer it either.
-            sub.undeclare()
+            # The planner only needs them to start, so no state read after the start can steer it.
+            for sub in subs.values():
+                sub.undeclare()
         return measured_configuration(self.cell, dict(states))
 
     def start(self, life: Lifecycle | None = None) -> np.ndarray | None:

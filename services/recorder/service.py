@@ -2,13 +2,17 @@
 
     python -m services.recorder.service --cell ur5_trio --out logs/run.mcap   (or --out logs/ for a dated name)
 
-One wildcard subscriber takes ``teleop/<cell>/**``; its callback only stamps the receive time and queues the raw
-sample, and one writer thread decodes each by the topic registry and writes it (log time = receive time). Keys
-outside the registry and payloads that do not decode into their model are counted and skipped. Chunks are
-flushed at least every ``flush_period_s``, so a killed recorder leaves a file whose flushed chunks ``read_log``
-recovers; SIGINT/SIGTERM closes the file properly, with the recorder's counts as a ``recorder`` metadata record.
-Beside the registry's channels it writes Foxglove's 3D channels (``/foxglove/...``, foxglove_scene/: the robots
-from forward kinematics of the commands, the targets, the geometry), unless ``--no-foxglove``.
+One wildcard subscriber takes ``teleop/<cell>/**`` into a zenoh FIFO channel (in zenoh, no Python per sample):
+a receive thread wakes when samples are there, stamps each with the receive time and hands them over in one
+batch, however many came (so the GIL changes hands once a batch, not once a message); one writer thread checks
+each against the topic registry's model and writes the bytes as received (log time = receive time). Keys outside
+the registry and payloads that do not decode into their model are counted and skipped. Chunks are flushed at
+least every ``flush_period_s``, so a killed recorder leaves a file whose flushed chunks ``read_log`` recovers;
+SIGINT/SIGTERM closes the file properly, with the recorder's counts and its lag (receive to write) as a
+``recorder`` metadata record. Beside the registry's channels it writes Foxglove's 3D channels (``/foxglove/...``,
+foxglove_scene/: the robots from forward kinematics of the commands, the targets, the geometry) for at most one
+planner step and one payload target every ``FOXGLOVE_PERIOD_NS`` of their stamps (a viewer draws 60 a second;
+1 kHz input would otherwise make forward kinematics most of the recorder's work), unless ``--no-foxglove``.
 Holds the liveliness token ``health/recorder``.
 """
 
@@ -26,7 +30,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -40,6 +46,8 @@ from services.runtime.bus import BusConfig, add_bus_arguments, bus_config_from_a
 from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
 from services.runtime.mcap_log import DEFAULT_CHUNK_SIZE, LogWriter
 
+from .foxglove_rate import FoxgloveRate
+
 log = logging.getLogger("recorder")
 
 SERVICE_NAME = "recorder"
@@ -48,6 +56,14 @@ FLUSH_PERIOD_S = 0.5
 MAX_UNKNOWN_KEYS = 50
 _STOP = object()
 MAX_PAYLOAD_BYTES = max(t.max_bytes for t in TOPICS.values())
+# Samples zenoh holds for the receive thread (a few seconds of everything at 1 kHz input); past that zenoh's
+# receive waits, which pushes back on the publishers rather than dropping anything here.
+CHANNEL_CAPACITY = 65536
+# The 3D channels draw at most one planner step and one payload target in this much of their stamps' time.
+FOXGLOVE_PERIOD_NS = 5_000_000
+# Receive-to-write lag histogram: 0.1 ms bins up to 10 s (one more for anything later).
+LAG_BIN_NS = 100_000
+LAG_BINS = 100_000
 
 
 class RecorderConfig(BaseModel):
@@ -64,6 +80,28 @@ class RecorderConfig(BaseModel):
     foxglove: bool = Field(True, description="also write the Foxglove 3D channels (foxglove_scene/)")
 
 
+class LagHistogram:
+    """Receive-to-write lag of every message recorded, in fixed bins: bounded memory however long the run."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(LAG_BINS + 1, dtype=np.int64)
+        self.max_ns = 0
+
+    def add(self, lags_ns: np.ndarray) -> None:
+        if len(lags_ns):
+            np.add.at(self.counts, np.minimum(lags_ns // LAG_BIN_NS, LAG_BINS), 1)
+            self.max_ns = max(self.max_ns, int(lags_ns.max()))
+
+    def percentiles_ms(self) -> dict[str, float]:
+        """p50, p99 (upper bin edges) and max [ms]; empty before the first message."""
+        n = int(self.counts.sum())
+        if n == 0:
+            return {}
+        cum = np.cumsum(self.counts)
+        edge = {k: (int(np.searchsorted(cum, q * n)) + 1) * LAG_BIN_NS / 1e6 for k, q in (("p50", 0.5), ("p99", 0.99))}
+        return {**{k: min(v, self.max_ns / 1e6) for k, v in edge.items()}, "max": self.max_ns / 1e6}
+
+
 @dataclass
 class RecorderStats:
     received: int = 0
@@ -75,13 +113,17 @@ class RecorderStats:
     foxglove_errors: int = 0
     deletes: int = 0
     flushes: int = 0
-    max_queue: int = 0
+    max_queue: int = 0  # messages received and not yet recorded, the most seen at a flush
+    foxglove_steps_skipped: int = 0  # planner steps the 3D channels left out (foxglove_rate.py)
+    foxglove_targets_skipped: int = 0  # payload targets the same
     first_error: str | None = None
     unknown: Counter = field(default_factory=Counter)
+    lag: LagHistogram = field(default_factory=lambda: LagHistogram())
 
     def as_metadata(self) -> dict[str, str]:
         fields = {k: str(v) for k, v in vars(self).items() if isinstance(v, int)}
         fields["unknown"] = json.dumps(dict(self.unknown), sort_keys=True)
+        fields |= {f"lag_ms_{k}": f"{v:.3f}" for k, v in self.lag.percentiles_ms().items()}
         if self.first_error:
             fields["first_error"] = self.first_error
         return fields
@@ -112,7 +154,10 @@ class Recorder:
         self.stats = RecorderStats()
         self.path: Path | None = None
         self.failed: str | None = None
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()  # batches from the receive thread to the writer
+        self._taken = 0  # samples the receive thread has handed over
+        self._receiver: threading.Thread | None = None
+        self._fox_rate = FoxgloveRate(FOXGLOVE_PERIOD_NS)
         self._topics: dict[str, tuple[Topic, str | None] | None] = {}
         self._writer: LogWriter | None = None
         self._fox: FoxgloveLog | None = None
@@ -148,7 +193,11 @@ class Recorder:
                 self._start_foxglove(writer, cell, start_ns)
             self._thread = threading.Thread(target=self._drain, args=(writer,), name="recorder-writer", daemon=True)
             self._thread.start()
-            self._sub = session.declare_subscriber(self.key_expr, self._on_sample)
+            self._sub = session.declare_subscriber(self.key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+            self._receiver = threading.Thread(
+                target=self._receive, args=(self._sub.handler,), name="recorder-receive", daemon=True
+            )
+            self._receiver.start()
             self._token = declare_health(session, self.cell, SERVICE_NAME)
         except BaseException:
             self._close()
@@ -159,13 +208,20 @@ class Recorder:
     def __exit__(self, *exc) -> None:
         self._close(exc[1] if exc and exc[0] is not None else None)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        # zenoh's thread: no decoding here, so a burst never backs up into the network stack; a payload no topic
-        # could carry is not even copied out
-        if len(sample.payload) > MAX_PAYLOAD_BYTES:
-            self._queue.put((time.time_ns(), str(sample.key_expr), sample.kind, None))
+    def _receive(self, channel: Any) -> None:
+        """The receive thread: wait (GIL released) until zenoh holds samples, then take all it holds, each
+        stamped with the time it was taken (the receive time, to within this thread's wake-up), as one batch."""
+        now = time.time_ns
+        try:
+            while True:
+                sample = channel.recv()
+                batch = [(now(), sample)]
+                while (sample := channel.try_recv()) is not None:
+                    batch.append((now(), sample))
+                self._taken += len(batch)
+                self._queue.put(batch)
+        except zenoh.ZError:  # undeclared: the channel is closed and empty
             return
-        self._queue.put((time.time_ns(), str(sample.key_expr), sample.kind, sample.payload.to_bytes()))
 
     def _drain(self, writer: LogWriter) -> None:
         period = self.config.flush_period_s
@@ -179,10 +235,11 @@ class Recorder:
             if item is _STOP:
                 break
             if item is not None:
-                dirty |= self._record(writer, *item)
+                dirty |= self._record_batch(writer, item)
             now = time.monotonic()
             if now >= next_flush:
-                self.stats.max_queue = max(self.stats.max_queue, self._queue.qsize())
+                self.stats.max_queue = max(self.stats.max_queue, self._taken - self.stats.received)
+                dirty |= self._foxglove_pending()
                 if dirty and self.failed is None:
                     dirty = not self._flush(writer)
                 next_flush = now + period
@@ -192,7 +249,18 @@ class Recorder:
             except queue.Empty:
                 break
             if item is not _STOP:
-                self._record(writer, *item)
+                self._record_batch(writer, item)
+
+    def _record_batch(self, writer: LogWriter, batch: list[tuple[int, zenoh.Sample]]) -> bool:
+        wrote = False
+        for t_ns, sample in batch:
+            payload = sample.payload
+            # a payload no topic could carry is not even copied out of zenoh
+            data = payload.to_bytes() if len(payload) <= MAX_PAYLOAD_BYTES else None
+            wrote |= self._record(writer, t_ns, str(sample.key_expr), sample.kind, data)
+        done = time.time_ns()
+        self.stats.lag.add(done - np.fromiter((t for t, _ in batch), dtype=np.int64, count=len(batch)))
+        return wrote
 
     def _record(self, writer: LogWriter, t_ns: int, key: str, kind: zenoh.SampleKind, payload: bytes | None) -> bool:
         s = self.stats
@@ -229,7 +297,7 @@ class Recorder:
                 self.failed = str(e)
             return False
         s.written += 1
-        if self._fox is not None:
+        if self._fox is not None and self._fox_rate(t.name, arm, msg, t_ns):
             self._foxglove(t.name, arm, msg, t_ns)
         return True
 
@@ -239,6 +307,19 @@ class Recorder:
         except (OSError, ValueError) as e:  # a URDF or mesh the scene cannot take: record without the 3D view
             self.stats.foxglove_errors += 1
             self._error(f"foxglove channels not written: {type(e).__name__}: {e}")
+
+    def _foxglove_pending(self) -> bool:
+        """The newest planner step and payload target the 3D channels held back, unless a later one was drawn
+        (foxglove_rate.py): called each flush period and at the end, so the view at rest shows the arms' place."""
+        if self._fox is None:
+            return False
+        pending = self._fox_rate.take_pending()
+        for topic_name, arm, msg, t_ns in pending:
+            self._foxglove(topic_name, arm, msg, t_ns)
+        skipped = self._fox_rate.skipped
+        self.stats.foxglove_steps_skipped = skipped["steps"]
+        self.stats.foxglove_targets_skipped = skipped["payload_targets"]
+        return bool(pending)
 
     def _foxglove(self, topic_name: str, arm: str | None, msg: BaseModel, t_ns: int) -> None:
         assert self._fox is not None
@@ -281,8 +362,11 @@ class Recorder:
 
     def _close(self, error: BaseException | None = None) -> None:
         if self._sub is not None:
-            self._sub.undeclare()
+            self._sub.undeclare()  # closes the channel: the receive thread hands over what it still holds, and ends
             self._sub = None
+        if self._receiver is not None:
+            self._receiver.join()
+            self._receiver = None
         if self._token is not None:
             self._token.undeclare()
             self._token = None
@@ -293,6 +377,7 @@ class Recorder:
         if self._writer is not None:
             if self._fox is not None and self.failed is None:
                 try:
+                    self._foxglove_pending()
                     self._fox.finish()
                 except Exception as e:  # as in _foxglove: the registry's channels still close properly
                     self.stats.foxglove_errors += 1

@@ -315,28 +315,59 @@ class TypedSubscriber(Generic[M]):
 
 
 class LatestSubscriber(Generic[M]):
-    """Latest-wins input: a slot of one, so a slow reader always sees the newest message, never a queue. zenoh's
-    callback only stores the sample and wakes the reader (decoding waits until it is taken, so samples that are
-    overwritten cost nothing); ``wait`` sleeps on that wake-up rather than polling, which would add up to a poll
-    period of latency to every message."""
+    """Latest-wins input: zenoh's ``RingChannel(1)``, so a slow reader always gets the newest message and nothing
+    ever queues behind it. A sample that a newer one replaces is dropped inside zenoh, without taking the GIL or
+    being decoded; only the sample taken is decoded.
 
-    def __init__(self, session: zenoh.Session, topic: Topic | str, cell: str, arm: str | None = None):
+    ``wake=True`` (a reader that sleeps until something arrives, the planner): one thread waits on the ring with
+    the GIL released and hands each sample it gets to :meth:`wait` through a slot of one. (A Python callback would
+    not do: zenoh hands callbacks their samples through a FIFO and a thread of its own, which blocks zenoh's
+    receive thread when full, and every sample would cost a GIL hand-over.) ``wake=False`` (a reader polling at its
+    own rate, the simulator): :meth:`take` reads the ring itself and no thread is started.
+
+    One key only: a ring of one under a wildcard would let one arm's message replace another's.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, topic: Topic | str, cell: str, arm: str | None = None, *, wake: bool = True
+    ):
+        if arm is not None and ("*" in arm or "$" in arm):
+            raise ValueError(f"latest-wins takes one key, not the wildcard arm {arm!r}: subscribe per arm")
         self.topic = _as_topic(topic)
         self.key = self.topic.key(cell, arm)
         self.stats = DecodeStats()
         self.latest: M | None = None
         self._slot: zenoh.Sample | None = None
         self._arrived = threading.Event()
-        self._sub = session.declare_subscriber(self.key, self._on_sample)
+        self._sub = session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
+        # the handler, not the subscriber: a thread blocked in Subscriber.recv() holds a borrow that undeclare needs
+        self._ring: Any = self._sub.handler
+        self._pump: threading.Thread | None = None
+        if wake:
+            self._pump = threading.Thread(target=self._forward, name=f"latest {self.key}", daemon=True)
+            self._pump.start()
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            self._slot = sample  # one reference assignment: atomic under the GIL
-            self._arrived.set()
+    def _forward(self) -> None:
+        try:
+            while True:
+                sample = self._ring.recv()  # the GIL released while it waits
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._slot = sample  # one reference assignment: atomic under the GIL
+                    self._arrived.set()
+        except zenoh.ZError:  # undeclared: the ring is closed
+            return
+
+    def _next_sample(self) -> zenoh.Sample | None:
+        if self._pump is not None:
+            sample, self._slot = self._slot, None
+            return sample
+        while (sample := self._ring.try_recv()) is not None and sample.kind != zenoh.SampleKind.PUT:
+            pass
+        return sample
 
     def take(self) -> M | None:
         """The message that arrived since the last call (the newest if several did), else None. Never blocks."""
-        sample, self._slot = self._slot, None
+        sample = self._next_sample()
         if sample is None:
             return None
         msg = cast(M | None, decode_payload(self.topic, sample.key_expr, sample.payload, self.stats))
@@ -345,7 +376,9 @@ class LatestSubscriber(Generic[M]):
         return msg
 
     def wait(self, timeout: float) -> M | None:
-        """Like take(), but waits up to ``timeout`` seconds for a message."""
+        """Like take(), but waits up to ``timeout`` seconds for a message (``wake=True`` only)."""
+        if self._pump is None:
+            raise RuntimeError(f"{self.key}: wait() needs a LatestSubscriber made with wake=True")
         deadline = time.monotonic() + timeout
         while True:
             self._arrived.clear()  # before take(): a sample stored after it sets the event again
@@ -356,7 +389,9 @@ class LatestSubscriber(Generic[M]):
             self._arrived.wait(remaining)
 
     def undeclare(self) -> None:
-        self._sub.undeclare()
+        self._sub.undeclare()  # closes the ring, which ends the waiting thread
+        if self._pump is not None:
+            self._pump.join(timeout=1.0)
 
     def __enter__(self) -> LatestSubscriber[M]:
         return self

@@ -2,11 +2,12 @@
 
     python -m services.simulator.service --cell ur5_trio [--gui] [--rate 1000] [--state-rate 250]
 
-Reads, under teleop/<cell>/: ``arm/*/command`` (the latest q per arm is the motor target, if it passes the
-command contract of kinematics/command_check.py: within the joint limits and the per-command velocity bound)
-and ``payload/target`` (moves the visual payload sphere). Publishes ``arm/<arm>/state`` for every arm at the
-state rate, ``simulator/diagnostics`` (commands applied and refused) every second, and holds the liveliness
-token ``health/simulator``.
+Reads, under teleop/<cell>/: ``arm/<arm>/command`` for each arm, latest wins (each physics tick takes the newest
+command per arm and never looks at the ones it superseded; it is the motor target if it passes the command
+contract of kinematics/command_check.py: the arm of its key, within the joint limits and the velocity bound from
+the last applied one over the commands in between) and ``payload/target`` (latest wins too; moves the visual
+payload sphere). Publishes ``arm/<arm>/state`` for every arm at the state rate, ``simulator/diagnostics``
+(commands applied and refused) every second, and holds the liveliness token ``health/simulator``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from schemas.messages import JointCommand, JointState, PayloadTarget, SimulatorD
 from services.runtime.bus import (
     LatestSubscriber,
     TypedPublisher,
-    TypedSubscriber,
     add_bus_arguments,
     bus_config_from_args,
     declare_health,
@@ -49,14 +49,17 @@ TIMING_WINDOW = 20_000
 
 class CommandInbox:
     """The latest applied command per arm, in the cell's joint order, after the command contract's check
-    (kinematics/command_check.py: joint names, finite, within the joint limits, within the per-command velocity
-    bound of the last applied command). Filled on zenoh's thread, read by the stepping loop: each slot is
-    replaced by a new array (one dict assignment, atomic under the GIL), so the loop never sees half a command.
-    Only q is used; dq is not fed forward (see world.Gains)."""
+    (kinematics/command_check.py: joint names, finite, within the joint limits, within the velocity bound of the
+    last applied command). The stepping loop takes the newest command per arm and puts it here; the ones it
+    superseded were never looked at, so the bound spans the commands in between, by sequence number, and no more
+    than the time since the last applied command allows (a stalled loop then catches up on a moving arm instead
+    of refusing every later command). Only q is used; dq is not fed forward (see world.Gains)."""
 
     def __init__(self, cell: CellModel, q0: np.ndarray | None = None, max_step_s: float = DEFAULT_MAX_STEP_S):
         self.check = CommandCheck(cell, cell.rest_q if q0 is None else q0, max_step_s)
+        self.max_step_s = max_step_s
         self._latest: dict[str, np.ndarray] = {}
+        self._applied: dict[str, tuple[int, float]] = {}  # arm -> (header seq, monotonic time) of the last applied
         self.last_refusal: str | None = None
 
     @property
@@ -67,16 +70,36 @@ class CommandInbox:
     def rejected(self) -> dict[str, int]:
         return dict(self.check.refused)
 
-    def put(self, msg: JointCommand) -> bool:
-        verdict = self.check(msg.arm, msg.names, msg.q)
+    def spans(self, arm: str, seq: int, now: float) -> float:
+        """How many commands' bounds a move from the last applied command to the one numbered ``seq`` may take:
+        the commands in between and this one, if the numbers go up (a restarted planner counts from 0 again), and
+        at most what the time since then allows, a command per ``max_step_s`` plus one of delivery jitter."""
+        last = self._applied.get(arm)
+        if last is None or seq <= last[0]:
+            return 1.0
+        return float(min(seq - last[0], 2.0 + (now - last[1]) / self.max_step_s))
+
+    def put(self, msg: JointCommand, key_arm: str | None = None, now: float | None = None) -> bool:
+        """Check ``msg`` and keep it as its arm's latest if it passes; ``key_arm``: the arm of the key it came on,
+        which it must name."""
+        if key_arm is not None and msg.arm != key_arm:
+            self.check.refused["unknown_arm"] += 1
+            self._refused("unknown_arm", f"{key_arm[:MAX_NAME_LENGTH]}'s key carried a command for another arm")
+            return False
+        now = time.monotonic() if now is None else now
+        verdict = self.check(msg.arm, msg.names, msg.q, self.spans(msg.arm, msg.header.seq, now))
         if verdict.q is None:
             reason = verdict.reason or "refused"
-            self.last_refusal = f"{msg.arm[:MAX_NAME_LENGTH]}: {reason}: {verdict.detail}"[:MAX_DETAIL_LENGTH]
-            if self.check.refused[reason] == 1:
-                log.warning("refused a command (%s); further ones are only counted", self.last_refusal)
+            self._refused(reason, f"{msg.arm[:MAX_NAME_LENGTH]}: {reason}: {verdict.detail}")
             return False
         self._latest[msg.arm] = verdict.q
+        self._applied[msg.arm] = (msg.header.seq, now)
         return True
+
+    def _refused(self, reason: str, text: str) -> None:
+        self.last_refusal = text[:MAX_DETAIL_LENGTH]
+        if self.check.refused[reason] == 1:
+            log.warning("refused a command (%s); further ones are only counted", self.last_refusal)
 
     def get(self, arm: str) -> np.ndarray | None:
         return self._latest.get(arm)
@@ -151,8 +174,13 @@ class Simulator:
             self.pub_diagnostics: TypedPublisher[SimulatorDiagnostics] = TypedPublisher(
                 session, "simulator_diagnostics", self.name
             )
-            self.sub_command = TypedSubscriber(session, "command", self.name, self.inbox.put, arm="*")
-            self.sub_payload: LatestSubscriber[PayloadTarget] = LatestSubscriber(session, "payload_target", self.name)
+            # latest wins, read by the stepping loop itself (no thread): one ring of one per arm's key
+            self.sub_commands: dict[str, LatestSubscriber[JointCommand]] = {
+                a.name: LatestSubscriber(session, "command", self.name, a.name, wake=False) for a in self.cell.arms
+            }
+            self.sub_payload: LatestSubscriber[PayloadTarget] = LatestSubscriber(
+                session, "payload_target", self.name, wake=False
+            )
             self.token = declare_health(session, self.name, SERVICE_NAME)
         except BaseException:
             self._close()
@@ -171,7 +199,8 @@ class Simulator:
         try:
             if self.session is not None and not self.session.is_closed():
                 self.token.undeclare()
-                self.sub_command.undeclare()
+                for sub in self.sub_commands.values():
+                    sub.undeclare()
                 self.sub_payload.undeclare()
         finally:
             self._close()
@@ -202,7 +231,10 @@ class Simulator:
         k = 0
         while life.running:
             start = time.perf_counter()
-            for a in arms:
+            for a, sub in self.sub_commands.items():
+                msg = sub.take()
+                if msg is not None:
+                    self.inbox.put(msg, key_arm=a)
                 cmd = self.inbox.get(a)
                 if cmd is not None and cmd is not applied[a]:
                     world.command(a, cmd)
@@ -250,13 +282,16 @@ class Simulator:
             self.stats.states_published += 1
 
     def publish_diagnostics(self) -> SimulatorDiagnostics:
-        bus = self.sub_command.stats  # what never became a command: over the size bound, or not a JointCommand
-        undecodable = {"oversized": bus.oversized, "undecodable": bus.decode_errors - bus.oversized}
+        # what never became a command: over the size bound, or not a JointCommand
+        stats = [sub.stats for sub in self.sub_commands.values()]
+        oversized = sum(s.oversized for s in stats)
+        undecodable = {"oversized": oversized, "undecodable": sum(s.decode_errors for s in stats) - oversized}
+        last_error = next((s.last_error for s in stats if s.last_error), None)
         diag = SimulatorDiagnostics(
             header=self.pub_diagnostics.next_header(),
             applied=self.inbox.accepted,
             refused=self.inbox.rejected | {k: n for k, n in undecodable.items() if n},
-            last_refusal=(self.inbox.last_refusal or bus.last_error or "")[:MAX_DETAIL_LENGTH] or None,
+            last_refusal=(self.inbox.last_refusal or last_error or "")[:MAX_DETAIL_LENGTH] or None,
         )
         self.pub_diagnostics.put(diag)
         return diag
