@@ -115,8 +115,15 @@ class InputBridge:
         self.udp = ControllerSocket(cfg.udp_host, cfg.udp_port, RECV_SIZE, pin_sources=cfg.pin_sources)
         try:
             session = self.session = self.session if self.session is not None else open_session(cfg.bus)
-            self.pub_controller: TypedPublisher[ControllerState] = TypedPublisher(session, "controller", cfg.cell)
-            self.pub_target: TypedPublisher[PayloadTarget] = TypedPublisher(session, "payload_target", cfg.cell)
+            # block rather than drop on a congested link: the recorder must get every one, and a slowed bridge
+            # only coalesces more targets (latest wins)
+            block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+            self.pub_controller: TypedPublisher[ControllerState] = TypedPublisher(
+                session, "controller", cfg.cell, **block
+            )
+            self.pub_target: TypedPublisher[PayloadTarget] = TypedPublisher(
+                session, "payload_target", cfg.cell, **block
+            )
             self.pub_diagnostics: TypedPublisher[BridgeDiagnostics] = TypedPublisher(
                 session, "bridge_diagnostics", cfg.cell
             )
