@@ -117,12 +117,12 @@ class InputBridge:
             session = self.session = self.session if self.session is not None else open_session(cfg.bus)
             # block rather than drop on a congested link: the recorder must get every one, and a slowed bridge
             # only coalesces more targets (latest wins)
-            block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+            block = zenoh.CongestionControl.BLOCK
             self.pub_controller: TypedPublisher[ControllerState] = TypedPublisher(
-                session, "controller", cfg.cell, **block
+                session, "controller", cfg.cell, congestion_control=block
             )
             self.pub_target: TypedPublisher[PayloadTarget] = TypedPublisher(
-                session, "payload_target", cfg.cell, **block
+                session, "payload_target", cfg.cell, congestion_control=block
             )
             self.pub_diagnostics: TypedPublisher[BridgeDiagnostics] = TypedPublisher(
                 session, "bridge_diagnostics", cfg.cell
