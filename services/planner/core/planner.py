@@ -320,6 +320,10 @@ class Planner:
                 self.q_anchor = np.where(moved, s.q_next, self.q_anchor)
         else:
             m, choice, self.q_guess = self.manip.m_of(jac_local), np.zeros(len(targets), dtype=int), r.q
+        return self._finish(r, targets, m, choice, t0, reseeded, jac_local)
+
+    def _finish(self, r, targets, m, choice, t0: float, reseeded, jac_local: np.ndarray) -> StepOutput:
+        """The step's solution becomes the planner's state; its output, as both step paths report it."""
         self.q_before, self.q = self.q, r.q
         self.free_angle = r.free_angle
         return StepOutput(
@@ -438,27 +442,12 @@ class Planner:
             self._probe(targets, r, m, dt)
         self.phi_ref = self.steer.update(r.free_angle, slope, dt)
         self.q_guess = r.q
-        self.q_before, self.q = self.q, r.q
-        self.free_angle = r.free_angle
         omega = self.steer.omega
         if self.steer.busy:
             choice = np.where(np.abs(omega) > SETTLED_RATE, np.sign(omega), 0).astype(int)
         else:
             choice = self._no_choice  # the objective alone moves the free angle: no steering to report
-        return StepOutput(
-            r.q,
-            targets,
-            m,
-            r.pos_err,
-            r.rot_err,
-            r.free_angle,
-            r.iterations,
-            choice,
-            time.perf_counter() - t0,
-            r.solve_time_s,
-            reseeded,
-            self._m_arm(r.evaluation.jac_local, m),
-        )
+        return self._finish(r, targets, m, choice, t0, reseeded, r.evaluation.jac_local)
 
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
         """d log m / d phi per arm: the gradient along the joint motion J+ e_x turning each tool about its bar."""
