@@ -79,8 +79,6 @@ def test_base_jacobian_columns_match_finite_differences(mobile, rng):
             dq[j] = eps
             ep, em = ik.evaluate(q + dq, rot_T, pos), ik.evaluate(q - dq, rot_T, pos)
             np.testing.assert_allclose(ev.jac[:, j], (ep.err.ravel() - em.err.ravel()) / (2 * eps), atol=1e-6)
-            if ev.nh_jac is not None:
-                np.testing.assert_allclose(ev.nh_jac[:, j], (ep.nh_err - em.nh_err) / (2 * eps), rtol=1e-6, atol=1e-4)
     # log m over the whole block, base columns included (prismatic joints in the Lie-bracket formula)
     _, grad = manip_gradient.log_manipulability(ev.jac_local, ik.arm_start, ik.arm_stop)
     for j in (0, 1, 2, 3, 5):
@@ -136,7 +134,7 @@ def test_omni_bases_carry_the_payload_beyond_the_arms_reach():
 def test_differential_drive_bases_never_move_sideways(diff):
     n = 500
     s = 0.5 * (1 - np.cos(np.linspace(0, np.pi, n)))
-    planner, qs, errs = _run(diff, "C", [_payload(1.0 * k, 0.0, 0.0, diff) for k in s])
+    _, qs, errs = _run(diff, "C", [_payload(1.0 * k, 0.0, 0.0, diff) for k in s])
     assert errs.max() < 1e-3
     for a in diff.arms:
         b = qs[:, a.base_idx]
@@ -145,9 +143,8 @@ def test_differential_drive_bases_never_move_sideways(diff):
         sideways = -np.sin(mid) * d[:, 0] + np.cos(mid) * d[:, 1]
         forward = np.cos(mid) * d[:, 0] + np.sin(mid) * d[:, 1]
         assert np.abs(sideways).max() < 1e-12
-        assert np.abs(forward).sum() > 0.2  # it did drive (the arm takes the rest: the cell's base weight is 1e4)
+        assert np.abs(forward).sum() > 0.9  # it drove along (the heading planner follows the handle)
         assert np.all(np.abs(d) * 144 <= a.velocity[:3])  # within its velocity bounds
-    assert planner.sideways_removed_m < 1e-4  # the IK's own constraint already held it to that
 
 
 def test_base_limits_reach_the_command_check(mobile):

@@ -29,16 +29,6 @@ from kinematics.tool_frames import ToolFrames
 
 from . import kernels, manip_gradient
 
-# A differential-drive base's sideways motion is one more residual of its arm, weighted this much over the pose
-# error's w_err; the planner then removes what is left exactly (planner.py, ``nonholonomic``), moving the tool by
-# as much. Measured on ur5_trio_diffdrive (base weight 1), a straight 3 m carry, scenario B: weight 1e2 -> step
-# p50 0.14 ms, at most 0.42 um removed in a frame; 1e4 -> 0.21 ms, 0.90 um; 1e6 -> 2.6 ms, 1.0 um (the Newton
-# system that stiff runs to max_iterations). The IK with the constraint alone (no projection) would leave that
-# much sideways motion in the commands; the projection alone (weight 0) dropped up to 165 mm in a frame, i.e. as
-# much tool error.
-NH_WEIGHT = 1e2
-NH_SCALE = float(np.sqrt(NH_WEIGHT))
-
 # A Newton decrement below this (cost units: w_err * m^2, i.e. ~1e-9 m of pose) is no progress at all.
 DECREMENT_FLOOR = 1e-14
 
@@ -91,8 +81,6 @@ class Evaluation:
     err: np.ndarray  # (A, 6) position error [m], rotation error [rad]
     jac: np.ndarray  # (6A, nq) d err / dq
     jac_local: np.ndarray  # (A, 6, nq) frame Jacobians in the tool frame
-    nh_err: np.ndarray | None = None  # (A,) diff-drive bases' sideways motion (scaled), where there are some
-    nh_jac: np.ndarray | None = None  # (A, nq)
     logm: np.ndarray | None = None  # (A,) log m, where the objective needs it
     grad_logm: np.ndarray | None = None  # (nq,)
     cost: np.ndarray | None = None  # (A,)
@@ -147,10 +135,14 @@ class CellIK:
             if a.mobile_base is not None:
                 self.w_reg[a.base_idx] *= a.mobile_base.weight
         diff = [i for i, a in enumerate(cell.arms) if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
-        self.diff_arms = np.array(diff, dtype=np.int64)
         self.diff_q = np.array([cell.arms[i].base_idx for i in diff], dtype=np.int64).reshape(-1, 3)
         self.base_ref: np.ndarray | None = None  # (nq,) the last commanded q, whose base entries count
-        self._no_nh = np.zeros((1, 1))
+        # Differential-drive bases are driven by the heading planner (heading.py), not solved for: while ``hold``
+        # is set (their x, y, yaw, (k, 3)), every solve starts them there and gives them no step.
+        self.hold: np.ndarray | None = None
+        self._held = np.zeros(cell.nq, dtype=np.bool_)
+        self._held[self.diff_q.ravel()] = True
+        self._none_held = np.zeros(cell.nq, dtype=np.bool_)
         self._no_terms = FreeAngleTerms(np.zeros(self.A), np.zeros(self.A))
         self._no_logm = np.zeros(self.A)
         self._no_grad = np.zeros(cell.nq)
@@ -167,8 +159,6 @@ class CellIK:
         err, jac = np.empty((A, 6)), np.empty((6 * A, self.model.nv))
         so3_kernels.pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac)
         ev = Evaluation(q, err, jac, jac_local)
-        if len(self.diff_arms) and self.base_ref is not None:
-            ev.nh_err, ev.nh_jac = self.sideways(q, self.base_ref)
         if terms is not None and terms.w_m > 0.0 and terms.tangent is None:
             ev.logm, ev.grad_logm = manip_gradient.log_manipulability(
                 jac_local, self.arm_start, self.arm_stop, terms.m_floor
@@ -178,13 +168,10 @@ class CellIK:
                 ev.logm, ev.grad_logm = m, ev.grad_logm * m[self.arm_of]
         return ev
 
-    def sideways(self, q: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each differential-drive base's motion from ``ref`` to ``q`` across its heading halfway (the chord of
-        the arc a wheeled base drives at constant speeds lies along that heading: zero for every motion it can
-        make in one frame), scaled by NH_SCALE, and its Jacobian; zero for the other arms."""
-        err, jac = np.zeros(self.A), np.zeros((self.A, self.cell.nq))
-        kernels.sideways(q, ref, self.diff_arms, self.diff_q, NH_SCALE, err, jac)
-        return err, jac
+    @property
+    def held(self) -> np.ndarray:
+        """(nq,) bool: the joints the solves give no step (the differential-drive bases, while held)."""
+        return self._none_held if self.hold is None else self._held
 
     def regularization_target(self, q_ref: np.ndarray) -> np.ndarray:
         """``q_ref`` with every mobile base's entries at its last pose (once the planner has set one)."""
@@ -216,10 +203,6 @@ class CellIK:
         )
         grad = (2 * p.w_err) * (r @ jac) + (2 * self.w_reg) * dq
         H = (2 * p.w_err) * (jac.T @ jac)
-        if ev.nh_err is not None and ev.nh_jac is not None:
-            cost += p.w_err * ev.nh_err**2
-            grad += (2 * p.w_err) * (ev.nh_err @ ev.nh_jac)
-            H += (2 * p.w_err) * (ev.nh_jac.T @ ev.nh_jac)
         diag = 2 * self.w_reg
         if (q < self.lo_m).any() or (q > self.hi_m).any():
             d_lo = np.maximum(self.lo_m - q, 0.0)
@@ -254,6 +237,12 @@ class CellIK:
                 grad += (2 * p.w_lim * d * np.sign(phi)) @ jx
                 H += (jx.T * (2 * p.w_lim * (d > 0))) @ jx
         H[self._diag, self._diag] += diag
+        held = self.held
+        if held.any():  # held joints: no gradient, and a unit row and column (their step is zero)
+            grad[held] = 0.0
+            H[held, :] = 0.0
+            H[:, held] = 0.0
+            H[held, held] = 1.0
         ev.cost, ev.grad, ev.hess = cost, grad, H
 
     def newton(
@@ -286,9 +275,7 @@ class CellIK:
             p.w_err,
             self.w_reg,
             p.w_lim,
-            ev.nh_err is not None,
-            self._no_logm if ev.nh_err is None else ev.nh_err,
-            self._no_nh if ev.nh_jac is None else ev.nh_jac,
+            self.held,
             free,
             p.free_bound,
             t.w_phi,
@@ -328,7 +315,11 @@ class CellIK:
         q_ref = self.regularization_target(q_ref)
         rot_T = np.array([t.rotation.T for t in targets])
         pos_t = np.array([t.translation for t in targets])
-        ev = self.evaluate(self.clip(q_init), rot_T, pos_t, terms)
+        q_init = self.clip(q_init)
+        if self.hold is not None:
+            q_init = q_init.copy()
+            q_init[self.diff_q] = self.hold
+        ev = self.evaluate(q_init, rot_T, pos_t, terms)
         cost, gnorm, step = self.newton(ev, q_ref, free, terms)
         iterations = np.zeros(self.A, dtype=int)
         converged = gnorm < p.residual

@@ -54,9 +54,7 @@ def newton_system(
     w_err,
     w_reg,
     w_lim,
-    nh,
-    nh_err,
-    nh_jac,
+    held,
     free,
     free_bound,
     w_phi,
@@ -95,14 +93,6 @@ def newton_system(
                 g[j] += 2.0 * w_err * jj * r
                 for k in range(j + 1):
                     H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
-        if nh:
-            r = nh_err[a]
-            c += w_err * r * r
-            for j in range(n):
-                jj = nh_jac[a, s + j]
-                g[j] += 2.0 * w_err * jj * r
-                for k in range(j + 1):
-                    H[j, k] += 2.0 * w_err * jj * nh_jac[a, s + k]
         if free and w_phi[a] > 0.0:
             dp = err[a, 3] - phi_ref[a]
             c += w_phi[a] * dp * dp
@@ -147,6 +137,14 @@ def newton_system(
         for j in range(n):
             for k in range(j):
                 H[k, j] = H[j, k]
+        for j in range(n):
+            if held[s + j]:
+                # a joint held where it is (a base the heading planner drives): no step, no gradient
+                for k in range(n):
+                    H[j, k] = 0.0
+                    H[k, j] = 0.0
+                H[j, j] = 1.0
+                g[j] = 0.0
         gn = 0.0
         for j in range(n):
             gn += g[j] * g[j]
@@ -170,13 +168,16 @@ def newton_system(
                     entered = True
                     edge = free_bound if phi + dphi > 0 else -free_bound
                     for j in range(n):
+                        if held[s + j]:
+                            continue
                         jj = jac[r0 + 3, s + j]
                         g[j] -= 2.0 * w_lim * (phi - edge) * jj
                         for k in range(n):
-                            H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
+                            if not held[s + k]:
+                                H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
         for j in range(n):
             qj, xj = q[s + j], x[j]
-            if lo_m[s + j] <= qj <= hi_m[s + j]:
+            if not held[s + j] and lo_m[s + j] <= qj <= hi_m[s + j]:
                 if qj + xj > hi_m[s + j]:
                     entered = True
                     g[j] -= 2.0 * w_lim * (qj - hi_m[s + j])
@@ -192,21 +193,6 @@ def newton_system(
             step[s + j] = x[j]
             dec += g[j] * x[j]  # g holds -gradient (of the model) here
         decrement[a] = dec
-
-
-@nb.njit(cache=True)
-def sideways(q, ref, diff_arms, diff_q, scale, err, jac):
-    """Per differential-drive base k (its arm diff_arms[k], its x, y, yaw at diff_q[k]): err[arm] = scale times its
-    motion from ``ref`` to ``q`` across the halfway heading, jac[arm] its gradient (ik.CellIK.sideways)."""
-    for k in range(diff_arms.shape[0]):
-        a, ix, iy, it = diff_arms[k], diff_q[k, 0], diff_q[k, 1], diff_q[k, 2]
-        dx, dy = q[ix] - ref[ix], q[iy] - ref[iy]
-        mid = 0.5 * (q[it] + ref[it])
-        c, s = np.cos(mid), np.sin(mid)
-        err[a] = scale * (c * dy - s * dx)
-        jac[a, ix] = -scale * s
-        jac[a, iy] = scale * c
-        jac[a, it] = -0.5 * scale * (c * dx + s * dy)
 
 
 @nb.njit(cache=True)

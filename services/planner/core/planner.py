@@ -42,11 +42,11 @@ import numpy as np
 import pinocchio as pin
 
 from kinematics.cell_model import CellModel
-from kinematics.mobile_base import on_arcs
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS, Regularization, Scenario, WarmStart
 
 from . import kernels, manip_gradient
 from .free_angle import FreeAngleController, FreeAngleParams
+from .heading import HeadingPlanner
 from .ik import CellIK, FreeAngleTerms, IKParams, IKResult
 from .manipulability import ManipulabilityStep
 
@@ -157,7 +157,9 @@ class Planner:
         self.reseed_tries = 0  # frames that tried one
         self.mobile = cell.mobile
         self._arm_start = self.ik.arm_start + np.array([a.n_base for a in cell.arms])
-        self.sideways_removed_m = 0.0  # the largest sideways motion of a diff-drive base removed after a solve
+        # Differential-drive bases: driven by the heading planner, the IK solves their arms with them held there
+        self.heading = HeadingPlanner.for_cell(cell) if len(self.ik.diff_q) else None
+        self._starting = False  # start() settles with the bases held where they are
 
     # --- start -----------------------------------------------------------------------------------------
     def start(
@@ -172,12 +174,25 @@ class Planner:
         (or from ``q_seed``, e.g. the robot's measured state), then this scenario's own solve, and for C the
         manipulability steps until they stop firing. A seed that is not a finite configuration within the joint
         limits (to ``SEED_TOLERANCE``) is refused with a ValueError."""
+        self._starting = True
+        try:
+            return self._start(payload, q_seed, seeds, settle_steps, rng_seed)
+        finally:
+            self._starting = False
+
+    def _start(
+        self, payload: pin.SE3 | None, q_seed: np.ndarray | None, seeds: int, settle_steps: int, rng_seed: int
+    ) -> np.ndarray:
         payload = self.cell.home if payload is None else payload
         if q_seed is not None:
             q_seed = self.checked_seed(q_seed)
         targets = self.cell.handle_targets(payload)
         rest = self.cell.rest_q
         self.ik.base_ref = None  # the start places the bases (towards their rest pose) before anything moves
+        if self.heading is not None:  # differential-drive bases start where they are
+            held = (rest if q_seed is None else q_seed)[self.ik.diff_q]
+            self.heading.reset(held)
+            self.ik.hold = held
         rng = np.random.default_rng(rng_seed)
         candidates = [rest if q_seed is None else q_seed]
         candidates += [
@@ -287,6 +302,9 @@ class Planner:
         nxt.off_frames = self.off_frames.copy()
         nxt.reseeds = self.reseeds
         nxt.reseed_wait = self.reseed_wait.copy()
+        if self.heading is not None:  # the bases drive on as they were
+            nxt.heading = self.heading.copy()
+            nxt.ik.hold = None if self.ik.hold is None else self.ik.hold.copy()
         b = nxt.steer.p.bound
         nxt.phi_ref = np.clip(self.free_angle, -b, b)  # D's steering starts where the free angle is
         return nxt
@@ -300,8 +318,11 @@ class Planner:
             raise RuntimeError("call start() before step()")
         t0 = time.perf_counter()
         targets = self.cell.handle_targets(payload)
+        dt = NOMINAL_FRAME_S if dt_s is None else dt_s
+        if self.heading is not None and not self._starting:
+            self.ik.hold = self.heading.step_targets(targets, dt)
         if self.scenario == "D":
-            return self._step_d(targets, NOMINAL_FRAME_S if dt_s is None else dt_s, t0)
+            return self._step_d(targets, dt, t0)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
         if self.mobile:
             self.ik.base_ref = self.q
@@ -309,8 +330,6 @@ class Planner:
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_ref)
-        if self.mobile:
-            r.q = self.nonholonomic(r.q)
         jac_local = r.evaluation.jac_local
         if self.scenario == "C":
             s = self.manip(r.q, jac_local)
@@ -347,19 +366,6 @@ class Planner:
         out = np.empty(len(self.cell.arms))
         kernels.manipulability(jac_local, self._arm_start, self.ik.arm_stop, out)
         return out
-
-    def nonholonomic(self, q: np.ndarray) -> np.ndarray:
-        """``q`` with each differential-drive base's motion since the last solution put on its arc: the motion
-        along the heading halfway kept, the sideways rest (the IK's residual of the constraint, ik.NH_WEIGHT)
-        dropped. Exact, so the commanded bases never move sideways; what is dropped is counted."""
-        d = self.ik.diff_q
-        if not len(d) or self.q is None:
-            return q
-        arcs, dropped = on_arcs(self.q[d], q[d])
-        self.sideways_removed_m = max(self.sideways_removed_m, float(dropped.max()))
-        out = q.copy()
-        out[d] = arcs
-        return self.ik.clip(out)
 
     def _recover(self, r: IKResult, targets: list[pin.SE3], q_ref: np.ndarray) -> tuple[IKResult, np.ndarray]:
         """``r``, with the arms that have been off their grasp for their wait solved again from the start's seeds
@@ -432,8 +438,6 @@ class Planner:
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
-        if self.mobile:
-            r.q = self.nonholonomic(r.q)
         logm, grad = self._log_m(r)
         self._tangent = (r.q, grad)
         m = np.exp(logm)
