@@ -3,11 +3,12 @@
 # along the drive direction and turns towards the payload with its shoulder pan (rest pan = ur5_trio's base yaw
 # minus its own yaw, the same arm geometry as ur5_trio's, since the pan axis passes through the robot's base origin).
 # Base bounds: 1.5 m/s and 2 rad/s, 1.5 m/s^2 and 3 rad/s^2 (assumed, as ur5_trio_omni's).
-# weight 1e4: every frame's base motion costs 1e4 times an arm joint's, so the per-frame IK moves the bases only as
-# far as the arms cannot. Measured on carry, scenario B (largest base velocity over its bound; position error p99):
-# weight 1: 17 (bases spun at up to 34 rad/s), 1.4 mm; 100: 5.1, 8.3 mm; 1000: 1.4, 34.8 mm; 1e4: 0.34, 0.64 mm.
-# A non-holonomic base has no per-frame answer to a sideways payload motion (square2m's second side): that needs a
-# heading planner ahead of the IK (docs/mobile_bases.md).
+# The bases are driven by the heading planner (services/planner/core/heading.py), which turns each towards its
+# handle's motion within these bounds; the IK solves the arms with the bases held there, so ``weight`` (the base
+# joints' regularisation, for bases the IK solves) does not enter. Measured before the heading planner, with the
+# IK solving the bases (carry, scenario B; largest base velocity over its bound; position error p99):
+# weight 1: 17 (bases spun at up to 34 rad/s), 1.4 mm; 100: 5.1, 8.3 mm; 1000: 1.4, 34.8 mm; 1e4: 0.34, 0.64 mm;
+# square2m's second side asks for sideways motion, which no per-frame IK can give (docs/mobile_bases.md).
 # Three UR5 (example-robot-data) on a circle of 1.5 m diameter, each facing the centre (paper, Sec. IV-A).
 # Robot i sits at azimuth 90 + 120 i degrees; its base x axis points at the centre (yaw = azimuth + 180).
 # Each holds the handle on the payload equator that faces it. Rest pose: the UR "home" posture
