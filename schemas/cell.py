@@ -67,7 +67,8 @@ BASE_JERK_RISE_S = 0.05
 class MobileBaseConfig(Strict):
     """A planar mobile base under a robot: its x, y [m] and yaw [rad] in the cell frame are three joints of the
     cell's q (kinematics/cell_model.py), starting at the robot's ``base`` placement. ``omni`` moves in any planar
-    direction; ``diff_drive`` has no sideways velocity (the heading planner drives it, services/planner/core/heading.py)."""
+    direction; ``diff_drive`` has no sideways velocity (a heading planner drives it, services/planner/core/
+    heading.py)."""
 
     kind: BaseKind
     velocity: tuple[float, float] = Field(description="bound per axis: x and y [m/s], yaw [rad/s]")
