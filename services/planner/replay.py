@@ -81,7 +81,14 @@ def replay(
     limiter = None
     if limit_commands:
         try:
-            limiter = JointLimiter(*cell_model.joint_limits(), lower=cell_model.lower, upper=cell_model.upper)
+            # differential-drive bases kept on their arcs (the limiter's joints are the cell's q)
+            diff = [a.base_idx for a in cell_model.arms if a.mobile_base and a.mobile_base.kind == "diff_drive"]
+            limiter = JointLimiter(
+                *cell_model.joint_limits(),
+                lower=cell_model.lower,
+                upper=cell_model.upper,
+                arcs=np.array(diff, dtype=int).reshape(-1, 3),
+            )
         except ValueError as e:
             raise ReplayError(str(e)) from None
     out = Path(out)

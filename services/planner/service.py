@@ -35,6 +35,7 @@ import threading
 import time
 
 import numpy as np
+import pinocchio as pin
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -206,7 +207,12 @@ class PlannerService:
                 raise PlannerServiceError(f"{exc}; or run with --no-limit-commands") from None
             idx = self._guard_idx
             lower, upper = self.cell.lower[idx], self.cell.upper[idx]
-            self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper)
+            # the differential-drive bases' joints among the limiter's (its joints are the guard's order)
+            at = np.empty(self.cell.nq, dtype=int)
+            at[idx] = np.arange(len(idx))
+            self.limiter = JointLimiter(
+                config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper, arcs=at[self._diff_q]
+            )
         self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
         self._target_last_ns: int | None = None  # when the last target was stepped
         self._lag: float | None = None
@@ -358,13 +364,7 @@ class PlannerService:
                 payload = self.check_target(start.position.as_list(), start.orientation.as_list()).pose
             except TargetRefused as exc:
                 raise PlannerServiceError(f"the start payload: {exc}") from None
-        settled = self.planner.start(payload=payload, q_seed=measured)
-        self.guard.reset(measured[self._guard_idx], time.time_ns())
-        if self.limiter is not None:
-            self.limiter.reset(measured[self._guard_idx])
-        self._stamp_last = self._target_last_ns = None
-        self.q_command = measured
-        self.behind = True
+        settled = self.settle(measured, payload)
         log.info(
             "started from the measured state in %.2f s; the arms are %.3g rad (largest joint) from the "
             "settled solution and catch up under the %s",
@@ -374,6 +374,18 @@ class PlannerService:
         )
         self.started.set()
         return measured
+
+    def settle(self, measured: np.ndarray, payload: pin.SE3 | None = None, stamp_ns: int | None = None) -> np.ndarray:
+        """The planner settled at ``payload`` (default: home) seeded from the ``measured`` configuration, and the
+        commands set to go on from ``measured`` (the guard's and the limiter's state). Returns the settled q."""
+        settled = self.planner.start(payload=payload, q_seed=measured)
+        self.guard.reset(measured[self._guard_idx], time.time_ns() if stamp_ns is None else stamp_ns)
+        if self.limiter is not None:
+            self.limiter.reset(measured[self._guard_idx])
+        self._stamp_last = self._target_last_ns = None
+        self.q_command = measured
+        self.behind = True
+        return settled
 
     # --- running ------------------------------------------------------------------------------------------
     def _on_driver_token(self, sample: zenoh.Sample) -> None:
@@ -393,6 +405,7 @@ class PlannerService:
         if measured is None:
             return None
         last = self.q_command
+        self.planner.bases_at(measured)  # the differential-drive bases drive on from where they stand
         self.guard.reset(measured[self._guard_idx], time.time_ns())
         if self.limiter is not None:
             self.limiter.reset(measured[self._guard_idx])
@@ -477,6 +490,27 @@ class PlannerService:
 
     def publish_commands(self, stamp_ns: int) -> GuardStep:
         """Commands towards the planner's current solution, through the limiter and then the guard."""
+        q, dq, g = self.next_command(stamp_ns)
+        for a in self.cell.arms:
+            pub = self.pub_command[a.name]
+            pub.put(
+                JointCommand(
+                    header=_header(pub, stamp_ns),
+                    arm=a.name,
+                    names=list(a.joint_names),
+                    q=q[a.q_idx].tolist(),
+                    dq=dq[a.q_idx].tolist(),
+                    scenario=self.planner.scenario,
+                    step=self.step_index,
+                    target_seq=self.target_seq,
+                    origin_stamp_ns=self.origin_stamp_ns,
+                )
+            )
+        return g
+
+    def next_command(self, stamp_ns: int) -> tuple[np.ndarray, np.ndarray, GuardStep]:
+        """The next command (q, dq over the cell's q) towards the planner's current solution, through the
+        limiter and then the guard, at ``stamp_ns``; it becomes the last command (no bus)."""
         solution, last = self.planner.q, self.q_command
         if solution is None or last is None:
             raise RuntimeError("start() the planner service before it publishes commands")
@@ -494,34 +528,24 @@ class PlannerService:
             wanted, limited, self._lag = step.q, step.limited, step.lag
         self._stamp_last = stamp_ns
         g = self.guard(wanted, stamp_ns)
-        if g.limited and self.limiter is not None:
-            self.limiter.hold(g.q)  # the guard cut the step: the limiter goes on from where the arms are sent
         q = last.copy()
         q[self._guard_idx] = g.q
-        if len(self._diff_q):
-            # The limiter and the guard bound each joint on its own, which can move a differential-drive base
-            # sideways: its step goes back on its arc (kinematics/mobile_base.py), within the guard's bounds.
+        if len(self._diff_q) and g.limited:
+            # The guard scales the whole step, which turns a differential-drive base's arc (the limiter's, or
+            # the planner's without one) into a step with a sideways part: back on its arc
+            # (kinematics/mobile_base.py), within the guard's bounds; the guard goes on from there.
             d = self._diff_q
             q[d], _ = on_arcs(last[d], q[d], self._diff_velocity * g.dt_s)
+            self.guard.moved_to(q[self._guard_idx])
+        if self.limiter is not None:
+            if g.limited:  # the guard cut the step: the limiter goes on at rest from where the arms are sent
+                self.limiter.hold(q[self._guard_idx])
+            else:
+                self.limiter.moved_to(q[self._guard_idx])  # its own command (on its arcs already)
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
         self.q_command = q
         self.behind = g.limited or limited
-        for a in self.cell.arms:
-            pub = self.pub_command[a.name]
-            pub.put(
-                JointCommand(
-                    header=_header(pub, stamp_ns),
-                    arm=a.name,
-                    names=list(a.joint_names),
-                    q=q[a.q_idx].tolist(),
-                    dq=dq[a.q_idx].tolist(),
-                    scenario=self.planner.scenario,
-                    step=self.step_index,
-                    target_seq=self.target_seq,
-                    origin_stamp_ns=self.origin_stamp_ns,
-                )
-            )
-        return g
+        return q, dq, g
 
     def poll_control(self) -> None:
         sample = self.sub_control.try_recv()

@@ -82,6 +82,16 @@ class VelocityGuard:
         self.q, self.stamp_ns = q.copy(), int(stamp_ns)
         self._cap_s = self.reset_credit_s
 
+    def moved_to(self, q: np.ndarray) -> None:
+        """The command that went out is ``q``, not the guard's last output (a differential-drive base put back on
+        its arc after it): the next step is measured from there."""
+        if self.q is None:
+            raise RuntimeError("call reset() with the measured configuration before the first command")
+        q = np.asarray(q, dtype=float)
+        if q.shape != self.q.shape or not np.all(np.isfinite(q)):
+            raise ValueError(f"q must be {self.q.shape[0]} finite numbers")
+        self.q = q.copy()
+
     def bound(self, dt_s: float) -> np.ndarray:
         """The largest step per joint over ``dt_s`` (before the cap)."""
         return self.factor * self.v_max * min(max(dt_s, 0.0), self.max_dt_s)

@@ -367,6 +367,23 @@ class Planner:
         kernels.manipulability(jac_local, self._arm_start, self.ik.arm_stop, out)
         return out
 
+    def bases_at(self, q: np.ndarray) -> None:
+        """The differential-drive bases stand at ``q``'s base entries (a restarted driver's measured state), not
+        where the planner drove them: the heading planner goes on from there at rest, and so does the solution
+        (its arms are solved for that at the next step)."""
+        if self.heading is None:
+            return
+        d = self.ik.diff_q
+        held = np.asarray(q, dtype=float)[d]
+        self.heading.reset(held)
+        self.ik.hold = held
+        for name in ("q", "q_guess", "q_before"):
+            x = getattr(self, name)
+            if x is not None:
+                x = x.copy()
+                x[d] = held
+                setattr(self, name, x)
+
     def _recover(self, r: IKResult, targets: list[pin.SE3], q_ref: np.ndarray) -> tuple[IKResult, np.ndarray]:
         """``r``, with the arms that have been off their grasp for their wait solved again from the start's seeds
         where one of those puts them back on it (see the module's docstring)."""
