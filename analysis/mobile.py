@@ -8,7 +8,11 @@ Writes ``<out>/logs/*.mcap``, ``<out>/mobile.md``, ``<out>/mobile.json`` and ``<
 (each base's path in the plane beside the handle targets', scenario B). m in the table is each arm's own joints'
 (as in the main report); m over arm + base is the JSON's ``manipulability_with_base``. The targets (issue 12):
 a mobile cell tracks every handle at mean <= 1 mm and p99 <= 5 mm where the fixed cell's p99 is > 100 mm; a
-differential-drive base never moves sideways (<= 1e-6 m/s) and keeps its velocity bounds.
+differential-drive base never moves sideways (<= 1e-6 m/s) and keeps its velocity bounds. Scenario ``pink`` on
+``ur5_trio_omni`` is the peer: pink with an OmniwheelTask per wheel of a wheeled copy of the cell's model, the fixed
+cells' scenario-A costs and the bases' velocity bounds, one QP solve a frame (``analysis/omni_peer.py``). Jerk: the
+p99 of each arm's joint jerk norm (its base's joints included); frame time: the planner's (or pink's) step, measured
+while the reproduction's other workers ran beside it (``make bench`` times them alone).
 """
 
 from __future__ import annotations
@@ -32,11 +36,13 @@ from .runs import RunResult
 CELLS = ("ur5_trio", "ur5_trio_omni", "ur5_trio_diffdrive")
 TRAJECTORIES = ("carry", "square2m")
 SCENARIOS = ("A", "B", "C", "D")
+PEER_CELLS = ("ur5_trio_omni",)  # pink's OmniwheelTask peer (scenario "pink") runs on these
 MEAN_MM, P99_MM, FIXED_P99_MM, SIDEWAYS_M_S = 1.0, 5.0, 100.0, 1e-6
 
 
 def jobs() -> list[Job]:
-    return [Job(c, t, s, "rest") for c in CELLS for t in TRAJECTORIES for s in SCENARIOS]
+    peers = [Job(c, t, "pink", "rest") for c in PEER_CELLS for t in TRAJECTORIES]
+    return [Job(c, t, s, "rest") for c in CELLS for t in TRAJECTORIES for s in SCENARIOS] + peers
 
 
 def base_checks(run: RunResult) -> dict:
@@ -68,8 +74,9 @@ def targets(run: RunResult) -> dict:
 def table(runs: list[RunResult]) -> list[str]:
     rows = [
         "| cell | trajectory | scenario | pos. error mean / p99 / max [mm] | m arm (arm + base) | "
-        "base speed max [m/s] | yaw rate max [rad/s] | sideways max [m/s] | velocity use | targets |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "base speed max [m/s] | yaw rate max [rad/s] | sideways max [m/s] | velocity use | jerk p99 | "
+        "frame time p50 [ms] | targets |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         e, bases = r.metrics["pos_err_mm"], r.metrics.get("bases", {})
@@ -88,7 +95,7 @@ def table(runs: list[RunResult]) -> list[str]:
             + (f"{max(b['max_sideways_m_s'] for b in bases.values()):.2g}" if bases else "-")
             + " | "
             + (f"{max(use.values()):.2f}" if use else "-")
-            + " | "
+            + f" | {r.metrics['jerk']['p99']:.3g} | {r.metrics['frame_time_ms']['p50']:.3g} | "
             + ", ".join(f"{k} {'✓' if v else '✗'}" for k, v in met.items())
             + " |"
         )
@@ -145,8 +152,15 @@ def main(argv: list[str] | None = None) -> int:
     for r in runs:
         if r.scenario == "B" and r.cell != "ur5_trio":
             plot_base_paths(r, args.out / "plots" / f"base_paths_{r.cell}_{r.trajectory}.png")
+    write_report(runs, args.out)
+    print("\n".join(table(runs)))
+    return 0
+
+
+def write_report(runs: list[RunResult], out: Path) -> None:
+    """``<out>/mobile.json`` (every run's metrics, targets and base velocity use) and ``<out>/mobile.md``."""
     summary = [r.to_json() | {"targets": targets(r), "base_velocity_use": base_checks(r)} for r in runs]
-    (args.out / "mobile.json").write_text(json.dumps({"runs": summary}, indent=1) + "\n")
+    (out / "mobile.json").write_text(json.dumps({"runs": summary}, indent=1) + "\n")
     lines = [
         "# Mobile bases: the long payload paths",
         "",
@@ -154,9 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         *table(runs),
     ]
-    (args.out / "mobile.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(table(runs)))
-    return 0
+    (out / "mobile.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

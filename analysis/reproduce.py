@@ -106,9 +106,9 @@ def run_job(job: Job, log: Path, reuse: bool = False):
         return run, 0.0, time.perf_counter() - t0
     peer = None
     if job.scenario == "pink":
-        from .pink_peer import PinkPlanner
+        from .omni_peer import pink_planner  # the ManipulabilityTask peer on a fixed cell, OmniwheelTask's on a mobile
 
-        peer = PinkPlanner
+        peer = pink_planner
     replay(
         job.trajectory,
         job.cell,
