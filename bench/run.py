@@ -313,6 +313,8 @@ def main(argv: list[str] | None = None) -> int:
 
         results["mobile_step_ms"] = run_mobile(args.rounds, args.frames, _log)
         _log(f"mobile cells' step p50 over ur5_trio's: {results['mobile_step_ms']['ratio_p50']}")
+        over_pink = results["mobile_step_ms"]["ours_over_pink_omni_p50"]
+        _log(f"omni cell's step p50 over pink's OmniwheelTask peer: {over_pink}")
     with_latency = args.latency if args.latency is not None else args.frames is None
     rc = 0
     if args.replay if args.replay is not None else args.frames is None:

@@ -15,7 +15,7 @@ if str(REPO) not in sys.path:  # bench/ is a top-level folder, not an installed 
     sys.path.insert(0, str(REPO))
 
 from bench.common import payload_poses  # noqa: E402
-from bench.pink_peer import run_pink  # noqa: E402
+from bench.pink_peer import run_pink, run_pink_omni  # noqa: E402
 from bench.planner_step import start_configuration  # noqa: E402
 from bench.run import main  # noqa: E402
 from kinematics.cell_model import CellModel  # noqa: E402
@@ -73,6 +73,15 @@ def test_bench_json_structure_and_merge(tmp_path, capsys):
     assert set(meets) == set(data["targets"])
     assert isinstance(meets["ur5_trio_C_p50_ms"], bool) and meets["yumi_pair_C_p50_ms"] is None
 
+    mobile = data["mobile_step_ms"]
+    for traj in ("circle", "carry"):
+        peer = mobile["pink_omni"][traj]
+        assert TIMING | {"m_mean", "m_arm_mean", "jerk_p99", "wheel_speed_max_rad_s"} <= set(peer)
+        assert peer["frames"] == 20 and peer["failures"] == 0 and peer["p50"] == sorted(peer["round_p50"])[1]
+        ours = mobile["ms"][traj]["ur5_trio_omni"]
+        for sc, ratio in mobile["ours_over_pink_omni_p50"][traj].items():
+            assert ratio == pytest.approx(ours[sc]["p50"] / peer["p50"])
+
 
 # ur5_trio: every frame sub-millimetre. yumi_pair: pink drives a yumi_a_right joint onto its limit (our
 # solver keeps it at its 0.05 rad barrier margin), and the frame on which pink lets go of it overshoots by
@@ -90,3 +99,16 @@ def test_pink_peer_tracks_targets(cell_name, max_mm, frames_over_1mm):
     assert r["frames_over_1mm"] <= frames_over_1mm
     assert r["rot_err_deg"]["mean"] < 0.1
     assert np.isfinite([r["p50"], r["p99"]]).all()
+
+
+def test_pink_omni_peer_tracks_targets():
+    # circle on the omni cell: its bases move with the payload (measured: up to 0.08 of their velocity bounds),
+    # every wheel rolling by its OmniwheelTask; scenario A's task, so about our A's error (the rest pose's pull)
+    cell = CellModel.load("ur5_trio_omni")
+    r = run_pink_omni(cell, payload_poses(cell, "circle", frames=360))
+    assert r["failures"] == 0
+    assert r["pos_err_mm"]["mean"] < 0.5 and r["pos_err_mm"]["max"] < 1.0
+    assert r["rolling_residual_max_m_s"] < 1e-9
+    assert r["base_velocity_use_max"] <= 1.0 + 1e-9
+    assert r["m_mean"] > r["m_arm_mean"] > 0
+    assert np.isfinite([r["p50"], r["p99"], r["jerk_p99"]]).all()
