@@ -12,8 +12,9 @@ from typing import Literal, get_args
 # a bound); C is B plus the local manipulability step; D (beyond the paper) steers the free angle up log m with
 # bounded rate and acceleration (services/planner/core/planner.py, free_angle.py).
 Scenario = Literal["A", "B", "C", "D"]
-# What produced a run's commands: a planner scenario, or the peer IK the report compares D with (pink with its
-# ManipulabilityTask, analysis/pink_peer.py); logs carry it, the live planner only takes a Scenario.
+# What produced a run's commands: a planner scenario, or pink as the peer IK (on a fixed cell with its
+# ManipulabilityTask, D's peer, analysis/pink_peer.py; on an omni cell with OmniwheelTasks, analysis/omni_peer.py);
+# logs carry it, the live planner only takes a Scenario.
 RunScenario = Literal[Scenario, "pink"]
 # The regulariser's target: the cell's rest pose, the frame's initial guess, or the rest pose moved by accepted
 # manipulability steps (planner.py says which is which).
