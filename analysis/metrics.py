@@ -186,20 +186,21 @@ def limit_use(
 
 
 def base_motion(t: np.ndarray, arms, q_arms: list[np.ndarray]) -> dict:
-    """Per mobile base (by arm name): its path length [m], largest speed [m/s] and yaw rate [rad/s] between
-    commands, and its largest sideways speed [m/s] across the halfway heading (a differential drive's is 0)."""
+    """Per mobile base (by robot name, which is the arm's on a one-arm robot; a base under two arms from the
+    first one's commands): its path length [m], largest speed [m/s] and yaw rate [rad/s] between commands, and
+    its largest sideways speed [m/s] across the halfway heading (a differential drive's is 0)."""
     out = {}
     stamps = t if t.ndim == 1 else t[:, 0]
     dt = np.diff(stamps)
     for arm, q in zip(arms, q_arms):
-        if arm.n_base == 0 or len(q) < 2:
+        if arm.n_base == 0 or len(q) < 2 or arm.robot in out:
             continue
         x, y, yaw = q[:, 0], q[:, 1], q[:, 2]
         dx, dy, dyaw = np.diff(x), np.diff(y), np.diff(yaw)
         mid = 0.5 * (yaw[1:] + yaw[:-1])
         sideways = np.cos(mid) * dy - np.sin(mid) * dx
         ok = dt > 0
-        out[arm.name] = {
+        out[arm.robot] = {
             "kind": arm.mobile_base.kind,
             "path_m": float(np.hypot(dx, dy).sum()),
             "max_speed_m_s": float(np.max(np.hypot(dx, dy)[ok] / dt[ok], initial=0.0)),

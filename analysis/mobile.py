@@ -33,7 +33,8 @@ from services.runtime.argtypes import ranged
 from .reproduce import Job, run_job
 from .runs import RunResult
 
-CELLS = ("ur5_trio", "ur5_trio_omni", "ur5_trio_diffdrive")
+CELLS = ("ur5_trio", "ur5_trio_omni", "ur5_trio_diffdrive", "yumi_pair", "yumi_pair_omni", "yumi_pair_diffdrive")
+FIXED = ("ur5_trio", "yumi_pair")  # the cells the mobile ones are compared with
 TRAJECTORIES = ("carry", "square2m")
 SCENARIOS = ("A", "B", "C", "D")
 PEER_CELLS = ("ur5_trio_omni",)  # pink's OmniwheelTask peer (scenario "pink") runs on these
@@ -46,22 +47,22 @@ def jobs() -> list[Job]:
 
 
 def base_checks(run: RunResult) -> dict:
-    """Per base: the largest |dx/dt|, |dy/dt| and |dyaw/dt| over its velocity bounds (<= 1 is within them)."""
+    """Per base (by robot): the largest |dx/dt|, |dy/dt| and |dyaw/dt| over its velocity bounds (<= 1 is within
+    them)."""
     cell = CellModel.load(run.cell)
     t = run.series.t[:, 0]
     dt = np.diff(t)
     out = {}
-    for arm, q in zip(cell.arms, run.series.q_arms):
-        if not arm.n_base:
-            continue
+    for b in cell.bases:
+        arm, q = cell.arms[b.arms[0]], run.series.q_arms[b.arms[0]]
         rate = np.abs(np.diff(q[:, :3], axis=0))[dt > 0] / dt[dt > 0, None]
-        out[arm.name] = float(np.max(rate / arm.velocity[:3]))
+        out[b.robot] = float(np.max(rate / arm.velocity[:3]))
     return out
 
 
 def targets(run: RunResult) -> dict:
     e = run.metrics["pos_err_mm"]
-    if run.cell == "ur5_trio":
+    if run.cell in FIXED:
         return {"fixed_p99_over_100mm": e["p99"] > FIXED_P99_MM}
     out = {"mean_le_1mm": e["mean"] <= MEAN_MM, "p99_le_5mm": e["p99"] <= P99_MM}
     bases = run.metrics.get("bases", {})
@@ -110,10 +111,13 @@ def plot_base_paths(run: RunResult, path: Path) -> None:
 
     cell = CellModel.load(run.cell)
     fig, ax = plt.subplots(figsize=(7, 6))
-    for i, (arm, q) in enumerate(zip(cell.arms, run.series.q_arms)):
-        (line,) = ax.plot(q[:, 0], q[:, 1], lw=1.2, label=f"base {arm.name}")
+    for b in cell.bases:
+        q = run.series.q_arms[b.arms[0]]
+        (line,) = ax.plot(q[:, 0], q[:, 1], lw=1.2, label=f"base {b.robot}")
         ax.plot(q[0, 0], q[0, 1], "o", color=line.get_color())
-        ax.plot(run.series.target_xyz[:, i, 0], run.series.target_xyz[:, i, 1], ":", color=line.get_color(), lw=0.8)
+        for i in b.arms:
+            xy = run.series.target_xyz[:, i, :2]
+            ax.plot(xy[:, 0], xy[:, 1], ":", color=line.get_color(), lw=0.8)
         step = max(1, len(q) // 25)
         ax.quiver(
             q[::step, 0],
@@ -150,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         futures = [pool.submit(run_job, j, logs / f"{j.name}.mcap", args.reuse_logs) for j in plan]
         runs = [f.result()[0] for f in futures]
     for r in runs:
-        if r.scenario == "B" and r.cell != "ur5_trio":
+        if r.scenario == "B" and r.cell not in FIXED:
             plot_base_paths(r, args.out / "plots" / f"base_paths_{r.cell}_{r.trajectory}.png")
     write_report(runs, args.out)
     print("\n".join(table(runs)))

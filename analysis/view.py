@@ -356,10 +356,12 @@ def _links_moved_by(cell: CellModel) -> dict[str, list[int]]:
         if f.type != pin.FrameType.BODY:
             continue
         support = set(joint_chain(model, f.parentJoint))
-        for arm, chain in chains.items():
-            if support & chain:
-                out[arm].append(i)
-                break
+        # the arm whose chain holds all the link's joints (a YuMi's right arm, not its left, for a link of the
+        # right arm, though both chains start with their mobile base's joints); else any arm that moves it
+        owner = next((arm for arm, chain in chains.items() if support and support <= chain), None)
+        owner = owner or next((arm for arm, chain in chains.items() if support & chain), None)
+        if owner is not None:
+            out[owner].append(i)
     return out
 
 

@@ -17,7 +17,13 @@ from .common import payload_poses
 from .pink_peer import run_pink_omni
 from .planner_step import run_planner
 
-PAIRS = {"ur5_trio_omni": "ur5_trio", "ur5_trio_diffdrive": "ur5_trio"}
+PAIRS = {
+    "ur5_trio_omni": "ur5_trio",
+    "ur5_trio_diffdrive": "ur5_trio",
+    # each YuMi on its base: one IK block of 3 + 7 + 7 joints with both arms' residuals
+    "yumi_pair_omni": "yumi_pair",
+    "yumi_pair_diffdrive": "yumi_pair",
+}
 TRAJECTORIES = ("circle", "carry")
 SCENARIOS: tuple[Scenario, ...] = ("A", "B", "C", "D")
 TARGET_RATIO = 1.5  # a mobile cell's step p50 over its fixed cell's, on circle

@@ -1,7 +1,8 @@
 """A cell loaded into one Pinocchio model: every robot placed at its base, every arm's joints and tool frame.
 
 One model for the whole cell means one forward-kinematics and one Jacobian pass per evaluation, however many
-arms there are; the arms stay independent because each owns its own columns of q.
+arms there are; the arms stay independent because each owns its own columns of q, except that the arms of a
+robot on a mobile base share the base's three (kinematics/blocks.py).
 """
 
 from __future__ import annotations
@@ -125,6 +126,16 @@ class Arm:
         return self.q_idx[: self.n_base]
 
 
+@dataclass(frozen=True, eq=False)
+class MobileBase:
+    """A robot's mobile base: its x, y, yaw in the cell's q, shared by every arm of the robot."""
+
+    robot: str
+    q_idx: np.ndarray  # (3,)
+    config: MobileBaseConfig
+    arms: tuple[int, ...]  # the arms it carries, indices into CellModel.arms
+
+
 class CellModel:
     def __init__(self, config: CellConfig, urdf_xml: dict[str, str] | None = None):
         """``urdf_xml`` (robot kind -> URDF text) overrides the repository's URDFs, e.g. those stored in a log."""
@@ -156,6 +167,16 @@ class CellModel:
         self.rest_q = pin.neutral(model)
         for a in self.arms:
             self.rest_q[a.q_idx] = a.rest_q
+        self.bases = [
+            MobileBase(
+                r.name,
+                next(a.base_idx for a in self.arms if a.robot == r.name).copy(),
+                r.mobile_base,
+                tuple(i for i, a in enumerate(self.arms) if a.robot == r.name),
+            )
+            for r in config.robots
+            if r.mobile_base is not None
+        ]
 
     @classmethod
     def load(cls, name_or_path: str) -> CellModel:

@@ -5,8 +5,10 @@ evaluation, more than the kinematics. One ``computeJointJacobians`` already hold
 ``data.oMi`` and the world Jacobian ``data.J`` (column k: joint k's motion as a spatial velocity at the world
 origin). A tool frame is its parent joint's placement times a fixed offset, oMf = oMi * iMf, and its LOCAL
 Jacobian is the world one moved to the frame: angular R^T w, linear R^T (v - p x w), over the joints that carry
-it. Each arm here is a serial chain over its own contiguous block of q, so those joints are the block; the
-constructor checks that against the model's supports, and the tests hold the result equal to pinocchio's.
+it. Each arm here is a serial chain over its own joints in q (``columns``: by default its contiguous block
+``arm_start:arm_stop``; an arm sharing a mobile base with another has the base's joints and its own, within the
+block the two share); the constructor checks that against the model's supports, and the tests hold the result
+equal to pinocchio's. The other columns of the block stay zero.
 """
 
 from __future__ import annotations
@@ -21,14 +23,15 @@ def tool_frames(
     oMi: np.ndarray,
     iMf: np.ndarray,
     Jw: np.ndarray,
-    arm_start: np.ndarray,
-    arm_stop: np.ndarray,
+    col_ptr: np.ndarray,
+    cols: np.ndarray,
     rot: np.ndarray,
     pos: np.ndarray,
     jac_local: np.ndarray,
 ) -> None:
     """oMi, iMf: (A, 4, 4) parent-joint placements and the fixed joint-to-tool offsets; Jw: (6, nv) world
-    Jacobian. Writes rot (A, 3, 3), pos (A, 3) and jac_local (A, 6, nv), zero outside each arm's block."""
+    Jacobian; arm a's joints are cols[col_ptr[a]:col_ptr[a + 1]]. Writes rot (A, 3, 3), pos (A, 3) and
+    jac_local (A, 6, nv), zero outside each arm's joints."""
     jac_local[:] = 0.0
     for a in range(oMi.shape[0]):
         for i in range(3):
@@ -41,7 +44,8 @@ def tool_frames(
                 pos[a, i] += oMi[a, i, j] * iMf[a, j, 3]
         R = rot[a]
         px, py, pz = pos[a, 0], pos[a, 1], pos[a, 2]
-        for c in range(arm_start[a], arm_stop[a]):
+        for k in range(col_ptr[a], col_ptr[a + 1]):
+            c = cols[k]
             vx, vy, vz = Jw[0, c], Jw[1, c], Jw[2, c]
             wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
             # velocity of the point at the tool: v - p x w
@@ -54,20 +58,34 @@ def tool_frames(
 class ToolFrames:
     """``compute(q)`` -> (rot, pos, jac_local) of every arm's tool frame, with a pinocchio data of its own."""
 
-    def __init__(self, model: pin.Model, frames: list[int], arm_start: np.ndarray, arm_stop: np.ndarray):
+    def __init__(
+        self,
+        model: pin.Model,
+        frames: list[int],
+        arm_start: np.ndarray,
+        arm_stop: np.ndarray,
+        columns: list[np.ndarray] | None = None,
+    ):
+        """``columns``: each arm's joints (default its block, ``arm_start[a]:arm_stop[a]``), within the block."""
         self.model, self.data = model, model.createData()
         self.parents = [model.frames[f].parentJoint for f in frames]
         self.arm_start = np.ascontiguousarray(arm_start, dtype=np.int64)
         self.arm_stop = np.ascontiguousarray(arm_stop, dtype=np.int64)
-        for f, j, b, e in zip(frames, self.parents, self.arm_start, self.arm_stop):
+        if columns is None:
+            columns = [np.arange(b, e) for b, e in zip(self.arm_start, self.arm_stop)]
+        for f, j, b, e, cols in zip(frames, self.parents, self.arm_start, self.arm_stop, columns):
             carried = sorted(
                 model.joints[s].idx_v + k for s in model.supports[j] if s > 0 for k in range(model.joints[s].nv)
             )
-            if carried != list(range(b, e)):
+            mine = sorted(int(c) for c in cols)
+            if carried != mine or (mine and (mine[0] < b or mine[-1] >= e)):
                 raise ValueError(
                     f"tool frame {model.frames[f].name!r} is carried by the joints at q {carried}, not "
-                    f"by its arm's block {b}..{e - 1}: each arm must be a serial chain of its own"
+                    f"by its arm's joints {mine} within its block {b}..{e - 1}: "
+                    "each arm must be a serial chain of its own"
                 )
+        self.cols = np.ascontiguousarray(np.concatenate([np.sort(c) for c in columns]), dtype=np.int64)
+        self.col_ptr = np.concatenate([[0], np.cumsum([len(c) for c in columns])]).astype(np.int64)
         self.iMf = np.array([model.frames[f].placement.homogeneous for f in frames])
         A = len(frames)
         self._oMi = np.empty((A, 4, 4))
@@ -80,5 +98,5 @@ class ToolFrames:
             oMi[a] = data.oMi[j].homogeneous
         A = len(self.parents)
         rot, pos, jac_local = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, self.model.nv))
-        tool_frames(oMi, self.iMf, data.J, self.arm_start, self.arm_stop, rot, pos, jac_local)
+        tool_frames(oMi, self.iMf, data.J, self.col_ptr, self.cols, rot, pos, jac_local)
         return rot, pos, jac_local

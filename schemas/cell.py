@@ -105,16 +105,9 @@ class RobotConfig(Strict):
     base: Placement
     arms: list[ArmConfig] = Field(min_length=1)
     mobile_base: MobileBaseConfig | None = Field(
-        default=None, description="on a mobile base: base x, y, yaw join the robot's arm's joints in q"
+        default=None,
+        description="on a mobile base: base x, y, yaw join the robot's arms' joints in q (all its arms share them)",
     )
-
-    @model_validator(mode="after")
-    def _one_arm_on_a_base(self) -> RobotConfig:
-        # Each arm is its own block of q in the IK (block-diagonal Newton, services/planner/core/ik.py); a base
-        # under two arms would couple their blocks.
-        if self.mobile_base is not None and len(self.arms) != 1:
-            raise ValueError(f"a mobile base carries one arm here; robot {self.name!r} has {len(self.arms)}")
-        return self
 
 
 class PayloadConfig(Strict):

@@ -63,7 +63,9 @@ def test_compiled_newton_system_matches_numpy_reference(cell, rng, random_q, fre
         ik.objective_reference(ev, q_ref, free)
         np.testing.assert_allclose(cost, ev.cost, rtol=1e-10)
         g = ev.grad
-        np.testing.assert_allclose(gnorm, [np.linalg.norm(g[a.q_idx]) for a in cell.arms], rtol=1e-9)
+        np.testing.assert_allclose(
+            gnorm, [np.linalg.norm(g[b:e]) for b, e in zip(ik.block_start, ik.block_stop)], rtol=1e-9
+        )
         reference_step = np.linalg.solve(ev.hess, -g)
         if not _enters_a_zone(ik, ev, reference_step, free):
             np.testing.assert_allclose(step, reference_step, rtol=1e-6, atol=1e-9)

@@ -33,8 +33,7 @@ def test_gradient_matches_central_differences(cell, rng, random_q):
         for j in range(cell.nq):
             dq = np.zeros(cell.nq)
             dq[j] = h
-            arm = ik.arm_of[j]
-            fd[j] = (_log_m(ik, q + dq)[0][arm] - _log_m(ik, q - dq)[0][arm]) / (2 * h)
+            fd[j] = (_log_m(ik, q + dq)[0].sum() - _log_m(ik, q - dq)[0].sum()) / (2 * h)  # of sum_a log m_a
         np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-6)
 
 

@@ -17,9 +17,7 @@ def _local_jacobians(cell, q):
 
 def _step(cell, dt=0.01, theta=0.0):
     ik = CellIK(cell)
-    return ManipulabilityStep(
-        cell.model, ik.frames, ik.arm_start, ik.arm_stop, ik.arm_of, dt, theta, 1e-4, cell.lower, cell.upper
-    )
+    return ManipulabilityStep(cell.model, ik.frames, ik.blocks, dt, theta, 1e-4, cell.lower, cell.upper)
 
 
 def test_manipulability_matches_numpy_and_compiled(cell, rng, random_q):
@@ -51,11 +49,9 @@ def test_free_rotation_step_is_a_pure_rotation_about_local_x(cell, rng, random_q
         np.testing.assert_allclose(J @ d, [0, 0, 0, 1, 0, 0], atol=1e-6)
     # the compiled version agrees with the numpy one
     step = _step(cell, dt=1.0)
-    m, dq_c = np.empty(len(cell.arms)), np.zeros(cell.nq)
-    from services.planner.core import kernels
-
-    kernels.free_rotation_step(jac, step.arm_start, step.arm_stop, 1e-6, 1.0, m, dq_c)
-    np.testing.assert_allclose(dq_c, free_rotation_step(jac, 1e-6).sum(axis=0), atol=1e-8)
+    step.damping = 1e-6
+    _, dq_c = step.steps(jac, 1.0)
+    np.testing.assert_allclose(dq_c, free_rotation_step(jac, 1e-6), atol=1e-8)
 
 
 def test_step_never_lowers_m_and_respects_theta(cell, rng, random_q):

@@ -164,11 +164,16 @@ def test_base_limits_reach_the_command_check(mobile):
     np.testing.assert_allclose(jerk[a.base_idx], a.jerk[:3])
 
 
-def test_a_base_under_two_arms_is_refused():
+def test_a_base_under_two_arms_is_one_block_of_the_ik_and_bad_bounds_are_refused():
     data = yaml.safe_load(cell_path("yumi_pair").read_text())
     data["robots"][0]["mobile_base"] = {"kind": "omni", "velocity": [1, 1], "acceleration": [1, 1], "weight": 1}
-    with pytest.raises(ValueError, match="a mobile base carries one arm"):
-        CellConfig.model_validate(data)
+    cell = CellModel(CellConfig.model_validate(data))
+    ik = CellIK(cell)
+    # yumi_a: base + both arms one block of 3 + 7 + 7; yumi_b's arms apart, as in yumi_pair
+    np.testing.assert_array_equal(ik.blocks.arm_block, [0, 0, 1, 2])
+    assert (ik.block_start.tolist(), ik.block_stop.tolist()) == ([0, 17, 24], [17, 24, 31])
+    assert [b.arms for b in cell.bases] == [(0, 1)] and cell.bases[0].q_idx.tolist() == [0, 1, 2]
+    assert cell.arms[1].q_idx.tolist() == [0, 1, 2, *range(10, 17)]
     data = yaml.safe_load(cell_path("ur5_trio_omni").read_text())
     data["robots"][0]["mobile_base"]["velocity"] = [0.0, 1.0]
     with pytest.raises(ValueError, match="velocity must be finite and positive"):

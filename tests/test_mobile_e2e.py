@@ -1,5 +1,6 @@
-"""``make run CELL=ur5_trio_omni`` end to end with the simulated headset (the launcher, real zenoh, pybullet, the
-recorder's MCAP): the payload carried 2 m along x with a quarter turn, the bases following in the simulator."""
+"""``make run CELL=ur5_trio_omni`` (and ``yumi_pair_omni``: two arms on each base) end to end with the simulated
+headset (the launcher, real zenoh, pybullet, the recorder's MCAP): the payload carried 2 m along x with a quarter
+turn, the bases following in the simulator."""
 
 from __future__ import annotations
 
@@ -12,12 +13,12 @@ from test_e2e import _finish, env, launch_argv
 from kinematics.cell_model import CellModel
 from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
 
-CELL = "ur5_trio_omni"
 SECONDS = 8.0  # of carry: 1 s still, then 1.9 m along x, turning +90 degrees from x = 0.5 m on
 
 
 @pytest.mark.slow
-def test_the_omni_cell_runs_end_to_end_and_its_bases_carry_the_arms(tmp_path):
+@pytest.mark.parametrize("cell_name", ["ur5_trio_omni", "yumi_pair_omni"])
+def test_the_omni_cell_runs_end_to_end_and_its_bases_carry_the_arms(tmp_path, cell_name):
     full = load_trajectory("carry")
     n = round(SECONDS * full.rate_hz) + 1
     cut = save_trajectory(
@@ -25,7 +26,7 @@ def test_the_omni_cell_runs_end_to_end_and_its_bases_carry_the_arms(tmp_path):
         tmp_path / "carry_cut.csv",
     )
     argv = launch_argv(tmp_path, "--trajectory", str(cut))
-    argv[argv.index("--cell") + 1] = CELL
+    argv[argv.index("--cell") + 1] = cell_name
     proc = subprocess.run(argv, cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"launcher exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
     log = _finish(proc, tmp_path).log

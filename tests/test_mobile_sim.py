@@ -42,18 +42,26 @@ def test_the_page_is_told_which_robots_ride_a_base_and_how_they_are_mounted():
     from services.input_bridge.config import BridgeConfig
     from services.input_bridge.site import cell_description
 
-    for name, kind in (("ur5_trio_omni", "omni"), ("ur5_trio_diffdrive", "diff_drive"), ("ur5_trio", None)):
+    cases = (
+        ("ur5_trio_omni", "omni", 0.0),
+        ("ur5_trio_diffdrive", "diff_drive", 0.0),
+        ("ur5_trio", None, 0.0),
+        ("yumi_pair_omni", "omni", 0.1),  # on its foot, both arms under one robot the base places
+        ("yumi_pair_diffdrive", "diff_drive", 0.1),
+    )
+    for name, kind, height in cases:
         cell = CellModel.load(name)
         description, _, _ = cell_description(BridgeConfig.for_cell(cell.config), pairing_required=True)
         for robot in description["robots"]:
             assert robot.get("mobile_base") == kind
             if kind:
-                assert robot["mount"] == {"xyz": [0.0, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}
+                assert robot["mount"] == {"xyz": [0.0, 0.0, height], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}
         for arm in description["arms"]:
             assert "base_x" not in arm["joint_names"]  # the URDF's joints; base joints arrive in the messages
 
 
-def test_the_rerun_view_and_the_report_follow_the_bases(tmp_path):
+@pytest.mark.parametrize("name", ["ur5_trio_omni", "yumi_pair_omni"])
+def test_the_rerun_view_and_the_report_follow_the_bases(tmp_path, name):
     from analysis.report import analyze_path
     from analysis.view import view
     from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
@@ -65,7 +73,7 @@ def test_the_rerun_view_and_the_report_follow_the_bases(tmp_path):
     n = 600  # 4.2 s: the payload 0.8 m along x, starting its turn
     cut = Trajectory("carry_4s", full.t[:n].copy(), full.position[:n].copy(), full.quat_xyzw[:n].copy())
     log = tmp_path / "carry_4s_B.mcap"
-    replay(save_trajectory(cut, tmp_path / "carry_4s.csv"), "ur5_trio_omni", "B", log, progress=False)
+    replay(save_trajectory(cut, tmp_path / "carry_4s.csv"), name, "B", log, progress=False)
     run = analyze_path(log)
     assert run.metrics["pos_err_mm"]["p99"] < 1.0
     assert all(b["path_m"] > 0.5 for b in run.metrics["bases"].values())
@@ -73,7 +81,7 @@ def test_the_rerun_view_and_the_report_follow_the_bases(tmp_path):
     out = tmp_path / "run.rrd"
     view(log, out)
     _, _, batches = rrd(out)
-    cell = CellModel.load("ur5_trio_omni")
+    cell = CellModel.load(name)
     commands = read_log(log).by_arm("command")
     for a in cell.arms:
         sticks = column(batches[f"/world/arms/{a.name}/links"], "LineStrips3D:strips")

@@ -34,7 +34,9 @@ def test_kernel_with_d_terms_matches_the_numpy_reference(cell, rng, random_q, ta
     ev = ik.evaluate(q, rot_T, pos, terms)
     cost, gnorm, _ = ik.newton(ev, q, True, terms)
     ik.objective_reference(ev, q, True, terms)
-    np.testing.assert_allclose(gnorm, [np.linalg.norm(ev.grad[a.q_idx]) for a in cell.arms], rtol=1e-9)
+    np.testing.assert_allclose(
+        gnorm, [np.linalg.norm(ev.grad[b:e]) for b, e in zip(ik.block_start, ik.block_stop)], rtol=1e-9
+    )
     if not tangent:  # the tangent's constant part (log m at q0) is left out of the kernel's cost, not its gradient
         np.testing.assert_allclose(cost, ev.cost, rtol=1e-10)
 

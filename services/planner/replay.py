@@ -82,7 +82,7 @@ def replay(
     if limit_commands:
         try:
             # differential-drive bases kept on their arcs (the limiter's joints are the cell's q)
-            diff = [a.base_idx for a in cell_model.arms if a.mobile_base and a.mobile_base.kind == "diff_drive"]
+            diff = [b.q_idx for b in cell_model.bases if b.config.kind == "diff_drive"]  # once a robot
             limiter = JointLimiter(
                 *cell_model.joint_limits(),
                 lower=cell_model.lower,

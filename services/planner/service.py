@@ -188,11 +188,17 @@ class PlannerService:
             )
         except ValueError as exc:  # the core's message names the valid options
             raise PlannerServiceError(str(exc)) from None
-        v_max = np.concatenate([a.velocity for a in self.cell.arms])
-        self._guard_idx = np.concatenate([a.q_idx for a in self.cell.arms])
-        diff = [a for a in self.cell.arms if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
-        self._diff_q = np.array([a.base_idx for a in diff], dtype=int).reshape(-1, 3)
-        self._diff_velocity = np.array([a.velocity[:3] for a in diff]).reshape(-1, 3) * config.velocity_factor
+        # every joint once, in the arms' order (a base under two arms is theirs both: one joint to the guard)
+        self._guard_idx = np.array(list(dict.fromkeys(np.concatenate([a.q_idx for a in self.cell.arms]).tolist())))
+        v_cell = np.empty(self.cell.nq)
+        for a in self.cell.arms:
+            v_cell[a.q_idx] = a.velocity
+        v_max = v_cell[self._guard_idx]
+        diff = [b for b in self.cell.bases if b.config.kind == "diff_drive"]  # one a robot, whatever its arms
+        self._diff_q = np.array([b.q_idx for b in diff], dtype=int).reshape(-1, 3)
+        self._diff_velocity = (
+            np.array([self.cell.arms[b.arms[0]].velocity[:3] for b in diff]).reshape(-1, 3) * config.velocity_factor
+        )
         # After a (re)start the first command is credited one frame at most, however long the settling took.
         frame_s = min(1.0 / config.catch_up_rate_hz, config.guard_max_dt_s)
         self.guard = VelocityGuard(

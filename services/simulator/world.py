@@ -4,7 +4,9 @@ command, a visual payload sphere. No network; the service steps it in real time.
 A robot on a mobile base (kinematics/cell_model.py) is moved kinematically, not by wheels and contacts: each
 physics step its base pose goes towards the commanded x, y, yaw at most at the base's velocity bounds, along the
 straight line (omni) or along the arc of constant speeds (diff_drive: no sideways motion), and pybullet's fixed
-base is put there (resetBasePositionAndOrientation); the arm's joints stay motor-driven on top.
+base is put there (resetBasePositionAndOrientation); the arm's joints stay motor-driven on top. A base is the
+robot's: a YuMi's two arms ride one, which goes towards the base part of the last command of either arm (the
+planner sends both the same base joints).
 
 Joint order everywhere is the cell's (``CellModel.arms[i].joint_names``); pybullet's joint indices are looked up
 by name once, so a URDF that orders its joints differently still lines up.
@@ -61,9 +63,20 @@ class ArmBinding:
     tool_link: int  # pybullet link index of the tool parent
     tool_offset: pin.SE3
     n_base: int = 0  # the arm's first n_base joints (cell order) are its mobile base's x, y, yaw
-    base_kind: str | None = None
-    base_velocity: np.ndarray | None = None  # (3,) m/s, m/s, rad/s
-    mount: pin.SE3 | None = None  # the robot on its base: height, roll, pitch
+    base: int = -1  # its robot's base, an index into World.bases (-1: a fixed base)
+
+
+@dataclass(frozen=True, eq=False)
+class BaseBinding:
+    """A robot's mobile base, moved by the world: its body, kind, velocity bounds and mount, its x, y, yaw in q."""
+
+    robot: str
+    body: int
+    kind: str
+    velocity: np.ndarray  # (3,) m/s, m/s, rad/s
+    mount: pin.SE3  # the robot on its base: height, roll, pitch
+    q_idx: np.ndarray  # (3,) in the cell's q
+    inertial: pin.SE3  # the root link's inertial frame in it: pybullet places a base by that frame
 
 
 class World:
@@ -127,7 +140,20 @@ class World:
         for robot in cell.config.robots:
             base = placement_se3(robot.base)
             bodies[robot.name] = self._load(urdf_path(robot.kind), base)
-        self.arms: list[ArmBinding] = [self._bind(a, bodies[a.robot]) for a in cell.arms]
+        self.bases = [
+            BaseBinding(
+                b.robot,
+                bodies[b.robot],
+                b.config.kind,
+                cell.arms[b.arms[0]].velocity[:3].copy(),
+                self._mount(next(r for r in cell.config.robots if r.name == b.robot).base),
+                b.q_idx.copy(),
+                se3_from_xyz_quat(*pybullet.getDynamicsInfo(bodies[b.robot], -1, physicsClientId=c)[3:5]),
+            )
+            for b in cell.bases
+        ]
+        base_of = {b.robot: k for k, b in enumerate(self.bases)}
+        self.arms: list[ArmBinding] = [self._bind(a, bodies[a.robot], base_of.get(a.robot, -1)) for a in cell.arms]
         self._by_name = {a.name: i for i, a in enumerate(self.arms)}
         payload = cell.config.payload
         visual = pybullet.createVisualShape(
@@ -164,7 +190,12 @@ class World:
             bare.write_text(text)
             return pybullet.loadURDF(str(bare), **kwargs)
 
-    def _bind(self, arm, body: int) -> ArmBinding:
+    @staticmethod
+    def _mount(p) -> pin.SE3:
+        roll, pitch, _ = np.deg2rad(p.rpy_deg)
+        return pin.SE3(pin.rpy.rpyToMatrix(roll, pitch, 0.0), np.array([0.0, 0.0, p.xyz[2]]))
+
+    def _bind(self, arm, body: int, base: int) -> ArmBinding:
         c = self.client
         joints: dict[str, tuple[int, float]] = {}
         links: dict[str, int] = {pybullet.getBodyInfo(body, physicsClientId=c)[0].decode(): -1}
@@ -186,11 +217,6 @@ class World:
         if np.any(forces <= 0):
             raise WorldError(f"arm {arm.name!r}: a joint has no effort limit in the URDF, so no motor force")
         tool_offset = placement_se3(arm.tool_offset)
-        mb = arm.mobile_base
-        mount = None
-        if mb is not None:
-            roll, pitch, _ = np.deg2rad(arm.base.rpy_deg)
-            mount = pin.SE3(pin.rpy.rpyToMatrix(roll, pitch, 0.0), np.array([0.0, 0.0, arm.base.xyz[2]]))
         return ArmBinding(
             arm.name,
             body,
@@ -201,9 +227,7 @@ class World:
             links[arm.tool_parent],
             tool_offset,
             arm.n_base,
-            None if mb is None else mb.kind,
-            None if mb is None else arm.velocity[: arm.n_base].copy(),
-            mount,
+            base,
         )
 
     # --- state --------------------------------------------------------------------------------------------
@@ -216,10 +240,12 @@ class World:
             for j, v in zip(binding.joints, q[arm.q_idx][arm.n_base :]):
                 pybullet.resetJointState(binding.body, j, float(v), 0.0, physicsClientId=self.client)
         self._target_q = [q[a.q_idx].copy() for a in self.cell.arms]
-        self._base_q = [q[a.base_idx].copy() for a in self.cell.arms]
-        self._base_dq = [np.zeros(a.n_base) for a in self.cell.arms]
+        self._base_q = [q[b.q_idx].copy() for b in self.bases]
+        self._base_dq = [np.zeros(3) for _ in self.bases]
+        self._base_goal = [q[b.q_idx].copy() for b in self.bases]
+        for k in range(len(self.bases)):
+            self._place_base(k)
         for i in range(len(self.arms)):
-            self._place_base(i)
             self._drive(i)
 
     def arm_index(self, name: str) -> int:
@@ -238,6 +264,8 @@ class World:
         if not np.all(np.isfinite(q)):
             raise WorldError(f"arm {arm!r}: command is not finite")
         self._target_q[i] = q
+        if self.arms[i].base >= 0:
+            self._base_goal[self.arms[i].base] = q[: self.arms[i].n_base].copy()
         self._drive(i)
 
     def _drive(self, i: int) -> None:
@@ -259,12 +287,12 @@ class World:
                 physicsClientId=c,
             )
 
-    def _place_base(self, i: int) -> None:
-        b = self.arms[i]
-        if not b.n_base or b.mount is None:
-            return
-        x, y, yaw = self._base_q[i]
-        pose = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), np.array([x, y, 0.0])) * b.mount
+    def _place_base(self, k: int) -> None:
+        b = self.bases[k]
+        x, y, yaw = self._base_q[k]
+        # resetBasePositionAndOrientation takes the root's inertial frame (loadURDF the link frame): a YuMi's is
+        # at (-0.02, 0, 0.114) m in its link frame, a UR5's at it
+        pose = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), np.array([x, y, 0.0])) * b.mount * b.inertial
         pybullet.resetBasePositionAndOrientation(
             b.body, pose.translation.tolist(), matrix_to_quat_floats(pose.rotation), physicsClientId=self.client
         )
@@ -272,28 +300,26 @@ class World:
     def _move_bases(self) -> None:
         """One physics step of every mobile base towards its command (see the module's docstring)."""
         dt = self.time_step
-        for i, b in enumerate(self.arms):
-            if not b.n_base or b.base_velocity is None:
-                continue
-            cur, goal = self._base_q[i], self._target_q[i][: b.n_base]
+        for k, b in enumerate(self.bases):
+            cur, goal = self._base_q[k], self._base_goal[k]
             delta = goal - cur
             if not np.any(delta):
-                self._base_dq[i] = np.zeros(3)
+                self._base_dq[k] = np.zeros(3)
                 continue
-            if b.base_kind == "diff_drive":
+            if b.kind == "diff_drive":
                 turn = delta[2]
                 mid = cur[2] + 0.5 * turn
                 forward = np.cos(mid) * delta[0] + np.sin(mid) * delta[1]
-                f = min(1.0, float(np.min(b.base_velocity * dt / np.maximum(np.abs([forward, forward, turn]), 1e-300))))
+                f = min(1.0, float(np.min(b.velocity * dt / np.maximum(np.abs([forward, forward, turn]), 1e-300))))
                 turn, forward = f * turn, f * forward
                 mid = cur[2] + 0.5 * turn
                 step = np.array([forward * np.cos(mid), forward * np.sin(mid), turn])
             else:
-                f = min(1.0, float(np.min(b.base_velocity * dt / np.maximum(np.abs(delta), 1e-300))))
+                f = min(1.0, float(np.min(b.velocity * dt / np.maximum(np.abs(delta), 1e-300))))
                 step = f * delta
-            self._base_q[i] = cur + step
-            self._base_dq[i] = step / dt
-            self._place_base(i)
+            self._base_q[k] = cur + step
+            self._base_dq[k] = step / dt
+            self._place_base(k)
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
@@ -312,8 +338,8 @@ class World:
         b = self.arms[i]
         states = pybullet.getJointStates(b.body, list(b.joints), physicsClientId=self.client)
         q, dq = np.array([s[0] for s in states]), np.array([s[1] for s in states])
-        if b.n_base:
-            q, dq = np.concatenate([self._base_q[i], q]), np.concatenate([self._base_dq[i], dq])
+        if b.base >= 0:
+            q, dq = np.concatenate([self._base_q[b.base], q]), np.concatenate([self._base_dq[b.base], dq])
         return q, dq
 
     def q(self) -> np.ndarray:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Ruckig, Trajectory
 
+from kinematics.blocks import Blocks
 from schemas.cell import FreeAngleConfig
 
 from . import kernels, manip_gradient
@@ -87,15 +88,21 @@ def smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 def free_angle_slope(
-    jac_local: np.ndarray, arm_start: np.ndarray, arm_stop: np.ndarray, damping: float
+    jac_local: np.ndarray, blocks: Blocks, damping: float, grad: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(m (A,), d log m / d phi (A,)): the slope of log m along the joint motion J+ e_x that turns each tool by
-    one radian about its bar (to first order only that)."""
-    A = len(arm_start)
-    m, t = np.empty(A), np.zeros(jac_local.shape[2])
-    kernels.free_rotation_step(jac_local, arm_start, arm_stop, damping, 1.0, m, t)
-    _, grad = manip_gradient.log_manipulability(jac_local, arm_start, arm_stop)
-    return m, np.add.reduceat(grad * t, arm_start)
+    """(m (A,), d log m / d phi (A,)): the slope of log m (summed over the arm's block; ``grad``, its gradient,
+    if the caller has it) along the joint motion J+ e_x that turns each tool by one radian about its bar and
+    holds the block's other tools (to first order only that)."""
+    A = len(blocks.arm_block)
+    m, t = np.empty(A), np.zeros((A, jac_local.shape[2]))
+    kernels.free_rotation_step(
+        jac_local, blocks.arm_start, blocks.arm_stop, blocks.arm_ptr, blocks.arms, damping, 1.0, m, t
+    )
+    if grad is None:
+        grad = manip_gradient.log_manipulability(jac_local, blocks.arm_start, blocks.arm_stop)[1]
+    if not blocks.coupled:
+        return m, np.add.reduceat(grad * t.sum(axis=0), blocks.start)
+    return m, t @ grad
 
 
 class FreeAngleController:

@@ -9,7 +9,8 @@ up the motion the bases cannot make yet (while they turn, while they catch up).
 Each base follows its handle: its reference is the handle target's position minus the offset, in the plane,
 from the base's start to its handle at the payload's home (``offsets``), so the arm sees its rest geometry
 again once the base has caught up; the payload's translation and its handles' swing about its centre are
-followed, the handle's orientation is the arm's. Per frame and base:
+followed, the handle's orientation is the arm's. A base under two arms (a YuMi) follows the mean of its two
+handles the same way. Per frame and base:
 
 - the wanted planar velocity ``u``: the reference's velocity (the slope of a line through its last ``window``
   positions) plus the gap over ``catch_up_s``, no faster than the speed that can still stop within the gap;
@@ -161,34 +162,39 @@ def _step(
 class HeadingPlanner:
     """``reset(poses)`` with the bases' poses (k, 3: x, y, yaw), at rest; then ``step(handles_xy, dt)`` per frame
     with the handle targets' planar positions (k, 2): the bases' next poses (k, 3). ``arms``: which arm of the
-    cell each base carries (``step_targets`` takes the cell's handle targets, every arm's)."""
+    cell each base carries, its first (``step_targets`` takes the cell's handle targets, every arm's);
+    ``carried``: all the arms it carries, whose handles' mean it follows (default: ``arms``)."""
 
     @classmethod
     def for_cell(cls, cell: CellModel, **kw) -> HeadingPlanner:
         """The planner of every differential-drive base of ``cell``, its offsets from the cell's rest geometry
-        (the base's start to its handle at the payload's home) and its bounds from the cell file."""
-        arms = [i for i, a in enumerate(cell.arms) if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
-        if not arms:
+        (the base's start to its handle at the payload's home; to the mean of its handles where it carries more
+        than one arm, a YuMi's two) and its bounds from the cell file."""
+        bases = [b for b in cell.bases if b.config.kind == "diff_drive"]
+        if not bases:
             raise ValueError(f"cell {cell.config.name!r} has no differential-drive base")
         home = cell.handle_targets(cell.home)
-        offsets = np.array([home[i].translation[:2] - cell.rest_q[cell.arms[i].base_idx[:2]] for i in arms])
-        mb = [cell.arms[i].mobile_base for i in arms]
-        jerk = [cell.arms[i].jerk for i in arms]
-        bounds = BaseBounds(
-            speed=np.array([b.velocity[0] for b in mb if b is not None]),
-            yaw_rate=np.array([b.velocity[1] for b in mb if b is not None]),
-            accel=np.array([b.acceleration[0] for b in mb if b is not None]),
-            yaw_accel=np.array([b.acceleration[1] for b in mb if b is not None]),
-            jerk=np.array([j[0] if j is not None else b.jerk_bounds[0] for j, b in zip(jerk, mb) if b is not None]),
-            yaw_jerk=np.array([j[2] if j is not None else b.jerk_bounds[1] for j, b in zip(jerk, mb) if b is not None]),
+        offsets = np.array(
+            [np.mean([home[i].translation[:2] for i in b.arms], axis=0) - cell.rest_q[b.q_idx[:2]] for b in bases]
         )
-        return cls(offsets, bounds, arms=np.array(arms), **kw)
+        mb = [b.config for b in bases]
+        jerk = [cell.arms[b.arms[0]].jerk for b in bases]
+        bounds = BaseBounds(
+            speed=np.array([b.velocity[0] for b in mb]),
+            yaw_rate=np.array([b.velocity[1] for b in mb]),
+            accel=np.array([b.acceleration[0] for b in mb]),
+            yaw_accel=np.array([b.acceleration[1] for b in mb]),
+            jerk=np.array([j[0] if j is not None else b.jerk_bounds[0] for j, b in zip(jerk, mb)]),
+            yaw_jerk=np.array([j[2] if j is not None else b.jerk_bounds[1] for j, b in zip(jerk, mb)]),
+        )
+        return cls(offsets, bounds, arms=np.array([b.arms[0] for b in bases]), carried=[b.arms for b in bases], **kw)
 
     def __init__(
         self,
         offsets: np.ndarray,
         bounds: BaseBounds,
         arms: np.ndarray | None = None,
+        carried: list[tuple[int, ...]] | None = None,
         catch_up_s: float = CATCH_UP_S,
         min_speed: float = MIN_SPEED,
         window: int = WINDOW,
@@ -199,6 +205,11 @@ class HeadingPlanner:
         self.arms = np.arange(k) if arms is None else np.asarray(arms, dtype=int)
         if self.arms.shape != (k,):
             raise ValueError(f"arms must name one arm per base ({k})")
+        # the arms whose handles a base follows (their mean): its own arm, or a YuMi's two
+        self.carried = [(int(i),) for i in self.arms] if carried is None else [tuple(c) for c in carried]
+        if len(self.carried) != k or any(not c for c in self.carried):
+            raise ValueError(f"carried must name the arms of each of the {k} bases")
+        self._one_arm_each = all(len(c) == 1 for c in self.carried)
         b = bounds
         for name in ("speed", "yaw_rate", "accel", "yaw_accel", "jerk", "yaw_jerk"):
             x = np.asarray(getattr(b, name), dtype=float)
@@ -259,8 +270,12 @@ class HeadingPlanner:
         return out
 
     def step_targets(self, targets: list[pin.SE3], dt: float) -> np.ndarray:
-        """``step`` from the cell's handle targets (every arm's; the bases' own picked by ``arms``)."""
-        return self.step(np.array([targets[i].translation[:2] for i in self.arms]), dt)
+        """``step`` from the cell's handle targets (every arm's; each base's own picked by ``carried``, the mean
+        where a base carries more than one arm)."""
+        if self._one_arm_each:
+            return self.step(np.array([targets[i].translation[:2] for i in self.arms]), dt)
+        xy = [np.mean([targets[i].translation[:2] for i in c], axis=0) for c in self.carried]
+        return self.step(np.array(xy), dt)
 
     def step(self, handles_xy: np.ndarray, dt: float) -> np.ndarray:
         if not (np.isfinite(dt) and dt > 0):

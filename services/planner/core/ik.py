@@ -2,10 +2,12 @@
 
 Each arm minimises   w_err * |W e(q)|^2 + w_reg * |q - q_ref|^2 + w_lim * barrier(q)
 with e = [p - p*, log3(R*^T R)] (position in the world, rotation in the target frame) by Newton's method with
-the Gauss-Newton Hessian and a backtracking line search. Every joint of the cell belongs to exactly one arm,
-so the cell's Hessian is block diagonal: one solve of the stacked system is the set of per-arm Newton steps,
-and the line search still accepts or halves each arm's step on its own. Batching this way keeps the count
-of Python-level calls per frame small, which is what a frame costs here (not the kinematics).
+the Gauss-Newton Hessian and a backtracking line search. Every joint of the cell belongs to one block
+(kinematics/blocks.py): an arm's own joints, or, for the arms of a robot on a mobile base, the base's joints and
+all of those arms' joints, whose objectives are then summed and minimised together. The cell's Hessian is block
+diagonal: one solve of the stacked system is the set of per-block Newton steps, and the line search still
+accepts or halves each block's step on its own. Batching this way keeps the count of Python-level calls per
+frame small, which is what a frame costs here (not the kinematics).
 
 The free rotation (scenarios B, C) is the x component of the rotation error, i.e. rotation about the handle
 bar. It leaves the residual; beyond +-free_bound a one-sided quadratic penalty (weight w_lim, like the joint
@@ -24,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinematics import so3_kernels
+from kinematics.blocks import Blocks
 from kinematics.cell_model import CellModel
 from kinematics.tool_frames import ToolFrames
 
@@ -75,15 +78,16 @@ class FreeAngleTerms:
 
 @dataclass
 class Evaluation:
-    """The kinematics at one configuration: errors and Jacobians of every arm, stacked (6 rows an arm)."""
+    """The kinematics at one configuration: errors and Jacobians of every arm, stacked (6 rows an arm); the
+    objective's terms per block."""
 
     q: np.ndarray  # (nq,)
     err: np.ndarray  # (A, 6) position error [m], rotation error [rad]
     jac: np.ndarray  # (6A, nq) d err / dq
     jac_local: np.ndarray  # (A, 6, nq) frame Jacobians in the tool frame
     logm: np.ndarray | None = None  # (A,) log m, where the objective needs it
-    grad_logm: np.ndarray | None = None  # (nq,)
-    cost: np.ndarray | None = None  # (A,)
+    grad_logm: np.ndarray | None = None  # (nq,) of sum_a log m_a
+    cost: np.ndarray | None = None  # (B,)
     grad: np.ndarray | None = None  # (nq,)
     hess: np.ndarray | None = None  # (nq, nq)
 
@@ -91,14 +95,14 @@ class Evaluation:
 @dataclass
 class IKResult:
     q: np.ndarray
-    iterations: np.ndarray  # (A,)
-    converged: np.ndarray  # (A,) bool
+    iterations: np.ndarray  # (A,) its block's
+    converged: np.ndarray  # (A,) bool, its block's
     pos_err: np.ndarray  # (A,) m
     rot_err: np.ndarray  # (A,) rad, in the constrained directions
     free_angle: np.ndarray  # (A,) rad
     evaluation: Evaluation
     solve_time_s: float
-    cost: np.ndarray  # (A,) the objective at q
+    cost: np.ndarray  # (B,) the objective at q, per block (per arm on a cell without shared joints)
 
 
 class CellIK:
@@ -107,20 +111,14 @@ class CellIK:
         self.params = params or IKParams.from_cell(cell)
         self.model = cell.model
         self.frames = [a.tool_frame for a in cell.arms]
-        arm_of = np.full(cell.nq, -1)
-        for i, a in enumerate(cell.arms):
-            if np.any(arm_of[a.q_idx] >= 0):
-                raise ValueError(f"arm {a.name!r} shares joints with another arm")
-            arm_of[a.q_idx] = i
-        if np.any(arm_of < 0) or cell.model.nq != cell.model.nv:
-            raise ValueError("every joint of the cell must belong to exactly one arm (revolute joints only)")
-        self.arm_of = arm_of
-        starts = np.array([a.q_idx[0] for a in cell.arms])
-        stops = np.array([a.q_idx[-1] + 1 for a in cell.arms])
-        if any(not np.array_equal(a.q_idx, np.arange(b, e)) for a, b, e in zip(cell.arms, starts, stops)):
-            raise ValueError("each arm's joints must be contiguous in the cell's q")
-        self.arm_start, self.arm_stop = starts, stops
-        self.tools = ToolFrames(self.model, self.frames, starts, stops)
+        if cell.model.nq != cell.model.nv:
+            raise ValueError("the cell's joints must be revolute or prismatic (nq = nv)")
+        blocks = Blocks.of_arms([a.q_idx for a in cell.arms], cell.nq)
+        self.blocks = blocks
+        self.block_of = blocks.of
+        self.block_start, self.block_stop = blocks.start, blocks.stop
+        self.arm_start, self.arm_stop = blocks.arm_start, blocks.arm_stop
+        self.tools = ToolFrames(self.model, self.frames, self.arm_start, self.arm_stop, list(blocks.columns))
         self.A = len(cell.arms)
         margin = self.params.limit_margin
         self.lo, self.hi = cell.lower, cell.upper
@@ -130,12 +128,11 @@ class CellIK:
         # Mobile bases: regularised towards their last pose (``base_ref``, set by the planner each frame) with
         # their own weight, never towards the rest pose (which would pull every base back to its start).
         self.w_reg = np.full(cell.nq, self.params.w_reg)
-        self.base_q = np.concatenate([a.base_idx for a in cell.arms]).astype(int)
-        for a in cell.arms:
-            if a.mobile_base is not None:
-                self.w_reg[a.base_idx] *= a.mobile_base.weight
-        diff = [i for i, a in enumerate(cell.arms) if a.mobile_base is not None and a.mobile_base.kind == "diff_drive"]
-        self.diff_q = np.array([cell.arms[i].base_idx for i in diff], dtype=np.int64).reshape(-1, 3)
+        self.base_q = np.array([j for b in cell.bases for j in b.q_idx], dtype=int)
+        for b in cell.bases:
+            self.w_reg[b.q_idx] *= b.config.weight
+        diff = [b for b in cell.bases if b.config.kind == "diff_drive"]  # one a robot, whatever its arms
+        self.diff_q = np.array([b.q_idx for b in diff], dtype=np.int64).reshape(-1, 3)
         self.base_ref: np.ndarray | None = None  # (nq,) the last commanded q, whose base entries count
         # Differential-drive bases are driven by the heading planner (heading.py), not solved for: while ``hold``
         # is set (their x, y, yaw, (k, 3)), every solve starts them there and gives them no step.
@@ -146,6 +143,7 @@ class CellIK:
         self._no_terms = FreeAngleTerms(np.zeros(self.A), np.zeros(self.A))
         self._no_logm = np.zeros(self.A)
         self._no_grad = np.zeros(cell.nq)
+        self._B = blocks.n
 
     def clip(self, q: np.ndarray) -> np.ndarray:
         """q within the joint limits (np.clip's dispatch costs more than the two ufuncs on vectors this small)."""
@@ -164,14 +162,28 @@ class CellIK:
                 jac_local, self.arm_start, self.arm_stop, terms.m_floor
             )
             if terms.linear:
-                m = np.exp(ev.logm)
-                ev.logm, ev.grad_logm = m, ev.grad_logm * m[self.arm_of]
+                g = self._linear_m_gradient(jac_local, terms.m_floor, ev.logm, ev.grad_logm)
+                ev.logm, ev.grad_logm = np.exp(ev.logm), g
         return ev
 
     @property
     def held(self) -> np.ndarray:
         """(nq,) bool: the joints the solves give no step (the differential-drive bases, while held)."""
         return self._none_held if self.hold is None else self._held
+
+    def _linear_m_gradient(self, jac_local: np.ndarray, floor: float, logm: np.ndarray, grad: np.ndarray) -> np.ndarray:
+        """The gradient of sum_a m_a (the linear candidate of D's term) from log m (A,) and the gradient of its sum:
+        each arm's m times its own gradient of log m, which the summed gradient holds apart only when every block
+        has one arm."""
+        if not self.blocks.coupled:
+            return grad * np.exp(logm)[self.block_of]
+        out = np.zeros(self.cell.nq)
+        for a in range(self.A):
+            _, g = manip_gradient.log_manipulability(
+                jac_local[a : a + 1], self.arm_start[a : a + 1], self.arm_stop[a : a + 1], floor
+            )
+            out += np.exp(logm[a]) * g
+        return out
 
     def regularization_target(self, q_ref: np.ndarray) -> np.ndarray:
         """``q_ref`` with every mobile base's entries at its last pose (once the planner has set one)."""
@@ -184,7 +196,7 @@ class CellIK:
     def objective_reference(
         self, ev: Evaluation, q_ref: np.ndarray, free: bool, terms: FreeAngleTerms | None = None
     ) -> None:
-        """Cost per arm, gradient and Gauss-Newton Hessian in plain numpy: the readable statement of what
+        """Cost per block, gradient and Gauss-Newton Hessian in plain numpy: the readable statement of what
         ``kernels.newton_system`` computes (the tests hold the two equal). Not used in the hot loop."""
         p = self.params
         if free:
@@ -198,8 +210,13 @@ class CellIK:
             rows = 6
         q = ev.q
         dq = q - q_ref
-        cost = p.w_err * (r * r).reshape(self.A, rows).sum(axis=1) + np.bincount(
-            self.arm_of, weights=self.w_reg * dq * dq, minlength=self.A
+        B, arm_block = self._B, self.blocks.arm_block
+
+        def per_block(per_arm: np.ndarray) -> np.ndarray:
+            return np.bincount(arm_block, weights=per_arm, minlength=B).astype(float)
+
+        cost: np.ndarray = per_block(p.w_err * (r * r).reshape(self.A, rows).sum(axis=1)) + np.bincount(
+            self.block_of, weights=self.w_reg * dq * dq, minlength=B
         )
         grad = (2 * p.w_err) * (r @ jac) + (2 * self.w_reg) * dq
         H = (2 * p.w_err) * (jac.T @ jac)
@@ -207,25 +224,25 @@ class CellIK:
         if (q < self.lo_m).any() or (q > self.hi_m).any():
             d_lo = np.maximum(self.lo_m - q, 0.0)
             d_hi = np.maximum(q - self.hi_m, 0.0)
-            cost += p.w_lim * np.bincount(self.arm_of, weights=d_lo**2 + d_hi**2, minlength=self.A)
+            cost += p.w_lim * np.bincount(self.block_of, weights=d_lo**2 + d_hi**2, minlength=B)
             grad += (2 * p.w_lim) * (d_hi - d_lo)
             diag += (2 * p.w_lim) * ((d_lo > 0) | (d_hi > 0))
         if free and terms is not None and np.any(terms.w_phi > 0):
             jx = ev.jac[3::6]
             dp = ev.err[:, 3] - terms.phi_ref
-            cost += terms.w_phi * dp**2
+            cost += per_block(terms.w_phi * dp**2)
             grad += (2 * terms.w_phi * dp) @ jx
             H += (jx.T * (2 * terms.w_phi)) @ jx
         if terms is not None and terms.w_m > 0 and terms.tangent is not None:
             q0, g_m = terms.tangent
-            cost -= terms.w_m * np.add.reduceat(g_m * (ev.q - q0), self.arm_start)
+            cost -= terms.w_m * np.add.reduceat(g_m * (ev.q - q0), self.block_start)
             grad -= terms.w_m * g_m
         elif terms is not None and terms.w_m > 0:
             logm, g_m = manip_gradient.log_manipulability(ev.jac_local, self.arm_start, self.arm_stop, terms.m_floor)
             if terms.linear:
+                g_m = self._linear_m_gradient(ev.jac_local, terms.m_floor, logm, g_m)
                 logm = np.exp(logm)
-                g_m = g_m * logm[self.arm_of]
-            cost -= terms.w_m * logm
+            cost -= terms.w_m * per_block(logm)
             grad -= terms.w_m * g_m
         if free:
             phi = ev.err[:, 3]
@@ -233,7 +250,7 @@ class CellIK:
             if (d > 0).any():
                 d = np.maximum(d, 0.0)
                 jx = ev.jac[3::6]  # (A, nq) d phi / dq; each row is zero outside its arm
-                cost += p.w_lim * d**2
+                cost += per_block(p.w_lim * d**2)
                 grad += (2 * p.w_lim * d * np.sign(phi)) @ jx
                 H += (jx.T * (2 * p.w_lim * (d > 0))) @ jx
         H[self._diag, self._diag] += diag
@@ -248,12 +265,12 @@ class CellIK:
     def newton(
         self, ev: Evaluation, q_ref: np.ndarray, free: bool, terms: FreeAngleTerms | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(cost per arm, residual per arm, Newton step) at ``ev``. The residual is the gradient norm, except
-        that an arm whose quadratic model promises a decrease below ``FLOOR`` counts as converged: past that
+        """(cost per block, residual per block, Newton step) at ``ev``. The residual is the gradient norm, except
+        that a block whose quadratic model promises a decrease below ``FLOOR`` counts as converged: past that
         point the cost cannot fall measurably and the line search would only spin."""
         p = self.params
-        A = self.A
-        cost, gnorm, dec, step = np.empty(A), np.empty(A), np.empty(A), np.empty(self.cell.nq)
+        B = self._B
+        cost, gnorm, dec, step = np.empty(B), np.empty(B), np.empty(B), np.empty(self.cell.nq)
         t = self._no_terms if terms is None else terms
         if t.w_m <= 0.0:
             logm, grad_m, q_lin = self._no_logm, self._no_grad, ev.q
@@ -268,8 +285,10 @@ class CellIK:
             ev.jac,
             ev.q,
             q_ref,
-            self.arm_start,
-            self.arm_stop,
+            self.block_start,
+            self.block_stop,
+            self.blocks.arm_ptr,
+            self.blocks.arms,
             self.lo_m,
             self.hi_m,
             p.w_err,
@@ -291,12 +310,12 @@ class CellIK:
         )
         gnorm = np.where(dec < DECREMENT_FLOOR, 0.0, gnorm)
         if not np.isfinite(step).all():
-            # an arm whose system is not finite (its log m term at a singular configuration, m = 0) has no step:
+            # a block whose system is not finite (its log m term at a singular configuration, m = 0) has no step:
             # it stays where it is, counted converged, and no NaN reaches the kinematics (seen: D's twin, after
             # an upside-down payload target, stepped to NaN and the next evaluation raised)
-            bad = np.zeros(A, dtype=bool)
-            np.logical_or.at(bad, self.arm_of, ~np.isfinite(step))
-            step[bad[self.arm_of]] = 0.0
+            bad = np.zeros(B, dtype=bool)
+            np.logical_or.at(bad, self.block_of, ~np.isfinite(step))
+            step[bad[self.block_of]] = 0.0
             gnorm[bad] = 0.0
         return cost, gnorm, step
 
@@ -321,7 +340,7 @@ class CellIK:
             q_init[self.diff_q] = self.hold
         ev = self.evaluate(q_init, rot_T, pos_t, terms)
         cost, gnorm, step = self.newton(ev, q_ref, free, terms)
-        iterations = np.zeros(self.A, dtype=int)
+        iterations = np.zeros(self._B, dtype=int)
         converged = gnorm < p.residual
         for _ in range(max_it):
             if converged.all():
@@ -329,7 +348,7 @@ class CellIK:
             active = ~converged
             alpha = active.astype(float)
             for _ls in range(8):
-                q_new = self.clip(ev.q + alpha[self.arm_of] * step)
+                q_new = self.clip(ev.q + alpha[self.block_of] * step)
                 ev_new = self.evaluate(q_new, rot_T, pos_t, terms)
                 cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free, terms)
                 worse = (cost_new > cost * (1 + 1e-12) + 1e-18) & active
@@ -337,10 +356,10 @@ class CellIK:
                     break
                 alpha[worse] *= 0.5
             else:
-                # No decrease even for tiny steps: those arms sit at a minimum already (to rounding).
+                # No decrease even for tiny steps: those blocks sit at a minimum already (to rounding).
                 converged = converged | worse
                 alpha[worse] = 0.0
-                q_new = self.clip(ev.q + alpha[self.arm_of] * step)
+                q_new = self.clip(ev.q + alpha[self.block_of] * step)
                 ev_new = self.evaluate(q_new, rot_T, pos_t, terms)
                 cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free, terms)
             iterations[active] += 1
@@ -350,10 +369,11 @@ class CellIK:
         e = ev.err
         sq = e * e
         rot_err = np.sqrt(sq[:, 4:].sum(axis=1) if free else sq[:, 3:].sum(axis=1))
+        arm_block = self.blocks.arm_block
         return IKResult(
             ev.q,
-            iterations,
-            converged,
+            iterations[arm_block] if self.blocks.coupled else iterations,
+            converged[arm_block] if self.blocks.coupled else converged,
             np.sqrt(sq[:, :3].sum(axis=1)),
             rot_err,
             e[:, 3].copy(),

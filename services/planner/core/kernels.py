@@ -1,9 +1,10 @@
 """Compiled inner loops of the IK and the manipulability step (numba).
 
 A frame is a handful of small dense problems (6x6, 7x7); numpy spends more time entering each call than
-computing, so the per-arm cost, gradient, Gauss-Newton Hessian and Newton step are one compiled call here.
-Each arm owns a contiguous block of q (arm_start[i]:arm_stop[i]) and rows 6i..6i+5 of the error and
-Jacobian. The Python reference of the same maths is ``ik.CellIK.objective_reference`` (tests compare them).
+computing, so the per-block cost, gradient, Gauss-Newton Hessian and Newton step are one compiled call here.
+Each block (kinematics/blocks.py: one arm, or the arms sharing a mobile base) owns a contiguous range of q,
+and arm a rows 6a..6a+5 of the error and Jacobian. The Python reference of the same maths is
+``ik.CellIK.objective_reference`` (tests compare them).
 """
 
 from __future__ import annotations
@@ -42,13 +43,31 @@ def _cholesky_solve(H, g, out):
 
 
 @nb.njit(cache=True)
+def _solve_factored(L, g, out):
+    """Solve (L L^T) x = g with L the lower Cholesky factor left by ``_cholesky_solve`` (the same substitutions)."""
+    n = L.shape[0]
+    for i in range(n):
+        t = g[i]
+        for k in range(i):
+            t -= L[i, k] * out[k]
+        out[i] = t / L[i, i]
+    for i in range(n - 1, -1, -1):
+        t = out[i]
+        for k in range(i + 1, n):
+            t -= L[k, i] * out[k]
+        out[i] = t / L[i, i]
+
+
+@nb.njit(cache=True)
 def newton_system(
     err,
     jac,
     q,
     q_ref,
-    arm_start,
-    arm_stop,
+    block_start,
+    block_stop,
+    arm_ptr,
+    block_arms,
     lo_m,
     hi_m,
     w_err,
@@ -68,56 +87,67 @@ def newton_system(
     decrement,
     step,
 ):
-    """Per arm: cost, gradient norm, Newton decrement -g.step (the decrease the quadratic model promises) and
-    the Newton step -H^-1 g (written into ``step``'s arm block).
+    """Per block b (joints block_start[b]:block_stop[b], arms block_arms[arm_ptr[b]:arm_ptr[b + 1]]): cost,
+    gradient norm, Newton decrement -g.step (the decrease the quadratic model promises) and the Newton step
+    -H^-1 g (written into ``step``'s block). Every arm of the block adds its residuals (its pose error, D's
+    terms, its free-angle bound) over the block's joints; on a block of one arm the arithmetic is that arm's
+    alone, in the same order. A ``held`` joint gets no gradient and no step.
 
     Scenario D's terms (zero for A, B and C, whose arithmetic they then leave untouched): in the free mode a
-    spring w_phi[a] (phi - phi_ref[a])^2 on the free angle, and -w_m (logm[a] + grad_m . (q - q_lin)) over the
-    arm's joints: log m and its gradient evaluated by the caller at q (then q_lin = q), or log m's tangent at
-    q_lin (then logm = 0). It adds no curvature: the regulariser's holds the step."""
-    A = arm_start.shape[0]
-    for a in range(A):
-        s, e = arm_start[a], arm_stop[a]
+    spring w_phi[a] (phi - phi_ref[a])^2 on the free angle, and -w_m (sum_a logm[a] + grad_m . (q - q_lin))
+    over the block's joints: log m and its gradient (summed over the block's arms) evaluated by the caller at q
+    (then q_lin = q), or log m's tangent at q_lin (then logm = 0). It adds no curvature: the regulariser's holds
+    the step."""
+    B = block_start.shape[0]
+    for b in range(B):
+        s, e = block_start[b], block_stop[b]
         n = e - s
-        r0 = 6 * a
         H = np.zeros((n, n))
         g = np.zeros(n)
         c = 0.0
-        for row in range(6):
-            if free and row == 3:
-                continue
-            r = err[a, row]
-            c += w_err * r * r
-            for j in range(n):
-                jj = jac[r0 + row, s + j]
-                g[j] += 2.0 * w_err * jj * r
-                for k in range(j + 1):
-                    H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
-        if free and w_phi[a] > 0.0:
-            dp = err[a, 3] - phi_ref[a]
-            c += w_phi[a] * dp * dp
-            for j in range(n):
-                jj = jac[r0 + 3, s + j]
-                g[j] += 2.0 * w_phi[a] * dp * jj
-                for k in range(j + 1):
-                    H[j, k] += 2.0 * w_phi[a] * jj * jac[r0 + 3, s + k]
+        for ia in range(arm_ptr[b], arm_ptr[b + 1]):
+            a = block_arms[ia]
+            r0 = 6 * a
+            for row in range(6):
+                if free and row == 3:
+                    continue
+                r = err[a, row]
+                c += w_err * r * r
+                for j in range(n):
+                    jj = jac[r0 + row, s + j]
+                    g[j] += 2.0 * w_err * jj * r
+                    for k in range(j + 1):
+                        H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
+            if free and w_phi[a] > 0.0:
+                dp = err[a, 3] - phi_ref[a]
+                c += w_phi[a] * dp * dp
+                for j in range(n):
+                    jj = jac[r0 + 3, s + j]
+                    g[j] += 2.0 * w_phi[a] * dp * jj
+                    for k in range(j + 1):
+                        H[j, k] += 2.0 * w_phi[a] * jj * jac[r0 + 3, s + k]
         if w_m > 0.0:
-            lin = logm[a]
+            lin = logm[block_arms[arm_ptr[b]]]
+            for ia in range(arm_ptr[b] + 1, arm_ptr[b + 1]):
+                lin += logm[block_arms[ia]]
             for j in range(n):
                 lin += grad_m[s + j] * (q[s + j] - q_lin[s + j])
                 g[j] -= w_m * grad_m[s + j]
             c -= w_m * lin
         if free:
-            phi = err[a, 3]
-            d = abs(phi) - free_bound
-            if d > 0.0:
-                sgn = 1.0 if phi > 0 else -1.0
-                c += w_lim * d * d
-                for j in range(n):
-                    jj = jac[r0 + 3, s + j]
-                    g[j] += 2.0 * w_lim * d * sgn * jj
-                    for k in range(j + 1):
-                        H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
+            for ia in range(arm_ptr[b], arm_ptr[b + 1]):
+                a = block_arms[ia]
+                r0 = 6 * a
+                phi = err[a, 3]
+                d = abs(phi) - free_bound
+                if d > 0.0:
+                    sgn = 1.0 if phi > 0 else -1.0
+                    c += w_lim * d * d
+                    for j in range(n):
+                        jj = jac[r0 + 3, s + j]
+                        g[j] += 2.0 * w_lim * d * sgn * jj
+                        for k in range(j + 1):
+                            H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
         for j in range(n):
             qj = q[s + j]
             dq = qj - q_ref[s + j]
@@ -149,8 +179,8 @@ def newton_system(
         for j in range(n):
             gn += g[j] * g[j]
             g[j] = -g[j]
-        cost[a] = c
-        grad_norm[a] = np.sqrt(gn)
+        cost[b] = c
+        grad_norm[b] = np.sqrt(gn)
         x = np.zeros(n)
         Hc = H.copy()
         _cholesky_solve(Hc, g, x)
@@ -159,22 +189,25 @@ def newton_system(
         # active (its Gauss-Newton model): the step then stops near the edge.
         entered = False
         if free:
-            phi = err[a, 3]
-            if abs(phi) <= free_bound:
-                dphi = 0.0
-                for j in range(n):
-                    dphi += jac[r0 + 3, s + j] * x[j]
-                if abs(phi + dphi) > free_bound:
-                    entered = True
-                    edge = free_bound if phi + dphi > 0 else -free_bound
+            for ia in range(arm_ptr[b], arm_ptr[b + 1]):
+                a = block_arms[ia]
+                r0 = 6 * a
+                phi = err[a, 3]
+                if abs(phi) <= free_bound:
+                    dphi = 0.0
                     for j in range(n):
-                        if held[s + j]:
-                            continue
-                        jj = jac[r0 + 3, s + j]
-                        g[j] -= 2.0 * w_lim * (phi - edge) * jj
-                        for k in range(n):
-                            if not held[s + k]:
-                                H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
+                        dphi += jac[r0 + 3, s + j] * x[j]
+                    if abs(phi + dphi) > free_bound:
+                        entered = True
+                        edge = free_bound if phi + dphi > 0 else -free_bound
+                        for j in range(n):
+                            if held[s + j]:
+                                continue
+                            jj = jac[r0 + 3, s + j]
+                            g[j] -= 2.0 * w_lim * (phi - edge) * jj
+                            for k in range(n):
+                                if not held[s + k]:
+                                    H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
         for j in range(n):
             qj, xj = q[s + j], x[j]
             if not held[s + j] and lo_m[s + j] <= qj <= hi_m[s + j]:
@@ -192,7 +225,7 @@ def newton_system(
         for j in range(n):
             step[s + j] = x[j]
             dec += g[j] * x[j]  # g holds -gradient (of the model) here
-        decrement[a] = dec
+        decrement[b] = dec
 
 
 @nb.njit(cache=True)
@@ -243,21 +276,46 @@ def manipulability(jac_local, arm_start, arm_stop, out):
 
 
 @nb.njit(cache=True)
-def free_rotation_step(jac_local, arm_start, arm_stop, damping, scale, m_out, dq_out):
-    """Per arm: m at q, and dq = scale * J^T (J J^T + damping^2 I)^-1 e_wx (rotation about local x)."""
-    for a in range(arm_start.shape[0]):
-        s, e = arm_start[a], arm_stop[a]
-        M = _jjt(jac_local, a, s, e)
-        d = _det(M.copy())
-        m_out[a] = np.sqrt(d) if d > 0.0 else 0.0
-        for i in range(6):
+def free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, scale, m_out, dq_out):
+    """Per arm: m at q, and dq_out[a] = scale * J^T (J J^T + damping^2 I)^-1 E_a, with J the stacked LOCAL
+    Jacobians of the arm's block (6 rows per arm of the block, over the block's joints) and E_a the unit
+    rotation about arm a's local x: the joint motion that turns tool a about its bar and, to first order,
+    holds every other tool of the block where it is. On a block of one arm J is the arm's own (the paper's
+    J+ M). ``dq_out`` (A, nv) is zero outside each arm's block only if the caller zeroed it."""
+    for b in range(arm_ptr.shape[0] - 1):
+        p0, p1 = arm_ptr[b], arm_ptr[b + 1]
+        k = p1 - p0
+        a0 = block_arms[p0]
+        s, e = arm_start[a0], arm_stop[a0]
+        N = 6 * k
+        M = np.zeros((N, N))
+        for ri in range(N):
+            ai, rr = block_arms[p0 + ri // 6], ri % 6
+            for rj in range(ri + 1):
+                aj, rc = block_arms[p0 + rj // 6], rj % 6
+                t = 0.0
+                for c in range(s, e):
+                    t += jac_local[ai, rr, c] * jac_local[aj, rc, c]
+                M[ri, rj] = t
+                M[rj, ri] = t
+        for ia in range(k):
+            a = block_arms[p0 + ia]
+            d = _det(M[6 * ia : 6 * ia + 6, 6 * ia : 6 * ia + 6].copy())
+            m_out[a] = np.sqrt(d) if d > 0.0 else 0.0
+        for i in range(N):
             M[i, i] += damping * damping
-        rhs = np.zeros(6)
-        rhs[3] = 1.0
-        y = np.zeros(6)
-        _cholesky_solve(M, rhs, y)
-        for k in range(s, e):
-            t = 0.0
-            for i in range(6):
-                t += jac_local[a, i, k] * y[i]
-            dq_out[k] = scale * t
+        rhs = np.zeros(N)
+        y = np.zeros(N)
+        for ia in range(k):
+            a = block_arms[p0 + ia]
+            rhs[:] = 0.0
+            rhs[6 * ia + 3] = 1.0
+            if ia == 0:
+                _cholesky_solve(M, rhs, y)  # factorises M in place
+            else:
+                _solve_factored(M, rhs, y)
+            for c in range(s, e):
+                t = 0.0
+                for ri in range(N):
+                    t += jac_local[block_arms[p0 + ri // 6], ri % 6, c] * y[ri]
+                dq_out[a, c] = scale * t

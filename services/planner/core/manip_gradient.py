@@ -23,9 +23,10 @@ from . import kernels
 
 @nb.njit(cache=True)
 def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
-    """Per arm a: logm_out[a] = log sqrt(det(J J^T + floor I)) and grad_out[s:e] its gradient over the arm's
-    joints (grad_out is zero elsewhere only if the caller zeroed it). ``floor`` (>= 0) keeps both finite at a
-    singularity; 0 is the exact log m."""
+    """Per arm a: logm_out[a] = log sqrt(det(J J^T + floor I)), and its gradient over the arm's block s:e added
+    to grad_out (which holds the gradient of sum_a log m_a once the caller zeroed it: arms sharing a mobile base
+    add theirs on its joints). ``floor`` (>= 0) keeps both finite at a singularity; 0 is the exact log m. The
+    block's columns outside the arm's chain are zero in its Jacobian and add nothing."""
     for a in range(arm_start.shape[0]):
         s, e = arm_start[a], arm_stop[a]
         n = e - s
@@ -45,7 +46,7 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
         for k in range(n):
             for i in range(6):
                 col[i] = jac_local[a, i, s + k]
-            _solve_factored(L, col, y)
+            kernels._solve_factored(L, col, y)
             for i in range(6):
                 Y[i, k] = y[i]
         sv = np.zeros(3)  # sum_{i<j} y_i^v x w_i
@@ -54,7 +55,7 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
             c = s + k
             vx, vy, vz = jac_local[a, 0, c], jac_local[a, 1, c], jac_local[a, 2, c]
             wx, wy, wz = jac_local[a, 3, c], jac_local[a, 4, c], jac_local[a, 5, c]
-            grad_out[c] = vx * sv[0] + vy * sv[1] + vz * sv[2] + wx * sw[0] + wy * sw[1] + wz * sw[2]
+            grad_out[c] += vx * sv[0] + vy * sv[1] + vz * sv[2] + wx * sw[0] + wy * sw[1] + wz * sw[2]
             ax, ay, az = Y[0, k], Y[1, k], Y[2, k]
             bx, by, bz = Y[3, k], Y[4, k], Y[5, k]
             sv[0] += ay * wz - az * wy
@@ -65,26 +66,11 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
             sw[2] += (ax * vy - ay * vx) + (bx * wy - by * wx)
 
 
-@nb.njit(cache=True)
-def _solve_factored(L, g, out):
-    """Solve (L L^T) x = g with L the lower Cholesky factor left by ``kernels._cholesky_solve``."""
-    n = L.shape[0]
-    for i in range(n):
-        t = g[i]
-        for k in range(i):
-            t -= L[i, k] * out[k]
-        out[i] = t / L[i, i]
-    for i in range(n - 1, -1, -1):
-        t = out[i]
-        for k in range(i + 1, n):
-            t -= L[k, i] * out[k]
-        out[i] = t / L[i, i]
-
-
 def log_manipulability(
     jac_local: np.ndarray, arm_start: np.ndarray, arm_stop: np.ndarray, floor: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(log m per arm (A,), gradient (nq,)) for the stacked LOCAL Jacobians (A, 6, nq) of one configuration."""
+    """(log m per arm (A,), gradient of their sum (nq,)) for the stacked LOCAL Jacobians (A, 6, nq) of one
+    configuration."""
     A = len(arm_start)
     logm, grad = np.empty(A), np.zeros(jac_local.shape[2])
     log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm, grad)

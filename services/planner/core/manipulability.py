@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from kinematics.blocks import Blocks
 from kinematics.tool_frames import ToolFrames
 
 from . import kernels
@@ -31,21 +32,25 @@ def free_rotation_step(jac_local: np.ndarray, damping: float) -> np.ndarray:
 class StepResult:
     q_next: np.ndarray  # the next initial guess
     m: np.ndarray  # (A,) m at the solution
-    m_plus: np.ndarray
+    m_plus: np.ndarray  # (A,) m at the arm's + step (its block's summed m, where the block has more arms)
     m_minus: np.ndarray
     choice: np.ndarray  # (A,) 0 none, +1 plus, -1 minus
 
 
 class ManipulabilityStep:
-    """Evaluates q'± for all arms with two Jacobian passes over the cell (one for all + steps, one for all -)."""
+    """Evaluates q'± for all arms with two Jacobian passes over the cell (one for all + steps, one for all -).
+
+    Where arms share a block (a robot's arms on one mobile base, kinematics/blocks.py) each arm's step turns its
+    tool about its bar while holding the block's other tools (the block's stacked Jacobian,
+    ``kernels.free_rotation_step``), and moves the base and the other arms' joints as well: it is judged by the
+    block's m (the sum over its arms) at that arm's step alone, so the cell takes one pass a sign per arm of the
+    largest block; the chosen steps are added. With one arm a block this is the paper's step, two passes."""
 
     def __init__(
         self,
         model: pin.Model,
         frames: list[int],
-        arm_start: np.ndarray,
-        arm_stop: np.ndarray,
-        arm_of: np.ndarray,
+        blocks: Blocks,
         dt: float,
         theta_m: float,
         damping: float,
@@ -54,9 +59,10 @@ class ManipulabilityStep:
         tools: ToolFrames | None = None,
     ):
         self.model = model
-        self.frames, self.arm_start, self.arm_stop, self.arm_of = frames, arm_start, arm_stop, arm_of
+        self.frames, self.blocks = frames, blocks
+        self.arm_start, self.arm_stop = blocks.arm_start, blocks.arm_stop
         # the IK's own (pass ik.tools): the same frames, and the step only runs between two solves
-        self.tools = tools or ToolFrames(model, frames, arm_start, arm_stop)
+        self.tools = tools or ToolFrames(model, frames, self.arm_start, self.arm_stop, list(blocks.columns))
         self.dt, self.theta_m, self.damping = dt, theta_m, damping
         self.lower, self.upper = lower, upper
 
@@ -68,15 +74,28 @@ class ManipulabilityStep:
         kernels.manipulability(jac_local, self.arm_start, self.arm_stop, out)
         return out
 
+    def steps(self, jac_local: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """(m (A,), each arm's free-rotation step (A, nv), zero outside its block)."""
+        b = self.blocks
+        m, dq = np.empty(len(self.frames)), np.zeros((len(self.frames), jac_local.shape[2]))
+        kernels.free_rotation_step(
+            jac_local, self.arm_start, self.arm_stop, b.arm_ptr, b.arms, self.damping, scale, m, dq
+        )
+        return m, dq
+
     def __call__(self, q: np.ndarray, jac_local: np.ndarray) -> StepResult:
-        m, dq = np.empty(len(self.frames)), np.zeros_like(q)
-        kernels.free_rotation_step(jac_local, self.arm_start, self.arm_stop, self.damping, self.dt, m, dq)
-        q_plus = np.minimum(np.maximum(q + dq, self.lower), self.upper)
-        q_minus = np.minimum(np.maximum(q - dq, self.lower), self.upper)
-        m_plus, m_minus = self.m_at(q_plus), self.m_at(q_minus)
+        b = self.blocks
+        m, dq = self.steps(jac_local, self.dt)
+        block_m = b.sum(m)[b.arm_block]  # m itself where every block is one arm
+        m_plus, m_minus = np.empty_like(m), np.empty_like(m)
+        for slot in range(b.max_arms):
+            moved = b.slot == slot
+            d = dq[moved].sum(axis=0)
+            for sign, out in ((1.0, m_plus), (-1.0, m_minus)):
+                q_s = np.minimum(np.maximum(q + d if sign > 0 else q - d, self.lower), self.upper)
+                out[moved] = b.sum(self.m_at(q_s))[b.arm_block][moved]
         best = np.where(m_plus >= m_minus, 1, -1)
-        gain = np.maximum(m_plus, m_minus) - m
+        gain = np.maximum(m_plus, m_minus) - block_m
         choice = np.where(gain > self.theta_m, best, 0)
-        pick = choice[self.arm_of]
-        q_next = np.where(pick > 0, q_plus, np.where(pick < 0, q_minus, q))
+        q_next = np.minimum(np.maximum(q + choice.astype(float) @ dq, self.lower), self.upper)
         return StepResult(q_next, m, m_plus, m_minus, choice)

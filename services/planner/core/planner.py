@@ -45,7 +45,7 @@ from kinematics.cell_model import CellModel
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS, Regularization, Scenario, WarmStart
 
 from . import kernels, manip_gradient
-from .free_angle import FreeAngleController, FreeAngleParams
+from .free_angle import FreeAngleController, FreeAngleParams, free_angle_slope
 from .heading import HeadingPlanner
 from .ik import CellIK, FreeAngleTerms, IKParams, IKResult
 from .manipulability import ManipulabilityStep
@@ -115,12 +115,11 @@ class Planner:
             raise ValueError(f"unknown warm start {self.warm_start!r}; choose one of {', '.join(WARM_STARTS)}")
         self.ik = CellIK(cell, ik_params)
         mp = cell.config.manipulability
+        self.blocks = self.ik.blocks
         self.manip = ManipulabilityStep(
             cell.model,
             self.ik.frames,
-            self.ik.arm_start,
-            self.ik.arm_stop,
-            self.ik.arm_of,
+            self.blocks,
             mp.dt if dt is None else dt,
             mp.theta_m if theta_m is None else theta_m,
             mp.damping,
@@ -148,12 +147,13 @@ class Planner:
         self.q_before: np.ndarray | None = None  # the solution of the frame before self.q's
         self.q_anchor = cell.rest_q.copy()
         self.q_start: np.ndarray | None = None  # the settled start solution, a reseed's first seed
-        self.off_frames = np.zeros(len(cell.arms), dtype=int)  # consecutive frames off the grasp, per arm
+        # consecutive frames off the grasp, per block (per arm where no arms share a base)
+        self.off_frames = np.zeros(self.blocks.n, dtype=int)
         if reseed_after is not None and reseed_after < 1:
             raise ValueError(f"reseed_after must be at least one frame (or None: never), got {reseed_after}")
         self.reseed_after = reseed_after  # None: never reseed
-        self.reseed_wait = np.full(len(cell.arms), reseed_after or 0)  # frames before an arm's next try
-        self.reseeds = 0  # arms put back on their grasp by a reseed, so far
+        self.reseed_wait = np.full(self.blocks.n, reseed_after or 0)  # frames before a block's next try
+        self.reseeds = 0  # blocks (arms) put back on their grasp by a reseed, so far
         self.reseed_tries = 0  # frames that tried one
         self.mobile = cell.mobile
         self._arm_start = self.ik.arm_start + np.array([a.n_base for a in cell.arms])
@@ -200,12 +200,13 @@ class Planner:
             for _ in range(seeds - 1)
         ]
         first, *others = candidates
+        first_arm = self.blocks.first
         r = self.ik.solve(targets, first, rest, free=False, max_iterations=300)
-        best_q, best_cost = r.q.copy(), r.cost + 1e6 * ~r.converged
+        best_q, best_cost = r.q.copy(), r.cost + 1e6 * ~r.converged[first_arm]
         for c in others:
             r = self.ik.solve(targets, c, rest, free=False, max_iterations=300)
-            cost = r.cost + 1e6 * ~r.converged
-            better = (cost < best_cost)[self.ik.arm_of]
+            cost = r.cost + 1e6 * ~r.converged[first_arm]
+            better = (cost < best_cost)[self.ik.block_of]
             best_q = np.where(better, r.q, best_q)
             best_cost = np.minimum(cost, best_cost)
         q = best_q
@@ -223,6 +224,16 @@ class Planner:
                     break
         if self.scenario == "D":
             self._start_d(targets, payload, settle_steps)
+        elif self.mobile:
+            # The solves above place the bases towards their start; a step holds them towards their last pose
+            # instead, and the bases would slide there over the first frames (a YuMi's turned at 3.2 rad/s in
+            # the first frame, over its 2 rad/s bound). Settled here, at the step's own objective, as D's start
+            # does in its own loop.
+            for _ in range(settle_steps):
+                q_was = self.q
+                self.step(payload)
+                if np.max(np.abs(self.q - q_was)) < SETTLED_STEP:
+                    break
         self.q_before = None  # frame 1 starts at rest: no settling motion to carry on
         self.q_start = self.q.copy()
         self.off_frames[:] = 0
@@ -252,7 +263,8 @@ class Planner:
             raise RuntimeError("D's start needs the free solve's solution")
         q0 = self.q.copy()
         phi0 = ik.solve(targets, q0, q0, True, max_iterations=1).free_angle
-        best_m = self.manip.m_at(q0)
+        bl = self.blocks
+        best_m = bl.sum(self.manip.m_at(q0))  # per block: a base's arms are swept together
         best_q, best_phi = q0.copy(), phi0.copy()
         for sign in (1.0, -1.0):
             q = q0
@@ -260,11 +272,11 @@ class Planner:
                 phi = np.clip(phi0 + sign * k * step, -b, b)
                 r = ik.solve(targets, q, q, True, max_iterations=100, terms=self._terms(phi, self._stiff()))
                 q = r.q
-                m = self.manip.m_of(r.evaluation.jac_local)
+                m = bl.sum(self.manip.m_of(r.evaluation.jac_local))
                 better = m > best_m
                 best_m = np.where(better, m, best_m)
-                best_phi = np.where(better, r.free_angle, best_phi)
-                best_q = np.where(better[ik.arm_of], q, best_q)
+                best_phi = np.where(better[bl.arm_block], r.free_angle, best_phi)
+                best_q = np.where(better[ik.block_of], q, best_q)
                 if np.all(np.abs(phi) >= b):
                     break
         self.q, self.q_guess = best_q, best_q.copy()
@@ -335,7 +347,7 @@ class Planner:
             s = self.manip(r.q, jac_local)
             m, choice, self.q_guess = s.m, s.choice, s.q_next
             if self.regularization == "anchor" and choice.any():
-                moved = choice[self.ik.arm_of] != 0
+                moved = self.blocks.any(choice != 0)[self.ik.block_of]
                 self.q_anchor = np.where(moved, s.q_next, self.q_anchor)
         else:
             m, choice, self.q_guess = self.manip.m_of(jac_local), np.zeros(len(targets), dtype=int), r.q
@@ -387,18 +399,19 @@ class Planner:
     def _recover(self, r: IKResult, targets: list[pin.SE3], q_ref: np.ndarray) -> tuple[IKResult, np.ndarray]:
         """``r``, with the arms that have been off their grasp for their wait solved again from the start's seeds
         where one of those puts them back on it (see the module's docstring)."""
-        reseeded = np.zeros(len(targets), dtype=bool)
+        bl = self.blocks
+        reseeded = np.zeros(bl.n, dtype=bool)
         if self.reseed_after is None:
-            return r, reseeded
-        off = (r.pos_err > RESEED_POS_M) | (r.rot_err > RESEED_ROT_RAD)
+            return r, reseeded[bl.arm_block]
+        off = bl.any((r.pos_err > RESEED_POS_M) | (r.rot_err > RESEED_ROT_RAD))
         self.off_frames = np.where(off, self.off_frames + 1, 0)
         self.reseed_wait[~off] = self.reseed_after
         due = self.off_frames >= self.reseed_wait
         if not due.any():
-            return r, reseeded
+            return r, reseeded[bl.arm_block]
         t0 = time.perf_counter()
         self.reseed_tries += 1
-        best_cost = np.full(len(targets), np.inf)
+        best_cost = np.full(bl.n, np.inf)
         q = r.q.copy()
         iterations = r.iterations.copy()
         seeds = [self.cell.rest_q] if self.q_start is None else [self.q_start, self.cell.rest_q]
@@ -406,11 +419,11 @@ class Planner:
             seeds = [np.where(np.isin(np.arange(self.cell.nq), self.ik.base_q), r.q, seed) for seed in seeds]
         for seed in seeds:
             c = self.ik.solve(targets, seed, q_ref, self.free, max_iterations=RESEED_ITERATIONS)
-            iterations += np.where(due, c.iterations, 0)
-            good = (c.pos_err <= RESEED_ACCEPT * RESEED_POS_M) & (c.rot_err <= RESEED_ACCEPT * RESEED_ROT_RAD)
+            iterations += np.where(due[bl.arm_block], c.iterations, 0)
+            good = bl.all((c.pos_err <= RESEED_ACCEPT * RESEED_POS_M) & (c.rot_err <= RESEED_ACCEPT * RESEED_ROT_RAD))
             take = due & good & (c.cost < best_cost)
             if take.any():
-                q = np.where(take[self.ik.arm_of], c.q, q)
+                q = np.where(take[self.ik.block_of], c.q, q)
                 best_cost = np.where(take, c.cost, best_cost)
                 reseeded |= take
             if reseeded[due].all():
@@ -420,14 +433,14 @@ class Planner:
         self.reseed_wait[failed] = np.minimum(2 * self.reseed_wait[failed], RESEED_MAX_WAIT)
         self.reseed_wait[reseeded] = self.reseed_after
         if not reseeded.any():
-            return r, reseeded
+            return r, reseeded[bl.arm_block]
         self.reseeds += int(reseeded.sum())
         # The kept arms as they were, the reseeded ones at their new solution: evaluated once more as a whole
         # (no iteration), so errors and Jacobians describe the configuration that is commanded.
         merged = self.ik.solve(targets, q, q_ref, self.free, max_iterations=0)
         merged.iterations = iterations
         merged.solve_time_s = r.solve_time_s + (time.perf_counter() - t0)
-        return merged, reseeded
+        return merged, reseeded[bl.arm_block]
 
     def _stiff(self) -> np.ndarray:
         return np.full(len(self.cell.arms), self.fa.w_phi)
@@ -471,13 +484,9 @@ class Planner:
         return self._finish(r, targets, m, choice, t0, reseeded, r.evaluation.jac_local)
 
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
-        """d log m / d phi per arm: the gradient along the joint motion J+ e_x turning each tool about its bar."""
-        A = len(self.cell.arms)
-        m, t = np.empty(A), np.zeros(self.cell.nq)
-        kernels.free_rotation_step(
-            r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop, self.fa.damping, 1.0, m, t
-        )
-        return np.add.reduceat(grad * t, self.ik.arm_start)
+        """d log m / d phi per arm: the gradient (of the block's summed log m) along the joint motion J+ e_x
+        turning each tool about its bar (holding the block's other tools)."""
+        return free_angle_slope(r.evaluation.jac_local, self.blocks, self.fa.damping, grad)[1]
 
     def _probe(self, targets: list[pin.SE3], r: IKResult, m: np.ndarray, dt: float) -> None:
         """Track each arm's twins, one held at its opposite bound and one halfway (the valley a switch crosses),
@@ -511,11 +520,9 @@ class Planner:
         started = self.steer.consider(m, self.m_probe[0], self.m_probe[1], far, self._probe_dt)
         self._probe_dt = 0.0
         if started.any() and self._tangent is not None:
-            self.q_probe[0] = np.where(started[self.ik.arm_of], r.q, self.q_probe[0])
-            self._probe_tangent[0] = (
-                self.q_probe[0],
-                np.where(started[self.ik.arm_of], self._tangent[1], self._probe_tangent[0][1]),
-            )
+            handed = self.blocks.any(started)[self.ik.block_of]
+            self.q_probe[0] = np.where(handed, r.q, self.q_probe[0])
+            self._probe_tangent[0] = (self.q_probe[0], np.where(handed, self._tangent[1], self._probe_tangent[0][1]))
             self.m_probe[0][started] = -np.inf
             self.m_probe[1][started] = -np.inf
 
@@ -526,6 +533,6 @@ class Planner:
         if self.warm_start != "extrapolate" or self.q is None or self.q_before is None:
             return q_guess
         motion = self.q - self.q_before
-        jumped = np.maximum.reduceat(np.abs(motion), self.ik.arm_start) > MAX_PREDICTED_STEP
-        motion[jumped[self.ik.arm_of]] = 0.0
+        jumped = np.maximum.reduceat(np.abs(motion), self.ik.block_start) > MAX_PREDICTED_STEP
+        motion[jumped[self.ik.block_of]] = 0.0
         return self.ik.clip(q_guess + motion)

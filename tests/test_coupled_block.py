@@ -1,0 +1,229 @@
+"""A YuMi on a mobile base: one IK block of 3 base + 7 + 7 joints holding both arms' residuals. The generic IK,
+manipulability and scenario D tests run again on the coupled cell (they are imported here, where ``cell`` is
+it), and the block's own behaviour is checked: its Jacobian, its free-rotation step, its limits, pybullet's
+forward kinematics of a YuMi moved by its base, and both arms following one base."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from kinematics.cell_model import CellModel
+from schemas.cell import load_cell_file
+from services.planner.core.ik import CellIK, FreeAngleTerms
+from services.planner.core.manip_gradient import log_manipulability
+from services.planner.core.planner import Planner
+from services.simulator.world import World
+from tests.test_ik import (  # noqa: F401  (collected again with this module's cell)
+    test_compiled_newton_system_matches_numpy_reference,
+    test_converges_to_residual_from_nearby_starts,
+    test_error_jacobian_matches_finite_differences,
+    test_free_angle_stays_within_its_bound,
+    test_never_leaves_joint_limits,
+    test_objective_gradient_matches_finite_differences,
+    test_scenario_b_leaves_the_handle_axis_rotation_free,
+)
+from tests.test_manip_gradient import (  # noqa: F401
+    test_gradient_matches_central_differences,
+    test_log_m_is_the_log_of_m,
+)
+from tests.test_manipulability import test_manipulability_matches_numpy_and_compiled  # noqa: F401
+from tests.test_scenario_d import (  # noqa: F401
+    test_kernel_with_d_terms_matches_the_numpy_reference,
+    test_no_terms_and_zero_terms_give_the_same_bits,
+)
+
+COUPLED = ("yumi_pair_omni", "yumi_pair_diffdrive")
+
+
+@pytest.fixture(scope="module", params=COUPLED)
+def cell(request) -> CellModel:
+    return CellModel.load(request.param)
+
+
+def _moved(cell: CellModel, q: np.ndarray) -> np.ndarray:
+    """``q`` with every base away from its start: 0.4 m, -0.3 m and 0.6 rad."""
+    q = q.copy()
+    for b in cell.bases:
+        q[b.q_idx] += [0.4, -0.3, 0.6]
+    return q
+
+
+def test_the_loader_accepts_the_cells_and_each_yumi_is_one_block(cell):
+    assert load_cell_file(cell.config.name).name == cell.config.name
+    ik = CellIK(cell)
+    np.testing.assert_array_equal(ik.blocks.arm_block, [0, 0, 1, 1])
+    assert (ik.block_start.tolist(), ik.block_stop.tolist()) == ([0, 17], [17, 34])
+    for b in cell.bases:
+        left, right = (cell.arms[i] for i in b.arms)
+        np.testing.assert_array_equal(left.base_idx, b.q_idx)
+        np.testing.assert_array_equal(right.base_idx, b.q_idx)
+        assert not set(left.q_idx[3:]) & set(right.q_idx[3:])
+    assert len(ik.base_q) == 6  # each base's joints once, its weight applied once
+    weight = cell.bases[0].config.weight
+    np.testing.assert_allclose(ik.w_reg[ik.base_q], cell.config.ik.w_reg * weight)
+
+
+def test_an_arms_jacobian_is_zero_on_the_other_arms_joints_and_moving_the_base_moves_both(cell):
+    ik = CellIK(cell)
+    q = _moved(cell, cell.rest_q)
+    _, _, jac = ik.tools.compute(q)
+    for i, a in enumerate(cell.arms):
+        other = np.setdiff1d(np.arange(cell.nq), a.q_idx)
+        assert np.all(jac[i][:, other] == 0.0)
+        assert np.abs(jac[i][:, a.base_idx]).max() > 0.1
+    # both arms of a YuMi move rigidly with its base
+    before, after = cell.tool_poses(cell.rest_q), cell.tool_poses(q)
+    for b in cell.bases:
+        x0, y0, _ = cell.rest_q[b.q_idx]
+        move = pin.SE3(pin.rpy.rpyToMatrix(0, 0, 0.6), np.array([x0 + 0.4, y0 - 0.3, 0.0])) * pin.SE3(
+            np.eye(3), -np.array([x0, y0, 0.0])
+        )
+        for i in b.arms:
+            np.testing.assert_allclose(after[i].homogeneous, (move * before[i]).homogeneous, atol=1e-12)
+
+
+def test_pybullet_puts_a_yumi_moved_by_its_base_where_pinocchio_does(cell, rng):
+    with World(cell, gravity=False) as world:
+        for _ in range(3):
+            q = rng.uniform(np.maximum(cell.lower, -np.pi), np.minimum(cell.upper, np.pi))
+            for b in cell.bases:
+                q[b.q_idx] = cell.rest_q[b.q_idx] + rng.uniform(-1.0, 1.0, 3)
+            world.reset(q)
+            for a, ours in zip(cell.arms, cell.tool_poses(q)):
+                theirs = world.tool_pose(a.name)
+                assert np.linalg.norm(theirs.translation - ours.translation) < 1e-9
+                assert np.linalg.norm(pin.log3(theirs.rotation.T @ ours.rotation)) < 1e-9
+            np.testing.assert_allclose(world.q(), q, atol=1e-12)
+
+
+def test_the_simulated_base_follows_either_arms_command_and_carries_both(cell):
+    with World(cell, gravity=False) as world:
+        b = cell.bases[0]
+        left, right = (cell.arms[i] for i in b.arms)
+        goal = cell.rest_q.copy()
+        goal[b.q_idx] += [0.2, 0.0, 0.3]
+        world.command(right.name, goal[right.q_idx])  # the right arm's command alone moves the base
+        world.step(1500)
+        q_left, q_right = world.joint_state(left.name)[0], world.joint_state(right.name)[0]
+        np.testing.assert_array_equal(q_left[:3], q_right[:3])
+        assert q_left[2] == pytest.approx(goal[b.q_idx[2]], abs=1e-9)
+        q = world.q()
+        for a, ours in zip(cell.arms, cell.tool_poses(q)):
+            assert np.linalg.norm(world.tool_pose(a.name).translation - ours.translation) < 2e-3
+
+
+def test_the_blocks_free_rotation_turns_one_tool_and_holds_the_other(cell, rng):
+    planner = Planner(cell, "B")
+    q = _moved(cell, planner.start())
+    _, _, jac = planner.ik.tools.compute(q)
+    planner.manip.damping = 1e-6
+    m, dq = planner.manip.steps(jac, 1.0)
+    for i, a in enumerate(cell.arms):
+        for k in range(len(cell.arms)):
+            want = [0, 0, 0, 1, 0, 0] if k == i else np.zeros(6)
+            np.testing.assert_allclose(jac[k] @ dq[i], want, atol=1e-5)
+        assert np.abs(dq[i][a.base_idx]).max() > 0  # the base helps
+    direct = [np.sqrt(np.linalg.det(J @ J.T)) for J in jac]
+    np.testing.assert_allclose(m, direct, rtol=1e-9)
+
+
+def test_the_manipulability_step_never_lowers_a_blocks_m(cell, rng):
+    for theta in (0.0, 1e-3):
+        planner = Planner(cell, "C", theta_m=theta)
+        step, blocks = planner.manip, planner.blocks
+        q0 = planner.start()
+        fired = 0
+        for _ in range(5):
+            q = np.clip(q0 + rng.normal(0, 0.1, cell.nq), cell.lower, cell.upper)
+            res = step(q, planner.ik.tools.compute(q)[2])
+            m_next = blocks.sum(step.m_at(res.q_next))
+            m_now = blocks.sum(res.m)
+            for b in range(blocks.n):
+                arms = blocks.arms[blocks.arm_ptr[b] : blocks.arm_ptr[b + 1]]
+                if not res.choice[arms].any():
+                    assert m_next[b] == pytest.approx(m_now[b], rel=1e-9)
+                    continue
+                fired += 1
+                # each chosen step gained over theta alone; added, they still raise the block's m
+                assert m_next[b] > m_now[b]
+        assert fired > 0
+
+
+def test_log_m_gradient_of_a_shared_base_is_both_arms(cell, rng):
+    ik = CellIK(cell)
+    q = _moved(cell, cell.rest_q) + rng.normal(0, 0.1, cell.nq)
+    jac = ik.tools.compute(q)[2]
+    _, total = log_manipulability(jac, ik.arm_start, ik.arm_stop)
+    per_arm = [log_manipulability(jac[i : i + 1], ik.arm_start[i : i + 1], ik.arm_stop[i : i + 1])[1] for i in range(4)]
+    np.testing.assert_allclose(total, np.sum(per_arm, axis=0), rtol=1e-12, atol=1e-15)
+    b = cell.bases[0]
+    assert np.all(np.abs(per_arm[0][b.q_idx[2:]]) > 0) and np.all(np.abs(per_arm[1][b.q_idx[2:]]) > 0)
+
+
+def test_a_non_finite_block_stays_put_and_the_other_converges(cell, rng):
+    ik = CellIK(cell)
+    q_star = Planner(cell, "B").start()
+    targets = cell.handle_targets(cell.home)
+    q0 = q_star + rng.normal(0, 0.05, q_star.shape)
+    grad = np.zeros(cell.nq)
+    grad[cell.arms[1].q_idx[-1]] = np.nan  # the right arm of yumi_a: its whole block has no step
+    terms = FreeAngleTerms(np.zeros(4), np.zeros(4), w_m=1e-4, tangent=(q0.copy(), grad))
+    r = ik.solve(targets, q0, q0, True, max_iterations=30, terms=terms)
+    block = np.arange(ik.block_start[0], ik.block_stop[0])
+    np.testing.assert_array_equal(r.q[block], ik.clip(q0)[block])
+    assert r.pos_err[2:].max() < 1e-4
+
+
+def _carry(cell, scenario, length=1.2, yaw_deg=0.0, n=600):
+    s = 0.5 * (1 - np.cos(np.linspace(0, np.pi, n)))
+    planner = Planner(cell, scenario)
+    planner.start()
+    qs, errs = [planner.q.copy()], []
+    for k in s:
+        rel = pin.SE3(pin.rpy.rpyToMatrix(0, 0, np.deg2rad(yaw_deg * k)), np.array([length * k, 0.0, 0.0]))
+        out = planner.step(cell.home * rel)
+        qs.append(out.q.copy())
+        errs.append(out.pos_err)
+        assert np.all(out.manipulability_arm <= out.manipulability + 1e-12)
+    qs = np.array(qs)
+    assert np.all(qs >= cell.lower - 1e-12) and np.all(qs <= cell.upper + 1e-12)
+    for b in cell.bases:
+        assert np.hypot(*(qs[-1, b.q_idx[:2]] - qs[0, b.q_idx[:2]])) > 0.3  # every base went along
+        d = np.abs(np.diff(qs[:, b.q_idx], axis=0)) * 144
+        assert np.all(d <= cell.arms[b.arms[0]].velocity[:3] * (1 + 1e-9))
+    return planner, qs, np.array(errs)
+
+
+@pytest.mark.parametrize("scenario", ["A", "B", "C", "D"])
+def test_both_arms_carry_the_payload_beyond_their_reach_on_one_omni_base(scenario):
+    cell = CellModel.load("yumi_pair_omni")
+    _, _, errs = _carry(cell, scenario, yaw_deg=90.0)  # 1.2 m along x with a quarter turn
+    assert errs.max() < 1e-3
+
+
+@pytest.mark.parametrize("scenario", ["B", "D"])
+def test_a_differential_drive_yumi_never_moves_sideways(scenario):
+    cell = CellModel.load("yumi_pair_diffdrive")
+    planner, qs, errs = _carry(cell, scenario)
+    assert errs.max() < 5e-3
+    for b in cell.bases:
+        q = qs[:, b.q_idx]
+        d = np.diff(q, axis=0)
+        mid = 0.5 * (q[1:, 2] + q[:-1, 2])
+        assert np.abs(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0]).max() < 1e-12
+    assert planner.sideways_removed_m < 1e-4
+
+
+def test_the_rerun_view_poses_each_link_by_the_arm_whose_chain_holds_it(cell):
+    from analysis.view import _links_moved_by
+    from kinematics.cell_model import joint_chain
+
+    model = cell.model
+    moved_by = _links_moved_by(cell)
+    for a in cell.arms:
+        chain = set(joint_chain(model, model.frames[a.tool_frame].parentJoint))
+        for f in moved_by[a.name]:
+            support = set(joint_chain(model, model.frames[f].parentJoint))
+            assert support <= chain, (a.name, model.frames[f].name)
+    right_links = [model.frames[f].name for f in moved_by["yumi_a_right"]]
+    assert any("_r" in n for n in right_links) and not any("link_1_l" in n for n in right_links)
