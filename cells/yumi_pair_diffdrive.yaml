@@ -1,11 +1,12 @@
 # yumi_pair with each YuMi on a differential-drive base (no sideways velocity; schemas/cell.py, MobileBaseConfig),
-# shared by the robot's two arms (one IK block of 3 + 7 + 7 joints; the base's sideways motion is one residual of the
-# block: services/planner/core/ik.py). yumi_a faces +x and yumi_b -x, so both drive axes lie along x, the carry's
-# direction (a YuMi has no pan joint to turn it towards the payload on a base heading elsewhere).
-# Base bounds: ur5_trio_diffdrive's (1.5 m/s and 2 rad/s, 1.5 m/s^2 and 3 rad/s^2, assumed).
-# weight: WEIGHT_NOTE
-# A non-holonomic base has no per-frame answer to a sideways payload motion (square2m's second side): that needs a
-# heading planner ahead of the IK (docs/mobile_bases.md).
+# shared by the robot's two arms (one IK block of 3 + 7 + 7 joints: services/planner/core/ik.py). yumi_a faces +x
+# and yumi_b -x, so both drive axes lie along x, the carry's direction (a YuMi has no pan joint that would turn it
+# towards the payload on a base heading elsewhere). Base bounds: ur5_trio_diffdrive's (1.5 m/s and 2 rad/s,
+# 1.5 m/s^2 and 3 rad/s^2, assumed). The bases are driven by the heading planner (services/planner/core/heading.py),
+# each following the mean of its two handles; the IK solves the arms with the bases held there, so ``weight`` does
+# not enter (kept at ur5_trio_diffdrive's). Measured with the IK solving the bases instead (carry, scenario B;
+# largest base velocity over its bound; position error p99): weight 1: 22, 117 mm; 10: 21, 204 mm; 100: 12, 31 mm;
+# 1000: 5.1, 406 mm; 1e4: 6.4, 24 mm: no weight both tracks and keeps the bounds (docs/mobile_bases.md).
 # Two ABB YuMi 1.2 m apart, facing each other across the payload (paper, Sec. IV-A): four arms.
 # yumi_body sits 0.1 m above the floor (the robot's foot, see robots/yumi). Each YuMi's two arms hold
 # handles 30 degrees either side of the line to the robot. The tool frame is the servo-gripper TCP

@@ -204,14 +204,13 @@ def test_both_arms_carry_the_payload_beyond_their_reach_on_one_omni_base(scenari
 @pytest.mark.parametrize("scenario", ["B", "D"])
 def test_a_differential_drive_yumi_never_moves_sideways(scenario):
     cell = CellModel.load("yumi_pair_diffdrive")
-    planner, qs, errs = _carry(cell, scenario)
+    _, qs, errs = _carry(cell, scenario)
     assert errs.max() < 5e-3
     for b in cell.bases:
         q = qs[:, b.q_idx]
         d = np.diff(q, axis=0)
         mid = 0.5 * (q[1:, 2] + q[:-1, 2])
         assert np.abs(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0]).max() < 1e-12
-    assert planner.sideways_removed_m < 1e-4
 
 
 def test_the_rerun_view_poses_each_link_by_the_arm_whose_chain_holds_it(cell):
