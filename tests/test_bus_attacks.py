@@ -63,6 +63,14 @@ ATTACKER = textwrap.dedent(
 )
 
 
+def _at_rest(recent: list[JointState]) -> bool:
+    """Every arm's recent states within a tenth of STILL_RAD of each other (the start walk is over)."""
+    by_arm: dict[str, list[np.ndarray]] = {}
+    for s in recent:
+        by_arm.setdefault(s.arm, []).append(np.array(s.q))
+    return len(by_arm) > 0 and all(np.ptp(np.array(qs), axis=0).max() < STILL_RAD / 10 for qs in by_arm.values())
+
+
 def attack(endpoint: str, login: str, state: JointState) -> dict:
     argv = [sys.executable, "-c", ATTACKER, endpoint, login, CELL, state.arm, json.dumps(state.names)]
     argv += [json.dumps(list(state.q)), str(SHOULDER_JUMP_RAD), str(FORGED_STEP)]
@@ -88,7 +96,9 @@ def test_the_issues_attacks_fail_against_a_running_pipeline(tmp_path):
         observer = pipeline.open_session("recorder")
         try:
             with TypedSubscriber(observer, "state", CELL, states.append, arm="*"):
-                assert until(lambda: len(states) > 30)
+                # at rest first: the launcher takes 0.3 s without commands for the end of the start walk, which a
+                # planner stalled on a busy machine can fake (measured once: "an arm moved 0.70 rad" of walk)
+                assert until(lambda: len(states) > 30 and _at_rest(states[-60:]), timeout=60)
                 before = {s.arm: np.array(s.q) for s in states[-10:]}
                 first = len(states)
 
