@@ -65,7 +65,11 @@ payload:
   diameter: 0.3
   handle_offset: 0.05
   home: {xyz: [0.0, 0.0, 0.3], rpy_deg: [0, 0, 0]}
-ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1.0e-5,
+# residual 1e-7, not yumi_pair's 1e-5: a block's 17 joints leave 5-7 directions the tasks do not see, held only by
+# the regulariser (curvature 2 w_reg), where a gradient of 1e-5 leaves up to 5e-4 rad of slack; the solves stopped
+# anywhere in it, frame by frame (yumi_pair_omni, square2m, the cell's joint jerk norm p99: A 1010, B 1280 rad/s^3 at
+# 1e-5; 202 / - at 1e-6; 21 / 58 at 1e-7), at the same iterations (A 0.81 against 0.83 a frame) and step time.
+ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1.0e-7,
      limit_margin: 0.05, free_angle_bound_deg: 45.0, regularization: rest}
 manipulability: {dt: 0.005, theta_m: 0.001, damping: 1.0e-4}
 # Scenario D: ur5_trio's values, except switching (see ur5_trio.yaml for why).
