@@ -52,6 +52,22 @@ last state, whose remainder brakes within the limits again, so the invariant hol
 rest, within the limits) on and no command leaves [lower, upper], within the velocity, acceleration and jerk
 limits still. Those frames are counted in ``braked``; a last clip to the limits (``position_clipped``) is there
 for rounding only.
+
+Two of a frame's three ruckig calls are skipped where their outcome is proven without them (``fast=True``, the
+default; the commands are the same bit for bit, tests/test_limiter_fast.py on the committed trajectories):
+
+- the plan to the target state within the frame, when no jerk within the limits could reach it in ``dt``: the
+  acceleration, velocity and position a jerk ``u(s)``, ``|u| <= j``, adds over ``[0, dt]`` beyond the current
+  state's own motion are its integrals weighted by 1, ``dt - s`` and ``(dt - s)^2 / 2``, so at most ``j dt``,
+  ``j dt^2 / 2`` and ``j dt^3 / 6``; a joint whose gap is over twice one of them cannot arrive within the frame,
+  so neither can the synchronised cell, and the velocity loop runs as it would after ruckig's longer plan (a
+  target at rest always gets the plan: its time-optimal move is used). A live stream is there nearly always: a
+  tracking velocity loop trails a moving target by far more than the ~6 urad a 144 Hz frame's jerk can close.
+- the stop from the frame's new state (the position-limit invariant), when it provably stays within the limits:
+  ruckig's stop is time-optimal, so no longer than one built by hand (bring the acceleration to zero at the jerk
+  limit, then brake at the acceleration limit: ``|a| / j + |v'| / a_max + a_max / j``, ``v'`` the velocity once
+  the acceleration is zero), and on it ``|v(t)| <= |v| + a_max t``; a joint that far from both of its limits
+  stops within them. Otherwise the stop is planned and checked as before.
 """
 
 from __future__ import annotations
@@ -72,8 +88,15 @@ TARGET_SLACK = 0.98
 WINDOW = 7
 CATCH_UP_S = 0.5
 REST_TOL = 1e-9
+# A gap is out of a frame's reach (the fast path above) when it is this many times what the jerk limit can close.
+UNREACHABLE_MARGIN = 2.0
 # A target derivative beyond the limits: clipped to them ("clip"), or the target aimed at at rest ("rest", before)
 OverLimit = Literal["clip", "rest"]
+
+
+def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """np.clip's values without its wrapper (which costs ~10x the two ufuncs on a cell's joints)."""
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 @dataclass(frozen=True)
@@ -103,6 +126,7 @@ class JointLimiter:
         over_limit: OverLimit = "clip",
         rest_tol: float = REST_TOL,
         arcs: np.ndarray | None = None,
+        fast: bool = True,
     ):
         if not (np.isfinite(catch_up_s) and catch_up_s > 0):
             raise ValueError(f"catch_up_s must be a positive number of seconds, got {catch_up_s!r}")
@@ -130,6 +154,12 @@ class JointLimiter:
         ):
             raise ValueError(f"arcs must name distinct joints among the {n}")
         self._bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
+        self._finite = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
+        # the per-frame arithmetic's constants, computed as the expressions below would
+        self._v_in, self._a_in = TARGET_SLACK * self.v_max, TARGET_SLACK * self.a_max
+        self._two_j = 2.0 * self.j_max
+        self._a_2j = self.a_max / (2.0 * self.j_max)
+        self._a_2j_sq = self._a_2j**2
         self._otg = Ruckig(n)
         self._inp = InputParameter(n)
         self._inp.max_velocity = self.v_max.tolist()
@@ -163,6 +193,9 @@ class JointLimiter:
         self.braked = 0  # frames stepped along the braking trajectory to stay within the position limits
         self.position_clipped = 0  # frames a joint was clipped to its position limit (rounding)
         self.max_lag = 0.0
+        self.fast = fast
+        self.plans_skipped = 0  # frames whose plan to the target state was proven out of reach (fast)
+        self.brakes_skipped = 0  # frames whose stop was proven within the position limits (fast)
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at ``q``; counters are kept."""
@@ -190,10 +223,12 @@ class JointLimiter:
         first ramps the acceleration up at the jerk limit (a / j seconds), then holds it, so
         d = v^2 / (2 a) + v a / (2 j); solved for v. It only steers the velocity loop away from the limits (fewer
         braking frames); the braking invariant is what keeps them."""
-        a, j = self.a_max, self.j_max
+        a = self.a_max
         d = np.maximum(distance, 0.0)
+        if self._finite:  # no infinite distance: nothing to guard against
+            return TARGET_SLACK * (a * (np.sqrt(self._a_2j_sq + 2.0 * d / a) - self._a_2j))
         with np.errstate(invalid="ignore"):
-            v = a * (np.sqrt((a / (2.0 * j)) ** 2 + 2.0 * d / a) - a / (2.0 * j))
+            v = a * (np.sqrt(self._a_2j_sq + 2.0 * d / a) - self._a_2j)
         return np.where(np.isfinite(d), TARGET_SLACK * v, np.inf)
 
     def _within(self, traj: Trajectory) -> bool:
@@ -210,6 +245,39 @@ class JointLimiter:
         except RuckigError:
             return False
         return result in (Result.Working, Result.Finished) and self._within(self._brake_traj)
+
+    def _out_of_reach(self, q_target: np.ndarray, v_t: np.ndarray, a_t: np.ndarray, dt: float) -> bool:
+        """True if some joint cannot reach its target state within ``dt`` under its jerk limit (module docstring)."""
+        if self.q is None:
+            return False
+        jdt = UNREACHABLE_MARGIN * self.j_max * dt
+        gap_a = a_t - self.a
+        gap_v = v_t - self.v - self.a * dt
+        gap_p = q_target - self.q - (self.v + 0.5 * self.a * dt) * dt
+        return bool(
+            (np.abs(gap_a) > jdt).any()
+            or (np.abs(gap_v) > jdt * (dt / 2.0)).any()
+            or (np.abs(gap_p) > jdt * (dt * dt / 6.0)).any()
+        )
+
+    def _stops_within(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> bool:
+        """True if the stop from (p, v, a) provably stays within the position limits (module docstring)."""
+        a_max, j_max = self.a_max, self.j_max
+        abs_v, abs_a = np.abs(v), np.abs(a)
+        if (abs_v > self.v_max).any() or (abs_a > a_max).any():
+            return False  # ruckig brakes into its limits first: not the stop bounded here
+        v_zero_a = np.abs(v + a * abs_a / self._two_j)
+        if (v_zero_a > self.v_max).any():
+            return False
+        t = abs_a / j_max + v_zero_a / a_max + a_max / j_max
+        reach = abs_v * t + 0.5 * a_max * t * t
+        return bool((p - reach > self.lower).all() and (p + reach < self.upper).all())
+
+    def _stop_ok(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> bool:
+        if self.fast and self._stops_within(p, v, a):
+            self.brakes_skipped += 1
+            return True
+        return self._plan_brake(p, v, a)
 
     def hold(self, q: np.ndarray) -> None:
         """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
@@ -275,26 +343,27 @@ class JointLimiter:
             # at rest to the velocity loop, which circles it (measured: 0.1 rad of a 0.6 rad jump left after 1 s)
             v_t = np.where(np.abs(v_t) < self.rest_tol * self.v_max, 0.0, v_t)
             a_t = np.where(np.abs(a_t) < self.rest_tol * self.a_max, 0.0, a_t)
+        v_in, a_in = self._v_in, self._a_in
         if self.over_limit == "clip":
             # beyond the limits (a jump, a corner, a tracker's jitter): the nearest motion within them
-            v_t = np.clip(v_t, -TARGET_SLACK * self.v_max, TARGET_SLACK * self.v_max)
-            a_t = np.clip(a_t, -TARGET_SLACK * self.a_max, TARGET_SLACK * self.a_max)
-        elif np.any(np.abs(v_t) > TARGET_SLACK * self.v_max) or np.any(np.abs(a_t) > TARGET_SLACK * self.a_max):
+            v_t = _clip(v_t, -v_in, v_in)
+            a_t = _clip(a_t, -a_in, a_in)
+        elif (np.abs(v_t) > v_in).any() or (np.abs(a_t) > a_in).any():
             # (the limiter before: their motion is no motion to join, so aim at the target at rest)
             v_t, a_t = np.zeros(self.n), np.zeros(self.n)
         # a target state must be one the limits can hold: accelerating outwards near the velocity limit, the
         # velocity would pass it before the acceleration could be brought to zero at max jerk
         room = np.maximum(self.v_max - np.abs(v_t), 0.0)
-        outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
-        return v_t, np.where(v_t * a_t > 0, np.clip(a_t, -outward, outward), a_t)
+        outward = np.sqrt(self._two_j * room) * TARGET_SLACK
+        return v_t, np.where(v_t * a_t > 0, _clip(a_t, -outward, outward), a_t)
 
     def __call__(self, q_target: np.ndarray, dt: float) -> LimiterStep:
         if self.q is None:
             raise RuntimeError("call reset() with the arms' configuration before the first command")
         q_target = np.asarray(q_target, dtype=float)
-        if q_target.shape != (self.n,) or not np.all(np.isfinite(q_target)):
+        if q_target.shape != (self.n,) or not np.isfinite(q_target).all():
             raise ValueError(f"the target must be {self.n} finite numbers")
-        q_target = np.clip(q_target, self.lower, self.upper)
+        q_target = _clip(q_target, self.lower, self.upper)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         # first the parabola through the last three targets: exact for a target moving with constant
@@ -308,9 +377,14 @@ class JointLimiter:
         inp.target_velocity = v_t.tolist()
         inp.target_acceleration = a_t.tolist()
         inp.minimum_duration = dt
-        planned = self._plan(inp) is not None and self._within(self._traj)
-        reached = planned and self._traj.duration <= dt * (1.0 + 1e-9)
-        if planned and not reached and not (np.any(v_t) or np.any(a_t)):
+        moving = bool(v_t.any() or a_t.any())
+        if self.fast and moving and self._out_of_reach(q_target, v_t, a_t, dt):
+            planned = reached = False  # what ruckig's plan would say, longer than the frame: not planned
+            self.plans_skipped += 1
+        else:
+            planned = self._plan(inp) is not None and self._within(self._traj)
+            reached = planned and self._traj.duration <= dt * (1.0 + 1e-9)
+        if planned and not reached and not moving:
             pass  # a target at rest: ruckig's own time-optimal, synchronised move to it, sampled at the frame
         elif not reached:
             if self.window > 3:
@@ -323,21 +397,21 @@ class JointLimiter:
             # synchronised to the slowest one the whole cell falls behind a moving target (measured: 66 mrad).
             inp.control_interface = ControlInterface.Velocity
             v_loop = v_t + (q_target - self.q) / self.catch_up_s
-            v_loop = np.clip(v_loop, -TARGET_SLACK * self.v_max, TARGET_SLACK * self.v_max)
-            v_loop = np.clip(
+            v_loop = _clip(v_loop, -self._v_in, self._v_in)
+            v_loop = _clip(
                 v_loop, -self._stopping_speed(self.q - self.lower), self._stopping_speed(self.upper - self.q)
             )
             room = np.maximum(self.v_max - np.abs(v_loop), 0.0)
-            outward = np.sqrt(2.0 * self.j_max * room) * TARGET_SLACK
+            outward = np.sqrt(self._two_j * room) * TARGET_SLACK
             inp.target_velocity = v_loop.tolist()
-            inp.target_acceleration = np.where(v_loop * a_t > 0, np.clip(a_t, -outward, outward), a_t).tolist()
+            inp.target_acceleration = np.where(v_loop * a_t > 0, _clip(a_t, -outward, outward), a_t).tolist()
             inp.minimum_duration = None
             self._plan(inp, raise_errors=True)
             inp.control_interface = ControlInterface.Position
         p, v, a = (np.asarray(x) for x in self._traj.at_time(dt))
         if reached:
             p = q_target.copy()  # exactly the target, not the target to rounding
-        if self._bounded and (np.any((p < self.lower) | (p > self.upper)) or not self._plan_brake(p, v, a)):
+        if self._bounded and (((p < self.lower) | (p > self.upper)).any() or not self._stop_ok(p, v, a)):
             # the candidate could not stop before a limit: step along the last state's own stop instead
             if self._plan_brake(self.q, self.v, self.a):
                 p, v, a = (np.asarray(x) for x in self._brake_traj.at_time(dt))
@@ -347,8 +421,8 @@ class JointLimiter:
             p, v, a = p.copy(), v.copy(), a.copy()
             self._on_arcs(p, v, a, dt, not reached)
         out = (p < self.lower) | (p > self.upper)
-        if np.any(out):
-            p, v, a = np.clip(p, self.lower, self.upper), np.where(out, 0.0, v), np.where(out, 0.0, a)
+        if out.any():
+            p, v, a = _clip(p, self.lower, self.upper), np.where(out, 0.0, v), np.where(out, 0.0, a)
             self.position_clipped += 1
         self.q, self.v, self.a = p, v, a
         self._targets = self._targets[-(self.window - 2) :] + [q_target.copy()]
