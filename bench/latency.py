@@ -59,6 +59,7 @@ from services.runtime.lifecycle import Lifecycle
 
 from .common import free_port
 from .latency_floor import floor_figures, measure_floor, udp_relay, zenoh_relay
+from .latency_stages import REFERENCE, STAGES, stage_figures, stage_samples
 from .latency_stats import (  # noqa: F401  (grabbed_mask, phase_figures: the bench's tests read them here)
     BUS_AUTHS,
     NO_AUTH,
@@ -251,14 +252,15 @@ class _Collector:
 
     def __init__(self, session, cell: str):
         self.commands: list[tuple[int, bytes]] = []
-        self.targets: list[bytes] = []
+        self.targets: list[tuple[int, bytes]] = []
         self.diagnostics: list[bytes] = []
         self._subs = [
             session.declare_subscriber(
                 f"teleop/{cell}/arm/*/command", lambda s: self.commands.append((time.time_ns(), s.payload.to_bytes()))
             ),
             session.declare_subscriber(
-                f"teleop/{cell}/payload/target", lambda s: self.targets.append(s.payload.to_bytes())
+                f"teleop/{cell}/payload/target",
+                lambda s: self.targets.append((time.time_ns(), s.payload.to_bytes())),
             ),
             session.declare_subscriber(
                 f"teleop/{cell}/input/diagnostics", lambda s: self.diagnostics.append(s.payload.to_bytes())
@@ -296,6 +298,7 @@ class BusRun:
     floor: tuple[np.ndarray, int] = (np.array([]), 0)
     step_us_144hz: np.ndarray = field(default_factory=lambda: np.array([]))
     recorder_lag_ms: dict[str, float] = field(default_factory=dict)
+    stages: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # per rate label (latency_stages.py)
 
 
 def measure(
@@ -307,7 +310,7 @@ def measure(
     run_dir: Path | None = None,
 ) -> BusRun:
     """Start the pipeline on ``bus_auth``'s bus, run the phases and the hop, stop it (recorder last), read the log."""
-    from schemas.messages import ControllerState, JointCommand, PayloadTarget
+    from schemas.messages import ControllerState, JointCommand, PayloadTarget, PlannerDiagnostics
     from services.runtime.mcap_log import read_log
 
     with tempfile.TemporaryDirectory(prefix="latency_") as tmp:
@@ -366,13 +369,22 @@ def measure(
         step_us = _step_times_us(log, phases, 144.0)
         targets = zip(log.by_topic_as("payload_target", PayloadTarget), log.log_times("payload_target"))
         # a target without an origin stamp (none from the bridge has one missing) cannot be timed
-        recorded = {t.header.seq: (t.origin_stamp_ns, log_ns) for t, log_ns in targets if t.origin_stamp_ns is not None}
+        recorded, target_stamp = {}, {}
+        for t, log_ns in targets:
+            if t.origin_stamp_ns is not None:
+                recorded[t.header.seq] = (t.origin_stamp_ns, log_ns)
+                target_stamp[t.header.seq] = t.header.stamp_ns
         seen = {s: o for s, (o, _) in recorded.items()}
-        for raw in collector.targets:
+        target_rx: dict[int, int] = {}
+        for rx, raw in collector.targets:
             t = PayloadTarget.model_validate_json(raw)
             if t.origin_stamp_ns is not None:
                 seen.setdefault(t.header.seq, t.origin_stamp_ns)
+                target_stamp.setdefault(t.header.seq, t.header.stamp_ns)
+                target_rx[t.header.seq] = rx
         first_rx: dict[tuple[int, str], int] = {}
+        command_stamp: dict[int, int] = {}  # target seq -> its step's stamp (the first; catch-ups come later)
+        step_of: dict[int, int] = {}
         for rx, raw in collector.commands:
             c = JointCommand.model_validate_json(raw)
             if c.target_seq is not None:
@@ -380,13 +392,20 @@ def measure(
                     seen.setdefault(c.target_seq, c.origin_stamp_ns)
                 key = (c.target_seq, c.arm)
                 first_rx[key] = min(first_rx.get(key, rx), rx)  # catch-up commands repeat the last target_seq
+                if c.header.stamp_ns < command_stamp.get(c.target_seq, c.header.stamp_ns + 1):
+                    command_stamp[c.target_seq], step_of[c.target_seq] = c.header.stamp_ns, c.step
         arms = {a for _, a in first_rx}
         step_rx: dict[int, int] = {}
         for (seq, _arm), rx in first_rx.items():
             step_rx[seq] = max(step_rx.get(seq, 0), rx)
         complete = {s: rx for s, rx in step_rx.items() if all((s, a) in first_rx for a in arms)}
+        frame_time_by_step = {
+            d.step: d.frame_time_us for d in log.by_topic_as("planner_diagnostics", PlannerDiagnostics)
+        }
+        frame_us = {s: frame_time_by_step[k] for s, k in step_of.items() if k in frame_time_by_step}
 
     samples: dict[str, PhaseSamples] = {}
+    stages: dict[str, dict[str, np.ndarray]] = {}
     previous_accepted = previous_superseded = 0
     for phase in phases:
         total, total_superseded = phase["accepted_total"], phase["superseded_total"]
@@ -399,7 +418,12 @@ def measure(
         ps.counts["rate_hz"] = phase["rate_hz"]
         ps.counts["achieved_hz"] = phase["achieved_hz"]
         samples[rate_label(phase["rate_hz"])] = ps
-    return BusRun(bus_auth, samples, hop, up_s, floor, step_us, lag)
+        sent_ns = {ns for _, ns, _ in packets}
+        mine = [s for s in complete if seen.get(s) in sent_ns]
+        stages[rate_label(phase["rate_hz"])] = stage_samples(
+            mine, seen, target_stamp, command_stamp, frame_us, complete, target_rx
+        )
+    return BusRun(bus_auth, samples, hop, up_s, floor, step_us, lag, stages)
 
 
 def floor_count(phases: list[dict]) -> int:
@@ -440,6 +464,9 @@ def bus_figures(runs: list[BusRun]) -> dict:
             to_rec,
             counts,
         )
+    out["stages"] = {
+        label: stage_figures([r.stages[label] for r in runs if label in r.stages]) for label in runs[0].phases
+    }
     out["zenoh_hop"] = hop_figures([r.hop for r in runs], HOP_PAYLOAD_BYTES, 1000.0)
     out["floor"] = floor_figures([r.floor for r in runs], [r.step_us_144hz for r in runs])
     lags = [r.recorder_lag_ms for r in runs if r.recorder_lag_ms]
@@ -625,6 +652,12 @@ def table(latency: dict) -> str:
         rows.append(
             f"{'floor: three hops':<20} {'144hz':>6} {f(hops['p50']):>8} {f(hops['p99']):>8} {hops['samples']:>8} "
             f"{hops['lost']:>5}; paced planner step p50 {f(floor['paced_step']['p50'])} ms; floor {f(floor['p50'])} ms"
+        )
+    for label, st in latency.get("stages", {}).items():
+        rows.append(
+            f"stages {label} p50 ms: "
+            + ", ".join(f"{k} {f(st[k]['p50'])}" for k in (*STAGES, *REFERENCE))
+            + f"; sum {f(st['sum_of_p50'])}"
         )
     lag = latency.get("recorder_lag", {})
     if "p99" in lag:

@@ -11,6 +11,7 @@ import pytest
 
 from bench.latency import _meets, grabbed_mask, phase_figures, rate_label
 from bench.latency_floor import floor_figures
+from bench.latency_stages import stage_figures, stage_samples
 from bench.latency_stats import PhaseSamples, auth_cost, figures, hop_figures, phase_samples
 from bench.run import main
 
@@ -160,6 +161,31 @@ def test_bench_run_with_latency_writes_the_latency_key_and_keeps_the_others(tmp_
     }
     assert all(r is not None and r > 0 for r in cost.values())
     assert "zenoh_hop" in printed and " x" in printed  # the comparison's ratios in the table
+    for label in ("144hz", "1khz"):  # where the time goes: every followed target split at its stamps
+        st = lat["stages"][label]
+        assert st["bridge"]["samples"] == st["to_command"]["samples"] > 0
+        assert st["planner_step"]["p50"] > 0 and st["sum_of_p50"] is not None
+
+
+def test_the_stages_split_each_followed_target_at_its_messages_stamps():
+    origin = {1: 0, 2: 10_000_000, 3: 20_000_000}
+    target_stamp = {1: 400_000, 2: 10_500_000, 3: 20_400_000}
+    command_stamp = {1: 1_400_000, 2: 11_300_000}  # 3: no command stamp: not timed
+    frame_us = {1: 300.0, 2: 300.0, 3: 300.0}
+    command_rx = {1: 2_000_000, 2: 12_100_000, 3: 21_000_000}
+    target_rx = {1: 600_000}
+    st = stage_samples([1, 2, 3], origin, target_stamp, command_stamp, frame_us, command_rx, target_rx)
+    assert st["bridge"].tolist() == [400_000, 500_000]
+    assert st["to_planner"].tolist() == [700_000, 500_000]
+    assert st["planner_step"].tolist() == [300_000, 300_000]
+    assert st["to_command"].tolist() == [600_000, 800_000]
+    assert st["target_hop"].tolist() == [200_000]
+    # each target's stages add up to its packet -> command time
+    total = np.array([command_rx[s] - origin[s] for s in (1, 2)])
+    assert np.array_equal(sum(st[k] for k in ("bridge", "to_planner", "planner_step", "to_command")), total)
+    fig = stage_figures([st, st])
+    assert fig["bridge"]["samples"] == 4 and fig["bridge"]["p50"] == pytest.approx(0.45)
+    assert fig["sum_of_p50"] == pytest.approx(0.45 + 0.6 + 0.3 + 0.7)
 
 
 def test_rounds_pool_their_samples_and_the_cost_is_a_ratio_of_medians():
