@@ -178,6 +178,49 @@ def test_latest_subscriber_keeps_the_newest_in_zenoh_with_or_without_its_thread(
         assert latest._pump is not None and not latest._pump.is_alive()  # undeclaring closed the ring
 
 
+def test_latest_subscriber_on_its_own_thread_gets_the_newest_after_a_slow_message(pair):
+    # the planner's way: the subscriber's thread does the work itself; while it is busy the ring keeps the newest
+    a, b = pair
+    seen: list[PayloadTarget] = []
+    got: list[PayloadTarget] = []
+    busy, release = threading.Event(), threading.Event()
+
+    def slow(msg: PayloadTarget) -> None:
+        got.append(msg)
+        if msg.header.seq == 1000:  # marks the message to block on
+            busy.set()
+            release.wait(10)
+        if msg.header.seq == 1001:
+            raise RuntimeError("a failing message is counted, and the next one still comes")
+
+    with (
+        LatestSubscriber(b, "payload_target", CELL, on_message=slow) as latest,
+        TypedSubscriber(b, "payload_target", CELL, seen.append),
+        TypedPublisher(a, "payload_target", CELL) as pub,
+    ):
+        warm_up(pub, seen)
+        assert until(lambda: bool(got))
+        pub._seq = 1000
+        pub.put(target(pub))
+        assert busy.wait(10)  # the thread is held inside the callback
+        for _ in range(30):
+            pub.put(target(pub))
+        last_seq = pub._seq - 1
+        assert until(lambda: seen[-1].header.seq == last_seq)
+        n = len(got)
+        release.set()
+        assert until(lambda: bool(got[n:]) and got[-1].header.seq == last_seq)
+        assert [m.header.seq for m in got[n:]] == [last_seq]  # the 29 before it were replaced, never decoded
+        assert latest.take() is None and latest.latest is not None and latest.latest.header.seq == last_seq
+        pub._seq = 1001
+        pub.put(target(pub))
+        assert until(lambda: latest.stats.callback_errors == 1)
+        pub.put(target(pub))
+        assert until(lambda: got[-1].header.seq == 1002)
+    with pytest.raises(ValueError, match="wake=True"):
+        LatestSubscriber(b, "payload_target", CELL, wake=False, on_message=slow)
+
+
 def test_latest_subscriber_takes_one_key_only(pair):
     with pytest.raises(ValueError, match="per arm"):
         LatestSubscriber(pair[1], "state", CELL, arm="*")

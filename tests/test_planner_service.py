@@ -578,6 +578,7 @@ def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(
             last = svc.q_command.copy()
             idx = np.concatenate([a.q_idx for a in ur5.arms])
             assert np.abs(last - stood)[idx].max() > 0.01  # the commands left the arms behind
+            time.sleep(0.3)  # the last catch-up command is put after ``behind`` is cleared: let it land first
             n = len(obs.commands)
             driver.start()
             assert until(lambda: svc.driver_resyncs == 1, timeout=30)
@@ -591,3 +592,39 @@ def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(
         finally:
             planner.stop()
             driver.close()
+
+
+def test_a_busy_planner_steps_the_newest_target_only_and_stops_cleanly(ur5):
+    """Targets are stepped on the subscriber's thread as they arrive; while a step is under way (held here by
+    taking its lock) the newer ones replace each other, and the next step is the newest's. Once the stream stops
+    the serving loop still walks the arms to the solution, and stopping ends both threads."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint))
+    with open_session(BusConfig(rendezvous=endpoint)) as session:
+        obs = Observer(session, ur5)
+        targets = TypedPublisher(session, "payload_target", CELL)
+        driver = FakeDriver(session, ur5)
+        driver.start()
+        planner = RunningPlanner(config, ur5)
+        try:
+            svc = planner.svc
+            assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+            stream(targets, ur5, 0.0, 0.2)
+            assert until(lambda: svc.target_seq == targets._seq - 1, timeout=10)
+            steps = svc.step_index
+            with svc._step_lock:  # a step that takes long: 40 targets come meanwhile
+                stream(targets, ur5, 0.2, 40 / 144.0)
+                last = targets._seq - 1
+                time.sleep(0.2)
+                assert svc.step_index == steps
+            assert until(lambda: svc.target_seq == last, timeout=10)
+            time.sleep(0.2)
+            assert svc.step_index - steps <= 2  # the one taken before the lock, then the newest: none in between
+            followed = {c.target_seq for c in obs.commands if c.step > steps}
+            assert followed <= {last - 39 + k for k in range(-1, 40)} and last in followed and len(followed) <= 2
+            assert until(lambda: not svc.behind, timeout=30)  # caught up without targets, as before
+        finally:
+            planner.stop()
+            driver.close()
+        assert not planner.thread.is_alive() and "error" not in planner.state
+        assert svc.sub_target._pump is not None and not svc.sub_target._pump.is_alive()

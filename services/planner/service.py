@@ -4,7 +4,9 @@
 
 Under teleop/<cell>/ it reads ``arm/*/state`` (only until it has started, and once after the simulator's health
 token went and came back: a restarted simulator, whose arms the commands go on from), ``payload/target`` (latest
-wins) and ``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
+wins: each target is stepped on the subscriber's own thread as it arrives, the newest one after a step, so no
+hand-over between threads delays it; the serving loop sends the catch-up commands while no target comes) and
+``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
 ``arm/<arm>/command`` and ``arm/<arm>/handle_target``, and ``planner/diagnostics``, and holds the liveliness token
 ``health/planner``.
 
@@ -241,6 +243,14 @@ class PlannerService:
         self.origin_stamp_ns: int | None = None
         self._reported_limited = 0
         self._next_guard_report = 0.0
+        # Targets are stepped on the target subscriber's own thread, where they arrive (no hand-over to the
+        # serving loop); the loop keeps the rest (catch-up commands, control, a driver's restart). One at a time:
+        self._step_lock = threading.Lock()
+        self._stepping = False  # the serving loop runs and no resync is under way: a target is stepped at once
+        self._pending: PayloadTarget | None = None  # the newest target that came while not stepping
+        self._failure: BaseException | None = None  # what a step raised, for the serving loop to raise
+        self._stepped = threading.Event()
+        self.targets_taken = 0
 
     # --- setup --------------------------------------------------------------------------------------------
     def __enter__(self) -> PlannerService:
@@ -254,7 +264,9 @@ class PlannerService:
                 a.name: TypedPublisher(s, "handle_target", n, a.name) for a in self.cell.arms
             }
             self.pub_diagnostics: TypedPublisher[PlannerDiagnostics] = TypedPublisher(s, "planner_diagnostics", n)
-            self.sub_target: LatestSubscriber[PayloadTarget] = LatestSubscriber(s, "payload_target", n)
+            self.sub_target: LatestSubscriber[PayloadTarget] = LatestSubscriber(
+                s, "payload_target", n, on_message=self._on_target_message
+            )
             self.sub_control = s.declare_subscriber(control_key(n), zenoh.handlers.RingChannel(1))
             self.token = declare_health(s, n, SERVICE_NAME)
             self.sub_driver = s.liveliness().declare_subscriber(health_key(n, DRIVER), self._on_driver_token)
@@ -431,18 +443,61 @@ class PlannerService:
         if not self.started.is_set() and self.start(life) is None:
             return
         catch_up_period = 1.0 / self.config.catch_up_rate_hz
-        while life.running:
-            if self.driver_back.is_set():
-                self.driver_back.clear()
-                if self.resync(life) is None:
-                    return
-            target = self.sub_target.wait(catch_up_period if self.behind else IDLE_POLL_S)
+        try:
+            self._go_on()
+            while life.running:
+                if self.driver_back.is_set():
+                    self.driver_back.clear()
+                    with self._step_lock:
+                        self._stepping = False  # targets wait (the newest kept) until the arms are measured
+                    if self.resync(life) is None:
+                        return
+                    self._go_on()
+                taken = self.targets_taken
+                self._stepped.wait(catch_up_period if self.behind else IDLE_POLL_S)
+                self._stepped.clear()
+                with self._step_lock:
+                    self._raise_failure()
+                    self.poll_control()
+                    if self.targets_taken == taken and self.behind:  # no target for a frame: catch up
+                        self.publish_commands(time.time_ns())
+                    self._report_guard()
+        finally:
+            with self._step_lock:
+                self._stepping = False
+
+    def _on_target_message(self, target: PayloadTarget) -> None:
+        """The target subscriber's thread, for every target it takes (the newest; it keeps no other)."""
+        with self._step_lock:
+            if not self._stepping or self._failure is not None:
+                self._pending = target
+                return
+            self._step(target)
+        self._stepped.set()
+
+    def _step(self, target: PayloadTarget) -> None:
+        # (under the step lock) what the step raises stops the service: the serving loop raises it
+        self.targets_taken += 1
+        try:
             self.poll_control()
+            self.on_target(target)
+        except BaseException as exc:
+            self._failure = exc
+            self._stepping = False
+
+    def _go_on(self) -> None:
+        """Targets are stepped again as they arrive; the newest one that came meanwhile first."""
+        with self._step_lock:
+            self._raise_failure()
+            self._stepping = True
+            target, self._pending = self._pending, None
             if target is not None:
-                self.on_target(target)
-            elif self.behind:
-                self.publish_commands(time.time_ns())
-            self._report_guard()
+                self._step(target)
+                self._raise_failure()
+
+    def _raise_failure(self) -> None:
+        if self._failure is not None:
+            raise self._failure
 
     def on_target(self, target: PayloadTarget) -> StepOutput | None:
         """One planner step for ``target``, clamped into the workspace box; None for a target it refuses."""

@@ -325,18 +325,33 @@ class LatestSubscriber(Generic[M]):
     receive thread when full, and every sample would cost a GIL hand-over.) ``wake=False`` (a reader polling at its
     own rate, the simulator): :meth:`take` reads the ring itself and no thread is started.
 
+    ``on_message`` (with ``wake=True``): the thread decodes each sample it takes and calls ``on_message(msg)``
+    itself, so the reader's work starts where the sample arrives, with no hand-over to another thread (the
+    planner steps there); meanwhile the ring keeps only the newest sample, which is the next one taken.
+    :meth:`take` and :meth:`wait` then have nothing to give. An exception from it is logged and counted.
+
     One key only: a ring of one under a wildcard would let one arm's message replace another's.
     """
 
     def __init__(
-        self, session: zenoh.Session, topic: Topic | str, cell: str, arm: str | None = None, *, wake: bool = True
+        self,
+        session: zenoh.Session,
+        topic: Topic | str,
+        cell: str,
+        arm: str | None = None,
+        *,
+        wake: bool = True,
+        on_message: Callable[[M], object] | None = None,
     ):
         if arm is not None and ("*" in arm or "$" in arm):
             raise ValueError(f"latest-wins takes one key, not the wildcard arm {arm!r}: subscribe per arm")
+        if on_message is not None and not wake:
+            raise ValueError("on_message runs on the subscriber's own thread: it needs wake=True")
         self.topic = _as_topic(topic)
         self.key = self.topic.key(cell, arm)
         self.stats = DecodeStats()
         self.latest: M | None = None
+        self._on_message = on_message
         self._slot: zenoh.Sample | None = None
         self._arrived = threading.Event()
         self._sub = session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
@@ -351,9 +366,21 @@ class LatestSubscriber(Generic[M]):
         try:
             while True:
                 sample = self._ring.recv()  # the GIL released while it waits
-                if sample.kind == zenoh.SampleKind.PUT:
+                if sample.kind != zenoh.SampleKind.PUT:
+                    continue
+                if self._on_message is None:
                     self._slot = sample  # one reference assignment: atomic under the GIL
                     self._arrived.set()
+                    continue
+                msg = cast(M | None, decode_payload(self.topic, sample.key_expr, sample.payload, self.stats))
+                if msg is None:
+                    continue
+                self.latest = msg
+                try:
+                    self._on_message(msg)
+                except Exception:  # it would end this thread, and with it the input: log, count and go on
+                    self.stats.callback_errors += 1
+                    log.exception("bus: on_message for %s failed", self.key)
         except zenoh.ZError:  # undeclared: the ring is closed
             return
 
