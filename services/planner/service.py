@@ -459,7 +459,8 @@ class PlannerService:
                 with self._step_lock:
                     self._raise_failure()
                     self.poll_control()
-                    if self.targets_taken == taken and self.behind:  # no target for a frame: catch up
+                    if self.targets_taken == taken and self.behind and not self.driver_back.is_set():
+                        # no target for a frame: catch up
                         self.publish_commands(time.time_ns())
                     self._report_guard()
         finally:
@@ -469,10 +470,10 @@ class PlannerService:
     def _on_target_message(self, target: PayloadTarget) -> None:
         """The target subscriber's thread, for every target it takes (the newest; it keeps no other)."""
         with self._step_lock:
-            if not self._stepping or self._failure is not None:
-                self._pending = target
-                return
-            self._step(target)
+            if not self._stepping or self._failure is not None or self.driver_back.is_set():
+                self._pending = target  # stepped after the resync, from the arms' measured state
+            else:
+                self._step(target)
         self._stepped.set()
 
     def _step(self, target: PayloadTarget) -> None:
