@@ -553,6 +553,19 @@ class FakeDriver:
         self.thread.join(5)
 
 
+def _quiet(obs, for_s: float = 0.3):
+    """A predicate: no command observed for ``for_s`` seconds."""
+    seen = {"n": -1, "since": 0.0}
+
+    def quiet() -> bool:
+        n, now = len(obs.commands), time.monotonic()
+        if n != seen["n"]:
+            seen["n"], seen["since"] = n, now
+        return now - seen["since"] >= for_s
+
+    return quiet
+
+
 def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(ur5):
     """The driver (its health token) goes away while targets keep coming: the planner's commands move on without
     the arms. When it is back, the next command is one frame's step from where the arms stood, not from the last
@@ -575,6 +588,10 @@ def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(
             assert until(lambda: svc._driver_gone, timeout=10)
             stream(targets, ur5, 0.3, 1.0)  # the payload moves on; the arms do not
             assert until(lambda: not svc.behind, timeout=30)
+            # and the planner is done with the stream: a command still on its way when the driver is back would
+            # move the fake arms (they follow every command at once) to the last command before the resync reads
+            # them (seen under load: "0 rad from the last command", and then nothing to walk)
+            assert until(_quiet(obs), timeout=30)
             last = svc.q_command.copy()
             idx = np.concatenate([a.q_idx for a in ur5.arms])
             assert np.abs(last - stood)[idx].max() > 0.01  # the commands left the arms behind
