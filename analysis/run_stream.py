@@ -115,6 +115,12 @@ class Collector:
         self.arm.append(arm)
         self.seq0.append(seq0)
 
+    def drop_message_index(self) -> None:
+        """Frees the per-message columns, which only :meth:`Collected.frames` reads: of an hour's log they are
+        half of what the collector holds, and the report's metrics need only the per-step columns after it."""
+        self.step, self.stamp, self.kind, self.arm = array("q"), array("q"), array("b"), array("h")
+        self.seq0, self.row = array("b"), array("q")
+
     def result(self) -> Collected:
         return Collected(self)
 
@@ -167,7 +173,7 @@ class Collected:
         step = np.frombuffer(c.step, dtype=np.int64) if len(c.step) else np.zeros(0, np.int64)
         stamp = np.frombuffer(c.stamp, dtype=np.int64) if len(c.stamp) else np.zeros(0, np.int64)
         kind = np.frombuffer(c.kind, dtype=np.int8) if len(c.kind) else np.zeros(0, np.int8)
-        arm = np.frombuffer(c.arm, dtype=np.int16).astype(np.int64) if len(c.arm) else np.zeros(0, np.int64)
+        arm = np.frombuffer(c.arm, dtype=np.int16) if len(c.arm) else np.zeros(0, np.int16)
         seq0 = np.frombuffer(c.seq0, dtype=np.int8).astype(bool) if len(c.seq0) else np.zeros(0, bool)
         row = np.frombuffer(c.row, dtype=np.int64) if len(c.row) else np.zeros(0, np.int64)
         starts = np.unique(stamp[(kind == 0) & seq0])
@@ -178,10 +184,11 @@ class Collected:
             np.maximum.at(last, inst, step)
             offsets = np.concatenate([[0], np.cumsum(last[:-1] + 1)])
             k = offsets[inst] + step
-        all_steps = np.unique(k)
+        # every message's step, as its index among the sorted steps (no Python object per message: on an hour's
+        # log a list and a dict of them were the report's largest allocation)
+        all_steps, pos = np.unique(k, return_inverse=True)
+        pos = pos.reshape(-1).astype(np.int64, copy=False)
         n_arms = max(1, len(c.arms))
-        idx = {int(s): i for i, s in enumerate(all_steps.tolist())}
-        pos = np.array([idx[s] for s in k.tolist()], dtype=np.int64) if len(k) else np.zeros(0, np.int64)
         cmd = np.full((len(all_steps), n_arms), -1, dtype=np.int64)
         tgt = np.full((len(all_steps), n_arms), -1, dtype=np.int64)
         diag = np.full(len(all_steps), -1, dtype=np.int64)

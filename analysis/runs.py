@@ -148,6 +148,7 @@ def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunRe
         raise RunAnalysisError(f"{path}: cannot rebuild the cell from the log's metadata: {e}") from e
     names = [a.name for a in cell.arms]
     frames = collected.frames(names)
+    collected.c.drop_message_index()  # read once: what follows needs only the steps' rows
     steps = frames.steps
     if len(steps) == 0:
         raise RunAnalysisError(
@@ -203,9 +204,9 @@ def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunRe
         )
     # each derivative needs order + 1 frames; with fewer its statistics stay NaN, which the report prints as n/a
     result_metrics = metrics.run_metrics(t, q_arms, tool_xyz, target_xyz, m, frame_time_us)
-    result_metrics["payload_drift_mm"] = metrics.distribution(metrics.payload_drift_mm(tool_xyz, target_xyz))
+    result_metrics["payload_drift_mm"] = metrics.distribution(_blocks(metrics.payload_drift_mm, tool_xyz, target_xyz))
     result_metrics["payload_deformation_mm"] = metrics.distribution(
-        metrics.payload_deformation_mm(tool_xyz, target_xyz)
+        _blocks(metrics.payload_deformation_mm, tool_xyz, target_xyz)
     )
     if cell.mobile:
         result_metrics["manipulability_with_base"] = metrics.mean_std_min(m_with_base)
@@ -256,6 +257,17 @@ def _kinematics(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray, 
         )
         m_with_base[lo:hi] = np.stack([metrics.manipulability(j) for j in fk.jacobians], axis=1)
     return xyz, m, m_with_base
+
+
+def _blocks(per_frame, tool_xyz: np.ndarray, target_xyz: np.ndarray) -> np.ndarray:
+    """``per_frame(tool_xyz, target_xyz)`` a block of frames at a time: its (n, A, 3, 3) intermediates of an hour
+    were the report's largest allocation, and each frame's value is its own."""
+    n = len(tool_xyz)
+    if n <= FK_BLOCK:
+        return per_frame(tool_xyz, target_xyz)
+    return np.concatenate(
+        [per_frame(tool_xyz[lo : lo + FK_BLOCK], target_xyz[lo : lo + FK_BLOCK]) for lo in range(0, n, FK_BLOCK)]
+    )
 
 
 def _column(values, dtype) -> np.ndarray:

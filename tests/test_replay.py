@@ -1,5 +1,6 @@
 """Offline replay end to end: short trajectories through the planner into real MCAP logs, read back."""
 
+import re
 import subprocess
 import sys
 from collections import Counter
@@ -13,6 +14,7 @@ from mcap.reader import make_reader
 from kinematics.cell_model import CellModel
 from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
 from schemas.topics import resolve, topic
+from services.planner.core.planner import Planner
 from services.planner.replay import ReplayError, main, replay
 from services.planner.replay_messages import check_message
 from services.runtime.mcap_log import read_log
@@ -327,3 +329,59 @@ def test_the_pink_peer_replays_into_a_log_of_its_own(short_csv, tmp_path):
     diags = log.by_topic("planner_diagnostics")
     bound = np.deg2rad(45.0)
     assert all(abs(a.free_angle_rad) <= bound + 1e-3 for d in diags for a in d.arms)
+
+
+_WALL_CLOCK = re.compile(rb'"(frame_time_us|solve_time_us)":[-0-9.eE+]+')
+
+
+def _messages(path: Path) -> list[tuple]:
+    """Every message of every channel (the Foxglove ones too), the diagnostics' wall-clock times masked."""
+    with open(path, "rb") as f:
+        return [
+            (c.topic, m.log_time, m.sequence, _WALL_CLOCK.sub(b"t", m.data))
+            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+        ]
+
+
+def test_the_writer_process_writes_the_log_the_planners_process_would(short_csv, tmp_path):
+    separate, local = tmp_path / "separate.mcap", tmp_path / "local.mcap"
+    a = replay(short_csv, CELL, "D", separate, progress=False, limit_commands=True)
+    b = replay(short_csv, CELL, "D", local, progress=False, limit_commands=True, separate_writer=False)
+    assert a["messages"] == b["messages"] == 8 * a["frames"]
+    assert _messages(separate) == _messages(local)
+    assert read_log(separate).metadata == read_log(local).metadata
+
+
+class _NaNAt:
+    """The planner, except that frame ``k``'s manipulability is NaN: the writer must refuse that frame."""
+
+    def __init__(self, cell: CellModel, k: int):
+        self.planner, self.k, self.n = Planner(cell, "B"), k, 0
+        self.scenario, self.regularization = "B", self.planner.regularization
+        self.manip, self.warm_start = self.planner.manip, self.planner.warm_start
+
+    def start(self):
+        return self.planner.start()
+
+    def step(self, payload, dt):
+        out = self.planner.step(payload, dt)
+        self.n += 1
+        if self.n - 1 == self.k:
+            out.manipulability = np.full_like(out.manipulability, np.nan)
+        return out
+
+
+@pytest.mark.parametrize("separate", [True, False])
+def test_a_frame_the_writer_refuses_ends_the_run_with_its_number_and_no_log(short_csv, tmp_path, separate):
+    out = tmp_path / "nan.mcap"
+    with pytest.raises(ReplayError, match=r"frame 260: diagnostics of .* not finite"):
+        replay(
+            short_csv,
+            CELL,
+            "B",
+            out,
+            progress=False,
+            planner_factory=lambda cell: _NaNAt(cell, 260),
+            separate_writer=separate,
+        )
+    assert not out.exists() and not list(tmp_path.glob(".nan.mcap.*"))

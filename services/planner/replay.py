@@ -23,22 +23,19 @@ import numpy as np
 import pinocchio as pin
 from tqdm import tqdm
 
-from foxglove_scene.log_sink import FoxgloveLog
 from kinematics.cell_model import CellModel, se3_from_xyz_quat
 from kinematics.trajectory import Trajectory, TrajectoryError, load_trajectory
 from schemas.cell import CellFileError
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS
 from schemas.ranges import RateHz, Threshold
-from schemas.topics import topic
 from services.runtime.argtypes import ranged
-from services.runtime.mcap_log import LogWriter, is_mcap
+from services.runtime.mcap_log import is_mcap
 
-from . import replay_messages as msg
 from .core.limiter import JointLimiter, LimiterError
 from .core.planner import RESEED_POS_M, Planner
 from .log_targets import Frames, ReplayError, carried_over, read_targets
+from .replay_writer import Writers
 
-SOURCE = "replay"
 # A frame whose solver position residual exceeds this missed its target (an arm on its grasp solves to ~1e-5 m):
 # the planner's own off-grasp threshold.
 UNREACHED_M = RESEED_POS_M
@@ -60,6 +57,7 @@ def replay(
     foxglove: bool = True,
     limit_commands: bool = False,
     planner_factory=None,
+    separate_writer: bool = True,
 ) -> dict:
     """Run ``input`` through the planner offline and write the log ``out``; return a summary of the run.
 
@@ -70,7 +68,8 @@ def replay(
     beside the registry's. ``limit_commands`` passes the planner's solutions through the acceleration- and
     jerk-limiter (``core/limiter.py``, the cell's limits) and logs what it commands. ``planner_factory`` (cell
     model -> a planner-like stepper with ``scenario``) runs something else in the planner's place: the report's
-    peer.
+    peer. ``separate_writer``: the log is written by a child process beside the planner's loop (the same log;
+    ``replay_writer.py``), else in this one.
     Raises :class:`ReplayError` for input it cannot use, before anything is written.
     """
     check_out(out, force)
@@ -113,11 +112,10 @@ def replay(
     tmp = out.with_name(f".{out.name}.{os.getpid()}.part")
     t0 = time.perf_counter()
     try:
-        with LogWriter(tmp, cell_model.meta(), run_meta, cell_model.urdf_texts()) as log:
-            fox = FoxgloveLog(log, cell_model) if foxglove else None
-            stats = _run(frames, cell_model, planner, log, progress, fox, limiter)
-            if fox is not None:
-                fox.finish()
+        with Writers(
+            tmp, cell_model, run_meta, frames, scenario, foxglove, limiter is not None, separate_writer
+        ) as writer:
+            stats = _run(frames, cell_model, planner, writer, progress, limiter)
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
@@ -228,18 +226,12 @@ def _run(
     frames: Frames,
     cell: CellModel,
     planner: Planner,
-    log: LogWriter,
+    writer: Writers,
     progress: bool,
-    fox: FoxgloveLog | None,
     limiter: JointLimiter | None = None,
 ) -> dict:
+    """The planner's half of the replay: each frame stepped (and limited), checked, and handed to ``writer``."""
     name, scenario = cell.config.name, planner.scenario
-    arms = cell.arms
-    payload_key = topic("payload_target").key(name)
-    diag_key = topic("planner_diagnostics").key(name)
-    handle_keys = [topic("handle_target").key(name, a.name) for a in arms]
-    command_keys = [topic("command").key(name, a.name) for a in arms]
-    joint_names = [list(a.joint_names) for a in arms]
     q_prev = planner.start().copy()
     if limiter is not None:
         limiter.reset(q_prev)
@@ -255,12 +247,9 @@ def _run(
         disable=not progress or not sys.stderr.isatty(),
         desc=f"{name} {scenario}",
     )
-    arm_names = [a.name for a in arms]
-    q_slices = [a.q_idx for a in arms]
     planner_s, t_loop = 0.0, time.perf_counter()
     for k in range(len(frames)):
         stamp = int(frames.t_ns[k])
-        header = msg.header(k, stamp)
         p, q = frames.position[k], frames.quat_xyzw[k]
         # the frame's duration: the stamps' own spacing (a log's targets), the rate's for the first frame
         dt = (stamp - t_prev) * 1e-9 if k > 0 and stamp > t_prev else 1.0 / frames.rate_hz
@@ -278,28 +267,7 @@ def _run(
         q_prev = q_cmd.copy()
         if not (np.isfinite(q_cmd).all() and np.isfinite(dq).all()):
             raise ReplayError(f"frame {k}: the planner's command is not finite")
-        payload = p.tolist() + q.tolist()
-        targets = [msg.se3_values(t) for t in out.targets]
-        try:
-            data = [("payload_target", payload_key, msg.payload_target(header, payload, SOURCE))]
-            for i, a in enumerate(arm_names):
-                idx = q_slices[i]
-                data.append(("handle_target", handle_keys[i], msg.handle_target(header, a, targets[i], k)))
-                command = msg.joint_command(
-                    header, a, joint_names[i], q_cmd[idx].tolist(), dq[idx].tolist(), scenario, k
-                )
-                data.append(("command", command_keys[i], command))
-            data.append(("planner_diagnostics", diag_key, msg.diagnostics(header, arm_names, out, scenario, k, lag)))
-        except msg.NotFinite as e:
-            raise ReplayError(f"frame {k}: {e}") from None
-        if k == 0:  # the models' own check, once: the dicts must stay what model_dump_json writes
-            for topic_name, _, d in data:
-                msg.check_message(topic_name, d)
-        for _, key, d in data[:-1]:
-            log.write_json(key, d, stamp)
-        if fox is not None:  # as the recorder feeds it: the step's target, then each arm's messages
-            fox.feed_step(k, stamp, payload, targets, [q_cmd[i] for i in q_slices], stamp)
-        log.write_json(diag_key, data[-1][2], stamp)
+        writer.add(out, q_cmd, dq, lag)
         m_sum += float(np.mean(out.manipulability))
         err = float(np.max(out.pos_err))
         if err > pos_err_max:
@@ -308,7 +276,9 @@ def _run(
             missed.append(k)
         manip_steps += int(np.count_nonzero(out.manip_choice))
         bar.update()
-    loop_s = time.perf_counter() - t_loop
+    written_at, messages = writer.finish()
+    # the loop ends when its last frame is in the log, wherever the writer ran
+    loop_s = written_at - t_loop
     bar.close()
     return {
         "loop_s": loop_s,
@@ -323,7 +293,7 @@ def _run(
         "unreached_first": missed[0] if missed else None,
         "unreached_last": missed[-1] if missed else None,
         "manip_steps": manip_steps,
-        "messages": sum(log.counts.values()),
+        "messages": messages,
     }
 
 

@@ -21,7 +21,6 @@ from pydantic_core import to_json
 
 from schemas.messages import HandleTarget, JointCommand, PayloadTarget, PlannerDiagnostics
 
-from .core.planner import StepOutput
 from .pose_conversions import MANIP_STEP
 
 
@@ -70,21 +69,36 @@ def joint_command(h: dict, arm: str, names: list[str], q: list[float], dq: list[
     )
 
 
-def diagnostics(h: dict, arms: list[str], out: StepOutput, scenario: str, step: int, lag: float | None) -> bytes:
-    """As the live planner's (pose_conversions.arm_diagnostics), without the velocity guard's figures."""
-    solve_us = float(out.solve_time_s * 1e6)
-    frame_us = float(out.frame_time_s * 1e6)
+def diagnostics_of(
+    h: dict,
+    arms: list[str],
+    manipulability: np.ndarray,
+    pos_err: np.ndarray,
+    rot_err: np.ndarray,
+    free_angle: np.ndarray,
+    iterations: np.ndarray,
+    choice: np.ndarray,
+    solve_time_s: float,
+    frame_time_s: float,
+    scenario: str,
+    step: int,
+    lag: float | None,
+) -> bytes:
+    """As the live planner's (pose_conversions.arm_diagnostics), without the velocity guard's figures: a step's
+    per-arm arrays (StepOutput's; ``choice`` the sign of its manip_choice)."""
+    solve_us = float(solve_time_s * 1e6)
+    frame_us = float(frame_time_s * 1e6)
     per_arm = zip(
         arms,
-        out.manipulability.tolist(),
-        out.pos_err.tolist(),
-        out.rot_err.tolist(),
-        out.free_angle.tolist(),
-        out.iterations.tolist(),
-        np.sign(out.manip_choice).astype(int).tolist(),
+        manipulability.tolist(),
+        pos_err.tolist(),
+        rot_err.tolist(),
+        free_angle.tolist(),
+        iterations.tolist(),
+        choice.astype(int).tolist(),
     )
     rows = []
-    for arm, m, pos, rot, free, iterations, choice in per_arm:
+    for arm, m, pos, rot, free, its, kind in per_arm:
         _finite([m, pos, rot, free], f"diagnostics of {arm}")
         rows.append(
             {
@@ -93,9 +107,9 @@ def diagnostics(h: dict, arms: list[str], out: StepOutput, scenario: str, step: 
                 "pos_err_m": pos,
                 "rot_err_rad": rot,
                 "free_angle_rad": free,
-                "iterations": int(iterations),
+                "iterations": int(its),
                 "solve_time_us": solve_us,
-                "manip_step": MANIP_STEP[choice],
+                "manip_step": MANIP_STEP[kind],
             }
         )
     _finite([frame_us, solve_us] + ([] if lag is None else [lag]), "diagnostics")

@@ -373,6 +373,9 @@ def read_log(
     extra: Counter[str] = Counter()
     errors: Counter[tuple[str, str]] = Counter()
     decoded: list[LogMessage] = []
+    # channels whose messages are counted and not decoded (registry topics not asked for): most of a session
+    # log's messages are joint states the report does not read, so they skip _decode's lookups
+    counted_only: dict[int, str] = {}
     out = _SinkList(sink) if sink is not None else decoded
     truncated = True
     reason: str | None = "no footer"
@@ -385,15 +388,19 @@ def read_log(
                 if isinstance(record, Chunk):
                     for r in chunk_records(record):
                         if isinstance(r, ChunkMessage):
-                            _decode(r, channels, wanted, counts, extra, errors, out)
+                            key = counted_only.get(r.channel_id)
+                            if key is not None:
+                                counts[key] += 1
+                            else:
+                                _decode(r, channels, wanted, counts, extra, errors, out)
                         elif isinstance(r, Channel):
-                            channels[r.id] = (r, *_channel_topic(r))
+                            _add_channel(r, channels, wanted, counted_only)
                         else:
                             schemas[r.id] = r
                 elif isinstance(record, Message):
                     _decode(record, channels, wanted, counts, extra, errors, out)
                 elif isinstance(record, Channel):
-                    channels[record.id] = (record, *_channel_topic(record))
+                    _add_channel(record, channels, wanted, counted_only)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Metadata):
@@ -478,6 +485,20 @@ def read_log_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     except (OSError, McapError, ZstdError, struct.error, ValueError):
         pass
     return metadata
+
+
+def _add_channel(channel: Channel, channels, wanted, counted_only: dict[int, str]) -> None:
+    entry = channels[channel.id] = (channel, *_channel_topic(channel))
+    t = entry[1]
+    if (
+        t is not None
+        and wanted is not None
+        and t.name not in wanted
+        and not channel.topic.startswith(EXTRA_TOPIC_PREFIX)
+    ):
+        counted_only[channel.id] = channel.topic
+    else:
+        counted_only.pop(channel.id, None)
 
 
 def _channel_topic(channel: Channel) -> tuple[Topic | None, str | None, str | None]:

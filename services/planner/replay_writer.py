@@ -1,0 +1,267 @@
+"""The offline replay's log side: the planner's frames in, in blocks of plain arrays; every message of each frame,
+the Foxglove transforms and the MCAP chunks out.
+
+The planner loop (``replay._run``) and the log path cost about as much as each other per frame, and the log path
+needs nothing from the planner but its outputs. So by default the writer runs in a forked child process and the
+two halves share the machine's cores: the loop fills a block of frames, sends it down a pipe and plans on while
+the child writes. The log does not depend on where the writer runs: the same code builds the same messages in the
+same order (``tests/test_replay.py`` compares a run written in-process with one written by the child, message for
+message). The child inherits the input frames and the cell at the fork; what crosses the pipe per frame is only
+what the step computed.
+
+Errors: a message the writer refuses (a non-finite number) ends the run as it did in one process, with the
+frame's number; a child that dies or fails otherwise raises in the parent, and the parent never leaves it running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from foxglove_scene.log_sink import FoxgloveLog
+from kinematics.cell_model import CellModel
+from schemas.topics import topic
+from services.runtime.mcap_log import LogWriter
+
+from . import replay_messages as msg
+from .core.planner import StepOutput
+from .log_targets import Frames, ReplayError
+
+SOURCE = "replay"
+BLOCK = 256  # frames a block: ~0.3 MB of arrays on four arms, a pipe write per ~0.1 s of planning
+
+
+class Block:
+    """One block of planned frames as arrays (row i is frame ``k0 + i``): what the loop hands to the writer."""
+
+    def __init__(self, k0: int, n_arms: int, nq: int, size: int = BLOCK):
+        self.k0, self.n = k0, 0
+        self.targets = np.empty((size, n_arms, 4, 4))
+        self.q = np.empty((size, nq))
+        self.dq = np.empty((size, nq))
+        self.m, self.pos_err = np.empty((size, n_arms)), np.empty((size, n_arms))
+        self.rot_err, self.free_angle = np.empty((size, n_arms)), np.empty((size, n_arms))
+        self.iterations = np.empty((size, n_arms), dtype=np.int64)
+        self.choice = np.empty((size, n_arms), dtype=np.int8)
+        self.solve_s, self.frame_s, self.lag = np.empty(size), np.empty(size), np.empty(size)
+
+    @property
+    def full(self) -> bool:
+        return self.n == len(self.q)
+
+    def add(self, out: StepOutput, q_cmd: np.ndarray, dq: np.ndarray, lag: float | None) -> None:
+        i = self.n
+        for a, t in enumerate(out.targets):
+            self.targets[i, a] = t.homogeneous
+        self.q[i], self.dq[i] = q_cmd, dq
+        self.m[i], self.pos_err[i], self.rot_err[i] = out.manipulability, out.pos_err, out.rot_err
+        self.free_angle[i], self.iterations[i] = out.free_angle, out.iterations
+        self.choice[i] = np.sign(out.manip_choice)
+        self.solve_s[i], self.frame_s[i] = out.solve_time_s, out.frame_time_s
+        self.lag[i] = np.nan if lag is None else lag
+        self.n = i + 1
+
+    def rows(self) -> dict[str, Any]:
+        """The filled rows, as the pipe carries them."""
+        n = self.n
+        return {"k0": self.k0, **{k: v[:n] for k, v in vars(self).items() if isinstance(v, np.ndarray)}}
+
+
+class FrameWriter:
+    """Writes the frames' messages into a new log at ``path`` (the replay's part file)."""
+
+    def __init__(
+        self,
+        path: Path,
+        cell: CellModel,
+        run_meta: dict[str, str],
+        frames: Frames,
+        scenario: str,
+        foxglove: bool,
+        limited: bool,
+    ):
+        self.frames, self.scenario, self.limited = frames, scenario, limited
+        name = cell.config.name
+        arms = cell.arms
+        self.arm_names = [a.name for a in arms]
+        self.payload_key = topic("payload_target").key(name)
+        self.diag_key = topic("planner_diagnostics").key(name)
+        self.handle_keys = [topic("handle_target").key(name, a.name) for a in arms]
+        self.command_keys = [topic("command").key(name, a.name) for a in arms]
+        self.joint_names = [list(a.joint_names) for a in arms]
+        self.q_slices = [a.q_idx for a in arms]
+        self.log = LogWriter(path, cell.meta(), run_meta, cell.urdf_texts())
+        try:
+            self.fox = FoxgloveLog(self.log, cell) if foxglove else None
+        except BaseException:
+            self.log.close()
+            raise
+
+    def write(self, rows: dict[str, Any]) -> None:
+        frames, log, fox, scenario = self.frames, self.log, self.fox, self.scenario
+        arm_names, q_slices = self.arm_names, self.q_slices
+        targets_h = rows["targets"]
+        for i in range(len(rows["q"])):
+            k = rows["k0"] + i
+            stamp = int(frames.t_ns[k])
+            header = msg.header(k, stamp)
+            payload = frames.position[k].tolist() + frames.quat_xyzw[k].tolist()
+            targets = [h[:3, 3].tolist() + pin.Quaternion(h[:3, :3]).coeffs().tolist() for h in targets_h[i]]
+            q_cmd, dq = rows["q"][i], rows["dq"][i]
+            lag = float(rows["lag"][i]) if self.limited else None
+            try:
+                data = [("payload_target", self.payload_key, msg.payload_target(header, payload, SOURCE))]
+                for a, arm in enumerate(arm_names):
+                    idx = q_slices[a]
+                    handle = msg.handle_target(header, arm, targets[a], k)
+                    data.append(("handle_target", self.handle_keys[a], handle))
+                    command = msg.joint_command(
+                        header, arm, self.joint_names[a], q_cmd[idx].tolist(), dq[idx].tolist(), scenario, k
+                    )
+                    data.append(("command", self.command_keys[a], command))
+                diag = msg.diagnostics_of(
+                    header,
+                    arm_names,
+                    rows["m"][i],
+                    rows["pos_err"][i],
+                    rows["rot_err"][i],
+                    rows["free_angle"][i],
+                    rows["iterations"][i],
+                    rows["choice"][i],
+                    float(rows["solve_s"][i]),
+                    float(rows["frame_s"][i]),
+                    scenario,
+                    k,
+                    lag,
+                )
+                data.append(("planner_diagnostics", self.diag_key, diag))
+            except msg.NotFinite as e:
+                raise ReplayError(f"frame {k}: {e}") from None
+            if k == 0:  # the models' own check, once: the dicts must stay what model_dump_json writes
+                for topic_name, _, d in data:
+                    msg.check_message(topic_name, d)
+            for _, key, d in data[:-1]:
+                log.write_json(key, d, stamp)
+            if fox is not None:  # as the recorder feeds it: the step's target, then each arm's messages
+                fox.feed_step(k, stamp, payload, targets, [q_cmd[s] for s in q_slices], stamp)
+            log.write_json(self.diag_key, data[-1][2], stamp)
+
+    def finish(self) -> int:
+        """The Foxglove stream's end and the file's index; returns the registry messages written."""
+        if self.fox is not None:
+            self.fox.finish()
+        self.log.close()
+        return sum(self.log.counts.values())
+
+    def abandon(self) -> None:
+        self.log.close()
+
+
+def _child(conn, args: tuple) -> None:
+    """The writer process: blocks until ``None``, then reports when the last frame was written and the count."""
+    try:
+        writer = FrameWriter(*args)
+        try:
+            while (rows := conn.recv()) is not None:
+                writer.write(rows)
+            written_at = time.perf_counter()
+            conn.send(("done", written_at, writer.finish()))
+        except BaseException:
+            writer.abandon()
+            raise
+    except BaseException as e:  # whatever it is, the parent raises it; the child only reports
+        conn.send(("error", type(e).__name__, str(e)))
+    finally:
+        conn.close()
+
+
+class Writers:
+    """The replay loop's end of the writer: ``add`` a frame, ``finish`` (returns when the last frame was written
+    and the messages written). ``separate``: write in a forked child (where the platform forks), else here."""
+
+    def __init__(self, path: Path, cell: CellModel, run_meta, frames: Frames, scenario, foxglove, limited, separate):
+        self.n_arms, self.nq = len(cell.arms), cell.nq
+        self.block = Block(0, self.n_arms, self.nq)
+        args = (path, cell, run_meta, frames, scenario, foxglove, limited)
+        self._proc = self._conn = self._local = None
+        if separate and "fork" in multiprocessing.get_all_start_methods():
+            ctx = multiprocessing.get_context("fork")
+            self._conn, child = ctx.Pipe()
+            self._proc = ctx.Process(target=_child, args=(child, args), name="replay-writer", daemon=True)
+            self._proc.start()
+            child.close()
+        else:
+            self._local = FrameWriter(*args)
+
+    def add(self, out: StepOutput, q_cmd: np.ndarray, dq: np.ndarray, lag: float | None) -> None:
+        self.block.add(out, q_cmd, dq, lag)
+        if self.block.full:
+            self._send()
+
+    def _send(self) -> None:
+        b = self.block
+        if b.n:
+            if self._local is not None:
+                self._local.write(b.rows())
+            else:
+                if self._conn.poll():  # the child answers early only to say it failed
+                    self._raise(self._conn.recv())
+                try:
+                    self._conn.send(b.rows())
+                except (BrokenPipeError, ConnectionResetError):
+                    self._raise(self._reply())
+        b.k0, b.n = b.k0 + b.n, 0  # sent (pickled) or written: its arrays serve the next block
+
+    def finish(self) -> tuple[float, int]:
+        self._send()
+        if self._local is not None:
+            written_at = time.perf_counter()
+            w, self._local = self._local, None
+            return written_at, w.finish()
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # a dead child's reply says why
+            self._conn.send(None)
+        reply = self._reply()
+        if reply[0] != "done":
+            self._raise(reply)
+        self._proc.join()
+        return reply[1], reply[2]
+
+    def _reply(self) -> tuple:
+        try:
+            return self._conn.recv()
+        except EOFError:
+            code = self._proc.exitcode if self._proc.join(5) is None else None
+            return ("error", "RuntimeError", f"the replay's writer process ended without a word (exit code {code})")
+
+    @staticmethod
+    def _raise(reply: tuple) -> None:
+        _, kind, text = reply
+        if kind == "ReplayError":
+            raise ReplayError(text)
+        if kind == "KeyboardInterrupt":
+            raise KeyboardInterrupt
+        raise RuntimeError(f"the replay's writer failed: {kind}: {text}")
+
+    def close(self) -> None:
+        """Ends the child if a failure left it running (it is ours: its handle, never a name)."""
+        if self._local is not None:
+            self._local.abandon()
+            self._local = None
+        if self._proc is not None:
+            if self._proc.is_alive():
+                self._proc.terminate()
+            self._proc.join()
+            self._conn.close()
+            self._proc = None
+
+    def __enter__(self) -> Writers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
