@@ -32,6 +32,12 @@ class FoxgloveLog:
         self._last_time = log_time_ns
         self._write(self.stream.feed_step(step, stamp_ns, payload, targets, qs, log_time_ns))
 
+    def step_messages(self, step, stamp_ns, payload, targets, qs, log_time_ns: int) -> list[tuple[str, bytes]]:
+        """:meth:`feed_step`'s messages as ``(topic, data)``, for the caller to write at ``log_time_ns`` with the
+        step's other messages (LogWriter.write_many)."""
+        self._last_time = log_time_ns
+        return [(t, d) for t, d, _ in self.stream.feed_step(step, stamp_ns, payload, targets, qs, log_time_ns)]
+
     def finish(self) -> None:
         """Writes the last step and a ``foxglove`` metadata record: what was written, skipped, not drawn."""
         self._write(self.stream.finish(self._last_time))

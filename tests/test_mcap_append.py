@@ -10,7 +10,9 @@ from mcap.writer import CompressionType, Writer
 from services.runtime.mcap_append import MessageAppender
 
 
-def _file(fast: bool, chunk_size: int) -> bytes:
+def _file(fast: bool, chunk_size: int, grouped: bool = False) -> bytes:
+    """3000 messages through mcap's add_message, the appender's add, or (``grouped``) its add_many a log time at
+    a time."""
     out = io.BytesIO()
     w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
     w.start(library="test")
@@ -20,18 +22,30 @@ def _file(fast: bool, chunk_size: int) -> bytes:
     rng = random.Random(7)
     t = 1_000
     seq = [0] * len(channels)
+    add_many = MessageAppender(w, chunk_size).add_many
+    group: list[tuple[int, bytes, int]] = []
     for k in range(3000):
         # mostly increasing times, some repeated and some earlier, as a recorder's arrivals can be
-        t += rng.choice([0, 0, 1, 7, 1000, -3])
+        step = rng.choice([0, 0, 1, 7, 1000, -3])
+        if grouped and step and group:  # a replay frame's messages: one log time, appended at once
+            add_many(t, group)
+            group = []
+        t += step
         c = rng.randrange(len(channels))
         data = ('{"k":' + str(k) + ',"pad":"' + "x" * rng.randrange(0, 300) + '"}').encode()
-        if fast:
+        if grouped:
+            group.append((channels[c], data, seq[c]))
+        elif fast:
             append(channels[c], t, data, seq[c])
         else:
             w.add_message(channels[c], log_time=t, data=data, publish_time=t, sequence=seq[c])
         seq[c] += 1
         if k == 1500:
+            if group:
+                add_many(t, group)
+                group = []
             w.flush()  # a flush mid-chunk, as the recorder's
+    add_many(t, group)
     w.finish()
     return out.getvalue()
 
@@ -44,6 +58,11 @@ def test_appended_messages_make_the_same_file_as_add_message(chunk_size):
     summary = reader.get_summary()
     assert summary is not None and summary.statistics.message_count == 3000
     assert len(list(reader.iter_messages())) == 3000
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 256 * 1024])
+def test_messages_appended_a_log_time_at_a_time_make_the_same_file(chunk_size):
+    assert _file(True, chunk_size, grouped=True) == _file(False, chunk_size)
 
 
 def test_an_unchunked_writer_is_refused():

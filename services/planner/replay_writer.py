@@ -146,11 +146,11 @@ class FrameWriter:
             if k == 0:  # the models' own check, once: the dicts must stay what model_dump_json writes
                 for topic_name, _, d in data:
                     msg.check_message(topic_name, d)
-            for _, key, d in data[:-1]:
-                log.write_json(key, d, stamp)
+            batch = [(key, d) for _, key, d in data[:-1]]
             if fox is not None:  # as the recorder feeds it: the step's target, then each arm's messages
-                fox.feed_step(k, stamp, payload, targets, [q_cmd[s] for s in q_slices], stamp)
-            log.write_json(self.diag_key, data[-1][2], stamp)
+                batch += fox.step_messages(k, stamp, payload, targets, [q_cmd[s] for s in q_slices], stamp)
+            batch.append((self.diag_key, data[-1][2]))
+            log.write_many(batch, stamp)
 
     def finish(self) -> int:
         """The Foxglove stream's end and the file's index; returns the registry messages written."""

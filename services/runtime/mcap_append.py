@@ -60,3 +60,41 @@ class MessageAppender:
         buf.write(data)
         if offset + _HEAD.size + len(data) > self._chunk_size:
             self._finalize()
+
+    def add_many(self, log_time: int, items: list[tuple[int, bytes, int]]) -> None:
+        """As :meth:`add` of each ``(channel_id, data, sequence)`` in turn, all at ``log_time``: one write per
+        chunk touched and the statistics' times once (a replay frame's dozen messages share a stamp)."""
+        if not items:
+            return
+        stats, chunk, limit = self._stats, self._chunk, self._chunk_size
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.message_count += len(items)
+        counts, pack, head_size = stats.channel_message_counts, _HEAD.pack, _HEAD.size
+        buf = chunk.record_writer._buffer
+        offset = buf.tell()
+        parts: list[bytes] = []
+        for channel_id, data, sequence in items:
+            counts[channel_id] += 1
+            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            index = chunk.message_indices.get(channel_id)
+            if not index:
+                index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index.records.append((log_time, offset))
+            chunk.num_messages += 1
+            parts.append(pack(_MESSAGE_OPCODE, _FIXED + len(data), channel_id, sequence, log_time, log_time))
+            parts.append(data)
+            offset += head_size + len(data)
+            if offset > limit:  # the chunk closes after this message, as add's would
+                buf.write(b"".join(parts))
+                parts = []
+                self._finalize()
+                buf = chunk.record_writer._buffer
+                offset = buf.tell()
+        if parts:
+            buf.write(b"".join(parts))

@@ -172,7 +172,8 @@ class LogWriter:
         stream = cast(IO[bytes], self._stream)
         self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(library=LIBRARY)
-        self._append = MessageAppender(self._writer, chunk_size).add
+        appender = MessageAppender(self._writer, chunk_size)
+        self._append, self._append_many = appender.add, appender.add_many
         self._schemas: dict[type[BaseModel], int] = {}
         self._channels: dict[str, tuple[int, Topic]] = {}
         self._extra: dict[str, int] = {}
@@ -211,6 +212,19 @@ class LogWriter:
     def _add(self, key: str, channel_id: int, data: bytes, log_time_ns: int) -> None:
         self._append(channel_id, int(log_time_ns), data, self.counts[key])
         self.counts[key] += 1
+
+    def write_many(self, items: list[tuple[str, bytes]], log_time_ns: int) -> None:
+        """Messages at one log time, in order: each ``(key, data)`` as :meth:`write_json` of a registry key or
+        :meth:`write_extra` of an extra channel's topic would write it (the same file), in one append."""
+        extras = self._extra
+        # every key resolved before anything is counted: a refused key leaves the counts as they were
+        ids = [extras[key] if key in extras else self._channel(key)[0] for key, _ in items]
+        batch = []
+        for channel_id, (key, data) in zip(ids, items):
+            counts = self.extra_counts if key in extras else self.counts
+            batch.append((channel_id, data, counts[key]))
+            counts[key] += 1
+        self._append_many(int(log_time_ns), batch)
 
     def extra_channel(self, topic: str, schema_name: str, schema: bytes, metadata: dict[str, str] | None = None) -> int:
         """A JSON channel outside the registry (e.g. one of Foxglove's schemas); returns its id for
