@@ -235,8 +235,7 @@ def _run(
     q_prev = planner.start().copy()
     if limiter is not None:
         limiter.reset(q_prev)
-    m_sum, pos_err_max, manip_steps = 0.0, 0.0, 0
-    worst_frame, missed = -1, []
+    stats = _Stats()
     t_prev = 0
     bar = tqdm(
         total=len(frames),
@@ -267,16 +266,13 @@ def _run(
         q_prev = q_cmd.copy()
         if not (np.isfinite(q_cmd).all() and np.isfinite(dq).all()):
             raise ReplayError(f"frame {k}: the planner's command is not finite")
-        writer.add(out, q_cmd, dq, lag)
-        m_sum += float(np.mean(out.manipulability))
-        err = float(np.max(out.pos_err))
-        if err > pos_err_max:
-            pos_err_max, worst_frame = err, k
-        if err > UNREACHED_M:
-            missed.append(k)
-        manip_steps += int(np.count_nonzero(out.manip_choice))
+        block = writer.add(out, q_prev, dq, lag)
+        if block is not None:
+            stats.add(block)
         bar.update()
-    written_at, messages = writer.finish()
+    last, written_at, messages = writer.finish()
+    if last is not None:
+        stats.add(last)
     # the loop ends when its last frame is in the log, wherever the writer ran
     loop_s = written_at - t_loop
     bar.close()
@@ -286,15 +282,34 @@ def _run(
         # the planner steps' own time (StepOutput.frame_time_s) within loop_s: the rest is the log's
         "planner_s": planner_s,
         "limited_frames": limiter.limited_steps if limiter else 0,
-        "mean_manipulability": m_sum / len(frames),
-        "max_pos_err_m": pos_err_max,
-        "worst_frame": worst_frame,
-        "unreached_frames": len(missed),
-        "unreached_first": missed[0] if missed else None,
-        "unreached_last": missed[-1] if missed else None,
-        "manip_steps": manip_steps,
+        "mean_manipulability": stats.m_sum / len(frames),
+        "max_pos_err_m": stats.pos_err_max,
+        "worst_frame": stats.worst_frame,
+        "unreached_frames": len(stats.missed),
+        "unreached_first": stats.missed[0] if stats.missed else None,
+        "unreached_last": stats.missed[-1] if stats.missed else None,
+        "manip_steps": stats.manip_steps,
         "messages": messages,
     }
+
+
+class _Stats:
+    """The run's summary, a block of frames at a time (the writer's arrays: no numpy call per frame)."""
+
+    def __init__(self) -> None:
+        self.m_sum, self.pos_err_max, self.manip_steps = 0.0, 0.0, 0
+        self.worst_frame, self.missed = -1, []
+
+    def add(self, block: dict) -> None:
+        k0 = block["k0"]
+        for v in block["m"].mean(axis=1).tolist():  # frame by frame, in order: the sum as it always was
+            self.m_sum += v
+        err = block["pos_err"].max(axis=1)
+        for i, e in enumerate(err.tolist()):
+            if e > self.pos_err_max:
+                self.pos_err_max, self.worst_frame = e, k0 + i
+        self.missed += (k0 + np.flatnonzero(err > UNREACHED_M)).tolist()
+        self.manip_steps += int(np.count_nonzero(block["choice"]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -38,39 +38,45 @@ BLOCK = 256  # frames a block: ~0.3 MB of arrays on four arms, a pipe write per 
 
 
 class Block:
-    """One block of planned frames as arrays (row i is frame ``k0 + i``): what the loop hands to the writer."""
+    """A block of planned frames (frame ``k0`` first): per frame one row of numbers, copied when added (the
+    planner may reuse its arrays), turned into arrays once per block by :meth:`rows` for the pipe."""
 
-    def __init__(self, k0: int, n_arms: int, nq: int, size: int = BLOCK):
-        self.k0, self.n = k0, 0
-        self.targets = np.empty((size, n_arms, 4, 4))
-        self.q = np.empty((size, nq))
-        self.dq = np.empty((size, nq))
-        self.m, self.pos_err = np.empty((size, n_arms)), np.empty((size, n_arms))
-        self.rot_err, self.free_angle = np.empty((size, n_arms)), np.empty((size, n_arms))
-        self.iterations = np.empty((size, n_arms), dtype=np.int64)
-        self.choice = np.empty((size, n_arms), dtype=np.int8)
-        self.solve_s, self.frame_s, self.lag = np.empty(size), np.empty(size), np.empty(size)
+    def __init__(self, n_arms: int, nq: int, size: int = BLOCK):
+        self.k0, self.n_arms, self.nq, self.size = 0, n_arms, nq, size
+        self._rows: list[np.ndarray] = []
+        self._targets: list[list[np.ndarray]] = []
+
+    @property
+    def n(self) -> int:
+        return len(self._rows)
 
     @property
     def full(self) -> bool:
-        return self.n == len(self.q)
+        return len(self._rows) == self.size
 
     def add(self, out: StepOutput, q_cmd: np.ndarray, dq: np.ndarray, lag: float | None) -> None:
-        i = self.n
-        for a, t in enumerate(out.targets):
-            self.targets[i, a] = t.homogeneous
-        self.q[i], self.dq[i] = q_cmd, dq
-        self.m[i], self.pos_err[i], self.rot_err[i] = out.manipulability, out.pos_err, out.rot_err
-        self.free_angle[i], self.iterations[i] = out.free_angle, out.iterations
-        self.choice[i] = np.sign(out.manip_choice)
-        self.solve_s[i], self.frame_s[i] = out.solve_time_s, out.frame_time_s
-        self.lag[i] = np.nan if lag is None else lag
-        self.n = i + 1
+        self._targets.append([t.homogeneous for t in out.targets])
+        # iterations and the step's choice are small integers: exact as floats
+        times = (out.solve_time_s, out.frame_time_s, np.nan if lag is None else lag)
+        row = (out.manipulability, out.pos_err, out.rot_err, out.free_angle, out.iterations, out.manip_choice)
+        self._rows.append(np.concatenate((*row, q_cmd, dq, times)))
 
     def rows(self) -> dict[str, Any]:
-        """The filled rows, as the pipe carries them."""
-        n = self.n
-        return {"k0": self.k0, **{k: v[:n] for k, v in vars(self).items() if isinstance(v, np.ndarray)}}
+        """The block as arrays (n frames): targets (n, A, 4, 4), q and dq (n, nq), m, pos_err, rot_err,
+        free_angle, iterations, choice (n, A), solve_s, frame_s, lag (n,); then the block is empty for the
+        frames after it."""
+        A, nq, n = self.n_arms, self.nq, len(self._rows)
+        x = np.array(self._rows).reshape(n, 6 * A + 2 * nq + 3)
+        out: dict[str, Any] = {"k0": self.k0, "targets": np.array(self._targets).reshape(n, A, 4, 4)}
+        for i, name in enumerate(("m", "pos_err", "rot_err", "free_angle", "iterations", "choice")):
+            out[name] = x[:, i * A : (i + 1) * A]
+        out["iterations"] = out["iterations"].astype(np.int64)
+        out["choice"] = np.sign(out["choice"]).astype(np.int8)
+        out["q"], out["dq"] = x[:, 6 * A : 6 * A + nq], x[:, 6 * A + nq : 6 * A + 2 * nq]
+        out["solve_s"], out["frame_s"], out["lag"] = x[:, -3], x[:, -2], x[:, -1]
+        self.k0 += n
+        self._rows, self._targets = [], []
+        return out
 
 
 class FrameWriter:
@@ -187,7 +193,7 @@ class Writers:
 
     def __init__(self, path: Path, cell: CellModel, run_meta, frames: Frames, scenario, foxglove, limited, separate):
         self.n_arms, self.nq = len(cell.arms), cell.nq
-        self.block = Block(0, self.n_arms, self.nq)
+        self.block = Block(self.n_arms, self.nq)
         args = (path, cell, run_meta, frames, scenario, foxglove, limited)
         self._proc = self._conn = self._local = None
         if separate and "fork" in multiprocessing.get_all_start_methods():
@@ -199,38 +205,40 @@ class Writers:
         else:
             self._local = FrameWriter(*args)
 
-    def add(self, out: StepOutput, q_cmd: np.ndarray, dq: np.ndarray, lag: float | None) -> None:
+    def add(self, out: StepOutput, q_cmd: np.ndarray, dq: np.ndarray, lag: float | None) -> dict[str, Any] | None:
+        """Returns the block's arrays when this frame completed a block (handed to the writer), else None."""
         self.block.add(out, q_cmd, dq, lag)
-        if self.block.full:
-            self._send()
+        return self._send() if self.block.full else None
 
-    def _send(self) -> None:
-        b = self.block
-        if b.n:
-            if self._local is not None:
-                self._local.write(b.rows())
-            else:
-                if self._conn.poll():  # the child answers early only to say it failed
-                    self._raise(self._conn.recv())
-                try:
-                    self._conn.send(b.rows())
-                except (BrokenPipeError, ConnectionResetError):
-                    self._raise(self._reply())
-        b.k0, b.n = b.k0 + b.n, 0  # sent (pickled) or written: its arrays serve the next block
+    def _send(self) -> dict[str, Any] | None:
+        if not self.block.n:
+            return None
+        rows = self.block.rows()
+        if self._local is not None:
+            self._local.write(rows)
+            return rows
+        if self._conn.poll():  # the child answers early only to say it failed
+            self._raise(self._conn.recv())
+        try:
+            self._conn.send(rows)
+        except (BrokenPipeError, ConnectionResetError):
+            self._raise(self._reply())
+        return rows
 
-    def finish(self) -> tuple[float, int]:
-        self._send()
+    def finish(self) -> tuple[dict[str, Any] | None, float, int]:
+        """(the last block's arrays or None, when the last frame was written, the registry messages written)."""
+        last = self._send()
         if self._local is not None:
             written_at = time.perf_counter()
             w, self._local = self._local, None
-            return written_at, w.finish()
+            return last, written_at, w.finish()
         with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # a dead child's reply says why
             self._conn.send(None)
         reply = self._reply()
         if reply[0] != "done":
             self._raise(reply)
         self._proc.join()
-        return reply[1], reply[2]
+        return last, reply[1], reply[2]
 
     def _reply(self) -> tuple:
         try:
