@@ -2,10 +2,12 @@
 
 Each run replays the bundled ``teleop`` trajectory (12900 frames at 144 Hz) into a real log with the Foxglove
 channels, as ``make reproduce`` does. Figures per run: frames a second over the frame loop (``loop_frames_per_s``:
-planner, messages, log; the target), over the whole call (``frames_per_s``: with the planner's settling, the
-Foxglove scene and the file's close), the real-time factor (loop rate / 144 Hz) and the planner steps' share of
-the loop. Rounds alternate over the runs; each run's figures are those of its median round. Writes the
-``replay_speed`` key of bench.json (other keys are kept).
+planner, messages, log, until the last frame is in the log; the target), over the whole call (``frames_per_s``:
+with the planner's settling, the Foxglove scene and the file's close), the real-time factor (loop rate / 144 Hz),
+the planner steps' share of the loop and the log writer's (a process of its own beside the loop,
+services/planner/replay_writer.py: whichever share is near 1 bounds the rate). Rounds alternate over the runs;
+each run's figures are those of its median round. Writes the ``replay_speed`` key of bench.json (other keys are
+kept).
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ def _one(cell: str, scenario: str, limited: bool, out: Path) -> dict:
         "frames_per_s": s["frames_per_s"],
         "real_time_factor": s["loop_frames_per_s"] / RATE_HZ,
         "planner_share": s["planner_s"] / s["loop_s"],
+        # the writer process's busy time over the loop's wall time: whichever share is near 1 bounds the rate
+        "writer_share": s["writer_s"] / s["loop_s"],
         "wall_s": s["wall_s"],
         "messages": s["messages"],
     }
@@ -57,7 +61,8 @@ def run(cells: list[str], scenarios: list[str], rounds: int = 1, log=print) -> d
                 log(
                     f"replay {cell} {sc}{' limited' if limited else ''} [{k + 1}/{rounds}]: "
                     f"{r['loop_frames_per_s']:.0f} frames/s in the loop ({r['real_time_factor']:.1f}x real time, "
-                    f"planner {r['planner_share']:.0%}), {r['frames_per_s']:.0f} over the call"
+                    f"planner {r['planner_share']:.0%}, writer {r['writer_share']:.0%}), "
+                    f"{r['frames_per_s']:.0f} over the call"
                 )
     results: dict[str, dict] = {}
     for (cell, sc, limited), rs in by_run.items():

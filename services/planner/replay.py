@@ -270,7 +270,7 @@ def _run(
         if block is not None:
             stats.add(block)
         bar.update()
-    last, written_at, messages = writer.finish()
+    last, written_at, messages, writer_s = writer.finish()
     if last is not None:
         stats.add(last)
     # the loop ends when its last frame is in the log, wherever the writer ran
@@ -281,6 +281,8 @@ def _run(
         "loop_frames_per_s": len(frames) / loop_s if loop_s > 0 else float("inf"),
         # the planner steps' own time (StepOutput.frame_time_s) within loop_s: the rest is the log's
         "planner_s": planner_s,
+        # the writer's time on the frames' messages: in its own process by default, beside the loop's
+        "writer_s": writer_s,
         "limited_frames": limiter.limited_steps if limiter else 0,
         "mean_manipulability": stats.m_sum / len(frames),
         "max_pos_err_m": stats.pos_err_max,

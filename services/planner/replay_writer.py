@@ -102,6 +102,7 @@ class FrameWriter:
         self.command_keys = [topic("command").key(name, a.name) for a in arms]
         self.joint_names = [list(a.joint_names) for a in arms]
         self.q_slices = [a.q_idx for a in arms]
+        self.busy_s = 0.0  # time spent writing frames: beside the loop's, what bounds the replay
         self.log = LogWriter(path, cell.meta(), run_meta, cell.urdf_texts())
         try:
             self.fox = FoxgloveLog(self.log, cell) if foxglove else None
@@ -110,6 +111,11 @@ class FrameWriter:
             raise
 
     def write(self, rows: dict[str, Any]) -> None:
+        t0 = time.perf_counter()
+        self._write(rows)
+        self.busy_s += time.perf_counter() - t0
+
+    def _write(self, rows: dict[str, Any]) -> None:
         frames, log, fox, scenario = self.frames, self.log, self.fox, self.scenario
         arm_names, q_slices = self.arm_names, self.q_slices
         targets_h = rows["targets"]
@@ -177,7 +183,7 @@ def _child(conn, args: tuple) -> None:
             while (rows := conn.recv()) is not None:
                 writer.write(rows)
             written_at = time.perf_counter()
-            conn.send(("done", written_at, writer.finish()))
+            conn.send(("done", written_at, writer.finish(), writer.busy_s))
         except BaseException:
             writer.abandon()
             raise
@@ -225,20 +231,21 @@ class Writers:
             self._raise(self._reply())
         return rows
 
-    def finish(self) -> tuple[dict[str, Any] | None, float, int]:
-        """(the last block's arrays or None, when the last frame was written, the registry messages written)."""
+    def finish(self) -> tuple[dict[str, Any] | None, float, int, float]:
+        """(the last block's arrays or None, when the last frame was written, the registry messages written, the
+        writer's time spent writing frames)."""
         last = self._send()
         if self._local is not None:
             written_at = time.perf_counter()
             w, self._local = self._local, None
-            return last, written_at, w.finish()
+            return last, written_at, w.finish(), w.busy_s
         with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # a dead child's reply says why
             self._conn.send(None)
         reply = self._reply()
         if reply[0] != "done":
             self._raise(reply)
         self._proc.join()
-        return last, reply[1], reply[2]
+        return last, reply[1], reply[2], reply[3]
 
     def _reply(self) -> tuple:
         try:
