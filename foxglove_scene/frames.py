@@ -111,13 +111,13 @@ class CellFrames:
 def pose_transforms_json(children: list[tuple[str, str, list[float]]], stamp_ns: int) -> bytes | None:
     """FrameTransforms of ``(parent, child, [x, y, z, qx, qy, qz, qw])`` poses; the quaternions are normalised,
     and None is returned for a non-finite pose or a zero quaternion (input is not trusted)."""
-    parts = []
-    for parent, child, pose in children:
+    rows = []
+    for _, _, pose in children:
         x, y, z, qx, qy, qz, qw = (float(v) for v in pose)
         n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if not (math.isfinite(x + y + z) and math.isfinite(n) and n > 1e-9):
             return None
-        parts.append(
-            transform_template(parent, child) % tuple(_millionths(np.array([x, y, z, qx / n, qy / n, qz / n, qw / n])))
-        )
+        rows.append((x, y, z, qx / n, qy / n, qz / n, qw / n))
+    ints = _millionths(np.array(rows)) if rows else []  # every pose in one conversion, value for value the same
+    parts = [transform_template(parent, child) % tuple(v) for (parent, child, _), v in zip(children, ints)]
     return ('{"transforms":[' + ",".join(parts).replace(_TS, timestamp_json(stamp_ns)) + "]}").encode()

@@ -13,7 +13,10 @@ fails a test rather than a log.
 from __future__ import annotations
 
 import struct
+from itertools import chain
 
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
 
@@ -21,6 +24,17 @@ from mcap.writer import Writer
 _HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_OPCODE = 0x05
 _FIXED = 2 + 4 + 8 + 8  # the record's fields before its data
+
+
+class _PackedIndex(MessageIndex):
+    """A chunk's message index written with one ``struct.pack`` (mcap's writes each record's two fields by
+    ``write8``: a tenth of a replay's log path); the same bytes."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        records = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(struct.pack(f"<HI{2 * len(records)}Q", self.channel_id, 16 * len(records), *chain(*records)))
+        stream.finish_record()
 
 
 class MessageAppender:
@@ -53,7 +67,7 @@ class MessageAppender:
         offset = buf.tell()
         index = chunk.message_indices.get(channel_id)
         if not index:  # as ChunkBuilder: an index whose records a reset emptied is replaced too
-            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = chunk.message_indices[channel_id] = _PackedIndex(channel_id=channel_id, records=[])
         index.records.append((log_time, offset))
         chunk.num_messages += 1
         buf.write(_HEAD.pack(_MESSAGE_OPCODE, _FIXED + len(data), channel_id, sequence, log_time, log_time))
@@ -84,7 +98,7 @@ class MessageAppender:
                 chunk.message_end_time = log_time
             index = chunk.message_indices.get(channel_id)
             if not index:
-                index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+                index = chunk.message_indices[channel_id] = _PackedIndex(channel_id=channel_id, records=[])
             index.records.append((log_time, offset))
             chunk.num_messages += 1
             parts.append(pack(_MESSAGE_OPCODE, _FIXED + len(data), channel_id, sequence, log_time, log_time))
