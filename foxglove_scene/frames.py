@@ -118,6 +118,7 @@ def pose_transforms_json(children: list[tuple[str, str, list[float]]], stamp_ns:
         if not (math.isfinite(x + y + z) and math.isfinite(n) and n > 1e-9):
             return None
         rows.append((x, y, z, qx / n, qy / n, qz / n, qw / n))
-    ints = _millionths(np.array(rows)) if rows else []  # every pose in one conversion, value for value the same
+    # every pose in one conversion (as _millionths, a row per pose): value for value the same
+    ints: list[list[int]] = np.rint(np.array(rows) * 1e6).astype(np.int64).tolist() if rows else []
     parts = [transform_template(parent, child) % tuple(v) for (parent, child, _), v in zip(children, ints)]
     return ('{"transforms":[' + ",".join(parts).replace(_TS, timestamp_json(stamp_ns)) + "]}").encode()

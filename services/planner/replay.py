@@ -300,7 +300,8 @@ class _Stats:
 
     def __init__(self) -> None:
         self.m_sum, self.pos_err_max, self.manip_steps = 0.0, 0.0, 0
-        self.worst_frame, self.missed = -1, []
+        self.worst_frame = -1
+        self.missed: list[int] = []
 
     def add(self, block: dict) -> None:
         k0 = block["k0"]

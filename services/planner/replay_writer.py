@@ -188,7 +188,8 @@ def _child(conn, args: tuple) -> None:
             writer.abandon()
             raise
     except BaseException as e:  # whatever it is, the parent raises it; the child only reports
-        conn.send(("error", type(e).__name__, str(e)))
+        with contextlib.suppress(OSError):  # a parent that is gone has nobody to tell
+            conn.send(("error", type(e).__name__, str(e)))
     finally:
         conn.close()
 
@@ -201,8 +202,12 @@ class Writers:
         self.n_arms, self.nq = len(cell.arms), cell.nq
         self.block = Block(self.n_arms, self.nq)
         args = (path, cell, run_meta, frames, scenario, foxglove, limited)
-        self._proc = self._conn = self._local = None
-        if separate and "fork" in multiprocessing.get_all_start_methods():
+        self._proc: Any = None  # the child (a ForkProcess) and our end of its pipe, when it writes
+        self._conn: Any = None
+        self._local: FrameWriter | None = None
+        # a daemonic process (a multiprocessing pool's worker) may not start children: it writes itself
+        forks = "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+        if separate and forks:
             ctx = multiprocessing.get_context("fork")
             self._conn, child = ctx.Pipe()
             self._proc = ctx.Process(target=_child, args=(child, args), name="replay-writer", daemon=True)
@@ -251,7 +256,8 @@ class Writers:
         try:
             return self._conn.recv()
         except EOFError:
-            code = self._proc.exitcode if self._proc.join(5) is None else None
+            self._proc.join(5)
+            code = self._proc.exitcode
             return ("error", "RuntimeError", f"the replay's writer process ended without a word (exit code {code})")
 
     @staticmethod
