@@ -48,10 +48,13 @@ ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1
      limit_margin: 0.05, free_angle_bound_deg: 45.0, regularization: rest}
 manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
 # Scenario D (services/planner/core/free_angle.py; the choice among the formulations: docs/results.md).
-# The same values as yumi_pair's except switching: a UR5's only redundancy is the free angle, so a twin held
-# at the opposite bound has exactly the m the arm would have there, and its m along the free angle is U-shaped
-# with the better side moving as the payload does. A YuMi arm has a second redundancy (the elbow), its twin's
-# elbow is not where the arm's would arrive, and switching lowered its m (docs/results.md).
-free_angle: {formulation: objective, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 600.0, switching: true, switch_margin: 0.1, switch_valley: 0.15}
+# yumi_pair's rate, acceleration and jerk bounds; the formulation and switching differ, for one reason: a UR5's
+# only redundancy is the free angle, so the explicit state (phi, its rate and acceleration, one jerk-limited ruckig
+# profile per arm, a spring holding the IK there) is all of its null space, and every motion of it, the side
+# switches included, keeps that profile's jerk bound. m along the free angle is U-shaped with the better side
+# moving as the payload does, so a twin held at the opposite bound has exactly the m the arm would have there.
+# A YuMi arm has a second redundancy (the elbow), which only the objective formulation moves (4-5 % more m); its
+# twin's elbow is not where the arm's would arrive, and switching lowered its m (docs/results.md).
+free_angle: {formulation: state, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
+             max_jerk_deg_s3: 300.0, switching: true, switch_margin: 0.1, switch_valley: 0.15}
 workspace: {min: [-0.3, -0.3, 0.1], max: [0.3, 0.3, 0.5]}

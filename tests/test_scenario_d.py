@@ -89,15 +89,15 @@ def test_d_stays_within_the_free_angle_bound_and_moves_smoothly(cell):
     assert acc.max() < 100.0  # rad/s^2: no jump anywhere (a branch jump in one frame is 1e3 and more)
 
 
-def test_free_angle_controller_bounds_rate_and_acceleration():
-    p = FreeAngleParams(
-        formulation="state",
+def _params(formulation: str, **changes) -> FreeAngleParams:
+    base = dict(
+        formulation=formulation,
         w_m=0.0,
         w_phi=10.0,
         gain=50.0,
         max_rate=np.deg2rad(30),
         max_accel=np.deg2rad(60),
-        max_jerk=np.deg2rad(600),
+        max_jerk=np.deg2rad(300),
         taper=np.deg2rad(5),
         arrive=np.deg2rad(0.1),
         bound=np.deg2rad(44.5),
@@ -111,37 +111,95 @@ def test_free_angle_controller_bounds_rate_and_acceleration():
         probe_every=2,
         linearize=True,
     )
+    base.update(changes)
+    return FreeAngleParams(**base)
+
+
+def _derivatives(h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.diff(h, 1, axis=0) / DT, np.diff(h, 2, axis=0) / DT**2, np.diff(h, 3, axis=0) / DT**3
+
+
+def test_free_angle_controller_bounds_rate_acceleration_and_jerk():
+    """The state formulation, the IK following its reference exactly: a steep slope up for one arm and down for
+    the other, both saturate, then stop at the bound, the reference within every bound, jerk included."""
+    p = _params("state")
     c = FreeAngleController(p, 2)
     phi = np.zeros(2)
     history = [phi]
-    for _ in range(600):  # a steep slope up for one arm, down for the other: both saturate, then reach the bound
+    for _ in range(600):
         phi = c.update(phi, np.array([5.0, -5.0]), DT)
         history.append(phi)
     h = np.array(history)
-    rate = np.diff(h, axis=0) / DT
-    acc = np.diff(rate, axis=0) / DT
+    rate, acc, jerk = _derivatives(h)
     assert np.abs(rate).max() <= p.max_rate * (1 + 1e-9)
     assert np.abs(acc).max() <= p.max_accel * (1 + 1e-6)
+    assert np.abs(jerk).max() <= p.max_jerk * (1 + 1e-6)
     assert np.all(np.abs(h) <= p.bound + 1e-12)
     np.testing.assert_allclose(h[-1], [p.bound, -p.bound], atol=np.deg2rad(0.5))
 
 
-def test_d_on_the_ur5_switches_sides_when_the_other_bound_is_better():
+@pytest.mark.parametrize("formulation", ["state", "objective"])
+def test_a_side_switch_is_one_jerk_limited_move_and_the_spring_hands_over_smoothly(formulation):
+    """A switch from one bound to the other (the planner starts it when the far twin is better): the reference
+    moves within the rate, acceleration and jerk bounds, arrives, and (objective) the spring's weight ramps on
+    before and off after along a curve with no step in its first two derivatives, the log m term's share the
+    complement; then the arm is idle again, one switch counted."""
+    p = _params(formulation, switching=True, bound=np.deg2rad(45 if formulation == "objective" else 44.5))
+    c = FreeAngleController(p, 1)
+    phi = np.array([p.bound])
+    refs, springs, scales = [phi], [], []
+    flat = np.zeros(1)
+    for k in range(1000):
+        if k == 10:  # the far twin has been better for the dwell: start
+            c.consider(np.array([1.0]), np.array([2.0]), np.array([1.0]), c.probe_angle(phi), p.switch_dwell)
+        springs.append(c.w_phi()[0] / p.w_phi)
+        scale = c.m_scale()
+        scales.append(1.0 if scale is None else scale[0])
+        phi = c.update(phi, flat, DT)
+        refs.append(phi)
+    h = np.array(refs)
+    rate, acc, jerk = _derivatives(h)
+    assert c.switches == 1 and not c.switching.any()
+    assert formulation == "state" or not c.busy  # the state formulation's spring is always on
+    np.testing.assert_allclose(h[-1], [-p.bound], atol=np.deg2rad(0.1))
+    assert np.abs(rate).max() <= p.max_rate * (1 + 1e-6)
+    assert np.abs(acc).max() <= p.max_accel * (1 + 1e-6)
+    assert np.abs(jerk).max() <= p.max_jerk * (1 + 1e-6)
+    if formulation == "objective":
+        w = np.array(springs)
+        assert w.max() == pytest.approx(1.0) and w[0] == 0.0 and w[-1] == 0.0
+        np.testing.assert_allclose(np.array(scales)[w > 0], 1.0 - w[w > 0])
+        # the reference moves only while the spring is fully on
+        moving = np.abs(np.diff(h[:, 0])) > 0
+        assert np.all(w[moving] == pytest.approx(1.0))
+        # smootherstep: the weight's second difference is small everywhere (smoothstep's steps by 6/ramp^2)
+        assert np.abs(np.diff(w, 2)).max() / DT**2 < 6.0 / p.ramp**2
+
+
+def test_d_on_the_ur5_switches_sides_smoothly_and_keeps_m_above_b():
     """On the circle the UR5's better side of the free angle moves from one bound to the other: D's twin at the
-    other bound finds it and the arm travels there, within the bound, at the steering's bounded rate, with m
-    never below B's along the way by more than the valley allowed."""
+    other bound finds it and the arm travels there, within the bound. Over the run D's mean and minimum m are
+    B's or more, the switches are few (each earns the margin), and D's commands stay within the UR5's joint
+    acceleration and jerk limits, so the limiter has nothing to change (B's commands on this path do the same)."""
     from bench.common import payload_poses
     from kinematics.cell_model import CellModel
 
     cell = CellModel.load("ur5_trio")
-    d = Planner(cell, "D")
-    d.start()
-    outs = [d.step(p, DT) for p in payload_poses(cell, "circle", 2200)]
-    assert d.steer.switches >= 1
-    phi = np.array([o.free_angle for o in outs])
+    poses = payload_poses(cell, "circle", 2200)
+    b, d = Planner(cell, "B"), Planner(cell, "D")
+    b.start(), d.start()
+    out_b = [b.step(p, DT) for p in poses]
+    out_d = [d.step(p, DT) for p in poses]
+    assert 1 <= d.steer.switches <= 8
+    phi = np.array([o.free_angle for o in out_d])
     assert np.all(np.abs(phi) <= d.ik.params.free_bound + 1e-3)
-    rate = np.abs(np.diff(phi, axis=0)) / DT
-    assert rate.max() <= d.fa.max_rate * 1.2  # the IK follows the reference within a small lag
+    m_b = np.array([o.manipulability for o in out_b])
+    m_d = np.array([o.manipulability for o in out_d])
+    assert m_d.mean() >= m_b.mean() and m_d.min() >= m_b.min()
+    q = np.array([o.q for o in out_d])
+    _, acc_limit, jerk_limit = cell.joint_limits()
+    _, acc, jerk = _derivatives(q)
+    assert np.all(np.abs(acc[1:]) <= acc_limit) and np.all(np.abs(jerk[1:]) <= jerk_limit)
 
 
 def test_continue_as_d_starts_steering_where_the_free_angle_is(cell):

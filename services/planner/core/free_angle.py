@@ -24,6 +24,7 @@ needs the free angle (an arm at its reach) the IK takes it as B would and the co
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,6 +88,17 @@ def smoothstep(x: np.ndarray) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
+def smootherstep(x: np.ndarray | float) -> np.ndarray:
+    """0 to 1 with zero first and second derivative at both ends: a weight ramped along it changes the IK's
+    equilibrium with bounded jerk (smoothstep's second derivative steps at its ends)."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+# The phases of a side switch (objective formulation), per arm.
+IDLE, RAMP_ON, MOVE, RAMP_OFF = 0, 1, 2, 3
+
+
 def free_angle_slope(
     jac_local: np.ndarray, blocks: Blocks, damping: float, grad: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +119,14 @@ def free_angle_slope(
 
 class FreeAngleController:
     """Per arm: the reference angle with its rate and acceleration (a jerk-limited profile from ruckig), the
-    spring's weight scale, and the side switch."""
+    spring's weight scale, and the side switch.
+
+    A switch of the objective formulation runs in three phases, each arm on its own clock: the spring ramps on
+    (``smootherstep`` over ``ramp_s``) holding the angle where the switch found it, the reference then follows
+    one ruckig trajectory planned once from rest there to rest at the target (its own state, never reset to the
+    angle the IK reached, so the reference's velocity, acceleration and jerk are within the bounds exactly), and
+    the spring ramps off at the target. The angle moves only while the spring is fully on, so the objective's
+    pull and the spring never trade a moving angle between them."""
 
     def __init__(self, params: FreeAngleParams, n_arms: int):
         self.p = params
@@ -119,9 +138,16 @@ class FreeAngleController:
         self.target = np.zeros(n_arms)
         self.better_for = np.zeros(n_arms)  # s the probe has been better by the margin
         self.switches = 0
+        self.phase = np.full(n_arms, IDLE)
+        self.clock = np.zeros(n_arms)  # s into the arm's phase
+        self.ref = np.zeros(n_arms)  # objective: the switch's reference angle
+        self._fresh = np.zeros(n_arms, dtype=bool)  # a switch that starts this frame (its hold angle not set yet)
+        self._moves: list[Trajectory | None] = [None] * n_arms
         self._phi_last: np.ndarray | None = None
+        self._rate_last = np.zeros(n_arms)
         self._busy = params.formulation != "objective"  # some arm switching or its spring still on
         self._no_spring = np.zeros(n_arms)
+        self._stiff = np.full(n_arms, params.w_phi)
         self._otg = Ruckig(1)
         self._inp = InputParameter(1)
         self._traj = Trajectory(1)
@@ -134,7 +160,12 @@ class FreeAngleController:
         self.accel[:] = 0.0
         self.switching[:] = False
         self.better_for[:] = 0.0
+        self.phase[:] = IDLE
+        self.clock[:] = 0.0
+        self._fresh[:] = False
+        self._moves = [None] * self.n
         self._phi_last = None
+        self._rate_last = np.zeros(self.n)
         if self.p.formulation == "objective":
             self.spring[:] = 0.0
             self._busy = False
@@ -147,7 +178,9 @@ class FreeAngleController:
     def w_phi(self) -> np.ndarray:
         if not self._busy and self.p.formulation == "objective":
             return self._no_spring
-        return self.p.w_phi * smoothstep(self.spring)
+        if self.p.formulation == "objective":
+            return self.p.w_phi * self.spring  # already along smootherstep
+        return self._stiff  # state: the spring is always fully on
 
     def probe_angle(self, phi: np.ndarray) -> np.ndarray:
         """Where each arm's probe is held: the bound opposite the side the arm is on (or heading for)."""
@@ -160,7 +193,8 @@ class FreeAngleController:
         """Start a switch for arms whose far twin has beaten them by the margin for long enough, unless the
         valley on the way (the halfway twin) is deeper than ``valley`` below them; returns the arms that start."""
         p = self.p
-        better = ~self.switching & (m_far > m * (1.0 + p.switch_margin)) & (m_mid > m * (1.0 - p.valley))
+        idle = ~self.switching if p.formulation != "objective" else self.phase == IDLE
+        better = idle & (m_far > m * (1.0 + p.switch_margin)) & (m_mid > m * (1.0 - p.valley))
         self.better_for = np.where(better, self.better_for + dt, 0.0)
         start = better & (self.better_for >= p.switch_dwell)
         self.switching |= start
@@ -168,15 +202,20 @@ class FreeAngleController:
         self.target = np.where(start, probe_phi, self.target)
         self.better_for[start] = 0.0
         self.switches += int(start.sum())
+        if p.formulation == "objective":
+            self.phase[start] = RAMP_ON
+            self.clock[start] = 0.0
+            self._fresh |= start
         return start
 
     def _profile(self, a: int, phi: float, dt: float, position: float | None, velocity: float = 0.0) -> None:
         """One frame of arm ``a``'s jerk-limited profile from (phi, omega, accel): to ``position`` at rest, or
         (``position`` None) to the rate ``velocity``."""
         inp = self._inp
+        r, acc = self.p.max_rate, self.p.max_accel
         inp.current_position = [phi]
-        inp.current_velocity = [float(np.clip(self.omega[a], -self.p.max_rate, self.p.max_rate))]
-        inp.current_acceleration = [float(np.clip(self.accel[a], -self.p.max_accel, self.p.max_accel))]
+        inp.current_velocity = [min(max(float(self.omega[a]), -r), r)]
+        inp.current_acceleration = [min(max(float(self.accel[a]), -acc), acc)]
         if position is None:
             inp.control_interface = ControlInterface.Velocity
             inp.target_velocity = [velocity]
@@ -189,48 +228,99 @@ class FreeAngleController:
         _, v, acc = self._traj.at_time(min(dt, self._traj.duration))
         self.omega[a], self.accel[a] = v[0], acc[0]
 
+    def _plan(self, a: int, phi: float, rate: float, accel: float, target: float | None) -> Trajectory:
+        """A jerk-limited trajectory for arm ``a``'s reference, planned once: from (phi, rate, accel), clipped
+        into the bounds, to rest at ``target``, or (``target`` None) to rest wherever braking ends."""
+        p = self.p
+        inp = InputParameter(1)
+        inp.max_velocity = [p.max_rate]
+        inp.max_acceleration = [p.max_accel]
+        inp.max_jerk = [p.max_jerk]
+        inp.current_position = [float(phi)]
+        inp.current_velocity = [float(np.clip(rate, -p.max_rate, p.max_rate))]
+        inp.current_acceleration = [float(np.clip(accel, -p.max_accel, p.max_accel))]
+        if target is None:
+            inp.control_interface = ControlInterface.Velocity
+        else:
+            inp.target_position = [float(target)]
+        inp.target_velocity = [0.0]
+        inp.target_acceleration = [0.0]
+        traj = Trajectory(1)
+        self._otg.calculate(inp, traj)
+        return traj
+
+    def _follow(self, a: int) -> bool:
+        """Arm ``a``'s reference at its clock on its planned trajectory; True once the trajectory has ended."""
+        traj = self._moves[a]
+        assert traj is not None
+        pos, v, acc = traj.at_time(min(self.clock[a], traj.duration))
+        self.ref[a], self.omega[a], self.accel[a] = pos[0], v[0], acc[0]
+        return bool(self.clock[a] >= traj.duration)
+
+    def _switch_objective(self, phi: np.ndarray, rate: np.ndarray, accel: np.ndarray, dt: float) -> None:
+        """One frame of every switching arm's phases (the class docstring says how they run)."""
+        p = self.p
+        for a in np.flatnonzero(self.phase != IDLE):
+            if self._fresh[a]:  # brake whatever motion the objective gave the angle, then move
+                self._moves[a] = self._plan(a, phi[a], rate[a], accel[a], None)
+                self._fresh[a] = False
+            self.clock[a] += dt
+            if self.phase[a] == RAMP_ON:
+                self.spring[a] = float(smootherstep(self.clock[a] / p.ramp))
+                if self._follow(a) and self.clock[a] >= p.ramp:
+                    self.phase[a], self.clock[a] = MOVE, 0.0
+                    self._moves[a] = self._plan(a, self.ref[a], 0.0, 0.0, self.target[a])
+            elif self.phase[a] == MOVE:
+                if self._follow(a):
+                    self.ref[a], self.omega[a], self.accel[a] = self.target[a], 0.0, 0.0
+                    self.phase[a], self.clock[a] = RAMP_OFF, 0.0
+                    self._moves[a] = None
+                    self.switching[a] = False
+            elif self.phase[a] == RAMP_OFF:
+                self.spring[a] = 1.0 - float(smootherstep(self.clock[a] / p.ramp))
+                if self.clock[a] >= p.ramp:
+                    self.phase[a], self.spring[a] = IDLE, 0.0
+
+    def m_scale(self) -> np.ndarray | None:
+        """objective: per arm, the share of the log m term it keeps (1 - the spring's), so the two hand the
+        angle over along one smootherstep; None while no arm switches (every arm keeps all of it)."""
+        if self.p.formulation != "objective" or not self._busy:
+            return None
+        return 1.0 - self.spring
+
     def update(self, phi: np.ndarray, slope: np.ndarray, dt: float) -> np.ndarray:
         """The next frame's reference angle per arm, from the angle the IK reached and the slope of log m there."""
         p = self.p
         rate = np.zeros(self.n) if self._phi_last is None or dt <= 0 else (phi - self._phi_last) / dt
         self._phi_last = phi
-        objective = p.formulation == "objective"
-        if objective and not self._busy:
-            self.omega = rate  # the objective moves the angle itself; the profile's state follows it
-            return phi
-        if objective:
-            # the objective moves the angle itself; the profile's state follows it for a smooth switch start
-            idle = ~self.switching & (self.spring <= 0.0)
-            self.omega = np.where(idle, rate, self.omega)
-            self.accel = np.where(idle, 0.0, self.accel)
-            busy = [int(a) for a in np.flatnonzero(~idle)]
-        else:
-            busy = list(range(self.n))
-        for a in busy:
-            if self.switching[a]:
-                self._profile(a, phi[a], dt, self.target[a])
-                if abs(self.target[a] - phi[a]) < p.arrive and abs(self.omega[a]) < 0.05 * p.max_rate:
-                    self.switching[a] = False
-            elif objective:
-                self._profile(a, phi[a], dt, None, 0.0)  # the spring fades out: come to rest
-            else:
-                want = p.max_rate * np.tanh(p.gain * slope[a] / p.max_rate)
-                room = p.bound - phi[a] if want > 0 else p.bound + phi[a]
-                want *= float(smoothstep(room / p.taper))
-                # no faster than can still stop before the bound (braking at max_accel, after the jerk ramp)
-                stop = np.sqrt(2.0 * p.max_accel * max(room - abs(self.omega[a]) * p.max_accel / p.max_jerk, 0.0))
-                want = float(np.clip(want, -stop, stop))
-                self._profile(a, phi[a], dt, None, want)
-        if not objective:
-            moving = np.ones(self.n, dtype=bool)
-        else:
-            step = dt / p.ramp
-            self.spring = np.minimum(np.maximum(self.spring + np.where(self.switching, step, -step), 0.0), 1.0)
-            moving = self.switching | (self.spring > 0.0)
-            self._busy = bool(moving.any())
+        if p.formulation == "objective":
+            accel = (rate - self._rate_last) / dt if dt > 0 else np.zeros(self.n)
+            self._rate_last = rate
             if not self._busy:
+                self.omega = rate  # the objective moves the angle itself; the profile's state follows it
                 return phi
+            self._switch_objective(phi, rate, accel, dt)
+            idle = self.phase == IDLE
+            self.omega = np.where(idle, rate, self.omega)
+            self._busy = not bool(idle.all())
+            return np.where(idle, phi, self.ref)
+        # plain floats: numpy's scalar calls cost more than the arithmetic here (a third of D's frame, measured)
+        rate_max, acc_max, jerk_max, taper, bound = p.max_rate, p.max_accel, p.max_jerk, p.taper, p.bound
+        for a in range(self.n):
+            phi_a = float(phi[a])
+            if self.switching[a]:
+                self._profile(a, phi_a, dt, float(self.target[a]))
+                if abs(self.target[a] - phi_a) < p.arrive and abs(self.omega[a]) < 0.05 * rate_max:
+                    self.switching[a] = False
+                continue
+            want = rate_max * math.tanh(p.gain * float(slope[a]) / rate_max)
+            room = bound - phi_a if want > 0 else bound + phi_a
+            x = min(max(room / taper, 0.0), 1.0)
+            want *= x * x * (3.0 - 2.0 * x)
+            # no faster than can still stop before the bound (braking at max_accel, after the jerk ramp)
+            stop = math.sqrt(2.0 * acc_max * max(room - abs(float(self.omega[a])) * acc_max / jerk_max, 0.0))
+            self._profile(a, phi_a, dt, None, min(max(want, -stop), stop))
         # never further out than the bound or than the angle already reached (the IK's own bound may hold it
         # a little past the reference's: clipping it back in would be a jump)
         reach = np.maximum(p.bound, np.abs(phi))
-        return np.where(moving, np.minimum(np.maximum(phi + self.omega * dt, -reach), reach), phi)
+        return np.minimum(np.maximum(phi + self.omega * dt, -reach), reach)
