@@ -29,14 +29,25 @@ CELLS = ("ur5_trio", "yumi_pair")
 TRAJECTORIES = ("circle", "square", "teleop")
 # name -> (what it is, changes to the cell's free_angle section)
 CANDIDATES: dict[str, tuple[str, dict]] = {
-    "objective": ("-w_m log m in the Newton objective, proximal regulariser; the cells' switching (the choice)", {}),
-    "objective, no switch": ("the same, neither cell switching sides", {"switching": False}),
-    "objective, switch": ("the same, both cells switching sides", {"switching": True}),
-    "objective, exact": ("the same, log m evaluated at every Newton trial point", {"linearize": False}),
+    "cells": (
+        "the cells' choice: UR5 the explicit state with side switches, YuMi the objective without (the choice)",
+        {},
+    ),
+    "objective": (
+        "-w_m log m in the Newton objective, proximal regulariser; the UR5 switching sides, the YuMi not",
+        {"formulation": "objective"},
+    ),
+    "objective, no switch": (
+        "the same, neither cell switching sides",
+        {"formulation": "objective", "switching": False},
+    ),
+    "objective, switch": ("the same, both cells switching sides", {"formulation": "objective", "switching": True}),
     "state": (
-        "the free angle an explicit per-arm state, spring w_phi, bounded rate and acceleration",
+        "the free angle an explicit per-arm state on both cells, spring w_phi, jerk-limited profile",
         {"formulation": "state"},
     ),
+    "jerk 600": ("the cells' choice with the free angle's jerk bound at 600 deg/s^3", {"max_jerk_deg_s3": 600.0}),
+    "jerk 150": ("the cells' choice with the free angle's jerk bound at 150 deg/s^3", {"max_jerk_deg_s3": 150.0}),
 }
 
 

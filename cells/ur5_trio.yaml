@@ -56,5 +56,6 @@ manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
 # A YuMi arm has a second redundancy (the elbow), which only the objective formulation moves (4-5 % more m); its
 # twin's elbow is not where the arm's would arrive, and switching lowered its m (docs/results.md).
 free_angle: {formulation: state, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 300.0, switching: true, switch_margin: 0.1, switch_valley: 0.15}
+             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: true, switch_margin: 0.1,
+             switch_valley: 0.15}
 workspace: {min: [-0.3, -0.3, 0.1], max: [0.3, 0.3, 0.5]}

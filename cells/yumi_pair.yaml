@@ -59,5 +59,6 @@ ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1
 manipulability: {dt: 0.005, theta_m: 0.001, damping: 1.0e-4}
 # Scenario D: ur5_trio's bounds, except the formulation and switching (see ur5_trio.yaml for why).
 free_angle: {formulation: objective, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 300.0, switching: false, switch_margin: 0.1, switch_valley: 0.15}
+             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: false, switch_margin: 0.1,
+             switch_valley: 0.15}
 workspace: {min: [-0.25, -0.25, 0.15], max: [0.25, 0.25, 0.45]}
