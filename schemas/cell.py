@@ -151,8 +151,8 @@ class ManipulabilityConfig(Strict):
 
 
 class FreeAngleConfig(Strict):
-    """Scenario D: the free angle steered up log m (services/planner/core/free_angle.py says how). The defaults
-    are the cells' values; both cells use the same."""
+    """Scenario D: the free angle steered up log m (services/planner/core/free_angle.py says how). ur5_trio and
+    yumi_pair differ from each other in the formulation and switching only (their cell files say why)."""
 
     formulation: Literal["objective", "state"] = Field(
         default="objective",

@@ -2,24 +2,30 @@
 
 Two formulations, measured against each other in docs/results.md (``analysis/d_candidates.py``):
 
-- ``objective`` (the cells' choice): -w_m log m_a is a term of each frame's Newton objective, with its analytic
+- ``objective`` (the YuMi's choice): -w_m log m_a is a term of each frame's Newton objective, with its analytic
   gradient (``manip_gradient``), and the regulariser pulls towards the frame's initial guess (proximal), not
   towards a rest pose. Every frame is then one proximal step up log m within the set of configurations that
   hold the handles: the free angle, and on a 7-DOF arm the elbow's self-motion too, move by about
   gain * grad log m a frame (w_m = 2 w_reg gain), and nothing in the next solve pulls them back.
-- ``state``: the free angle is an explicit per-arm state (phi, omega) driven up the slope s = d log m / d phi
-  (the gradient times the joint motion J+ e_x that turns the tool about its bar, the paper's direction) with
-  bounded rate and acceleration, omega* = max_rate tanh(gain s / max_rate); the IK holds the angle with a spring
-  w_phi (phi - phi_ref)^2.
+- ``state`` (the UR5's choice): the free angle is an explicit per-arm state (phi, omega, its acceleration)
+  driven up the slope s = d log m / d phi (the gradient times the joint motion J+ e_x that turns the tool about
+  its bar, the paper's direction) along a jerk-limited ruckig profile, omega* = max_rate tanh(gain s / max_rate);
+  the IK holds the angle with a spring w_phi (phi - phi_ref)^2 that is always on. Every motion of the angle,
+  climbs and side switches alike, is that profile's: rate, acceleration and jerk bounded. On a 6-DOF arm the
+  free angle is the whole null space, so nothing else moves it.
 
 Both climb to a local maximum. Where m along the free angle is U-shaped (the UR5: its two maxima sit at the
 two bounds and trade places as the payload moves), a local climb stays on whichever side it started; so D keeps
 a probe per arm, a second solution held at the opposite bound, and when the probe's m beats the arm's by
-``switch_margin`` for ``switch_dwell_s`` the arm travels there: the spring's weight ramps up over ``ramp_s``,
-the reference moves with bounded rate and acceleration, and the spring ramps off again at the far side.
+``switch_margin`` for ``switch_dwell_s`` the arm travels there. In ``state`` the profile turns to the far bound;
+in ``objective`` the switch runs in phases (``FreeAngleController``) so that the objective and the spring hand
+the angle over without a step: the old single spring ramp with a profile restarted from the IK's angle each
+frame left the angle's jerk unbounded (up to 187 rad/s^3 in the UR5's joints, against a limit of 100).
 
-The reference always starts from the angle the IK reached, never from the last reference, so where the pose
-needs the free angle (an arm at its reach) the IK takes it as B would and the controller does not wind up.
+The state reference starts each frame from the angle the IK reached, never from the last reference, so where
+the pose needs the free angle (an arm at its reach) the IK takes it as B would and the controller does not wind
+up; the spring is stiff against everything but the pose error, so the two agree closely (5 microradians in a
+measured switch).
 """
 
 from __future__ import annotations

@@ -2,10 +2,11 @@
 
 Scenarios (paper, Sec. IV-B): A constrains the full pose of every end effector; B leaves the rotation about
 each handle bar free (within a bound); C is B plus the local manipulability step, whose result becomes the
-next frame's initial guess. D (ours, beyond the paper) makes the free angle a per-arm state steered up the
-slope of log m with bounded rate and acceleration (``free_angle.py``); its IK holds that angle with a spring and
-regularises proximally (towards the frame's initial guess), so no term pulls what the steering moved back. D
-starts at the free angle with the best m within the bound at the start pose, found by a sweep.
+next frame's initial guess. D (ours, beyond the paper) steers the free angle up log m (``free_angle.py``): as a
+per-arm state along a jerk-limited profile, held by a spring (the UR5), or as a -log m term of the objective
+(the YuMi); its IK regularises proximally (towards the frame's initial guess), so no term pulls what the
+steering moved back. D starts at the free angle with the best m within the bound at the start pose, found by a
+sweep.
 
 Regularisation (the ablation the paper's text leaves open):
 - ``rest`` pulls towards the cell's fixed rest pose (the paper's Eq. 1 as written). An exact Newton solve then
