@@ -266,7 +266,7 @@ class FreeAngleController:
     def _switch_objective(self, phi: np.ndarray, rate: np.ndarray, accel: np.ndarray, dt: float) -> None:
         """One frame of every switching arm's phases (the class docstring says how they run)."""
         p = self.p
-        for a in np.flatnonzero(self.phase != IDLE):
+        for a in (int(i) for i in np.flatnonzero(self.phase != IDLE)):
             if self._fresh[a]:  # brake whatever motion the objective gave the angle, then move
                 self._moves[a] = self._plan(a, phi[a], rate[a], accel[a], None)
                 self._fresh[a] = False
