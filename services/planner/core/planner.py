@@ -465,8 +465,10 @@ class Planner:
         if self._tangent is None:
             self._tangent = (q_guess, self._log_m(self.ik.solve(targets, q_guess, q_guess, True, 0))[1])
         tangent, scale = self._tangent, self.steer.m_scale()
-        if scale is not None:  # a switching arm's log m term fades out as its spring fades in
-            tangent = (tangent[0], tangent[1] * scale[self.ik.arm_of])
+        if scale is not None:  # a switching arm's log m term fades out as its spring fades in (over its block)
+            per_block = np.ones(self.blocks.n)
+            np.minimum.at(per_block, self.blocks.arm_block, scale)
+            tangent = (tangent[0], tangent[1] * per_block[self.ik.block_of])
         terms = self._terms(self.phi_ref, self.steer.w_phi(), tangent)
         r = self.ik.solve(targets, start, q_guess, True, terms=terms)
         if not np.all(np.isfinite(r.q)):
