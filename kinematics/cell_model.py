@@ -247,6 +247,17 @@ class CellModel:
         return [pin.SE3(self.data.oMf[a.tool_frame]) for a in self.arms]
 
     @property
+    def diff_drive_q(self) -> np.ndarray:
+        """(k, 3): each differential-drive base's x, y, yaw in q (k = 0: none)."""
+        d = [b.q_idx for b in self.bases if b.config.kind == "diff_drive"]  # once a robot, whatever its arms
+        return np.array(d, dtype=int).reshape(-1, 3)
+
+    def limited_q(self) -> np.ndarray:
+        """The joints a command limiter bounds: all but the differential-drive bases' (their heading planner
+        bounds those, along their arcs, services/planner/core/heading.py), in q's order."""
+        return np.setdiff1d(np.arange(self.nq), self.diff_drive_q.ravel())
+
+    @property
     def mobile(self) -> bool:
         return any(a.mobile_base is not None for a in self.arms)
 

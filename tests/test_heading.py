@@ -112,6 +112,7 @@ def test_for_cell_takes_the_rest_geometry_and_the_cell_files_bounds():
     cell = CellModel.load("ur5_trio_diffdrive")
     hp = HeadingPlanner.for_cell(cell)
     np.testing.assert_array_equal(hp.arms, [0, 1, 2])
+    assert hp.carried == [(0,), (1,), (2,)]
     home = cell.handle_targets(cell.home)
     for i, a in enumerate(cell.arms):
         np.testing.assert_allclose(hp.offsets[i] + cell.rest_q[a.base_idx[:2]], home[i].translation[:2])
@@ -168,3 +169,16 @@ def test_the_differential_drive_cell_tracks_the_long_paths_without_a_sideways_mo
         assert np.linalg.norm(b[-1, 0, :2] - b[0, 0, :2]) > (1.0 if trajectory == "carry" else -1.0)
     if trajectory == "square2m":  # round the square and back where they started, each on its own arm's side
         np.testing.assert_allclose(qs[-1][CellIK(cell).diff_q][:, :2], qs[0][CellIK(cell).diff_q][:, :2], atol=2e-3)
+
+
+def test_a_base_under_two_arms_follows_the_mean_of_their_handles():
+    import pinocchio as pin
+
+    hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS, arms=np.array([0]), carried=[(0, 2)])
+    hp.reset(np.zeros((1, 3)))
+    handles = [pin.SE3(np.eye(3), np.array(p)) for p in ([0.4, 0.2, 0.3], [9.0, 9.0, 0.0], [0.4, -0.2, 0.3])]
+    for _ in range(1000):
+        pose = hp.step_targets(handles, DT)
+    np.testing.assert_allclose(pose[0, :2], [0.4, 0.0], atol=1e-3)  # arm 1's handle is not its
+    with pytest.raises(ValueError, match="the arms of each"):
+        HeadingPlanner(np.zeros((1, 2)), BOUNDS, carried=[()])

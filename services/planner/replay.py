@@ -80,13 +80,11 @@ def replay(
     limiter = None
     if limit_commands:
         try:
-            # differential-drive bases kept on their arcs (the limiter's joints are the cell's q)
-            diff = [b.q_idx for b in cell_model.bases if b.config.kind == "diff_drive"]  # once a robot
+            # every joint but the differential-drive bases', which the heading planner bounds (core/limiter.py)
+            lim = cell_model.limited_q()
+            v, acc, jerk = cell_model.joint_limits()
             limiter = JointLimiter(
-                *cell_model.joint_limits(),
-                lower=cell_model.lower,
-                upper=cell_model.upper,
-                arcs=np.array(diff, dtype=int).reshape(-1, 3),
+                v[lim], acc[lim], jerk[lim], lower=cell_model.lower[lim], upper=cell_model.upper[lim]
             )
         except ValueError as e:
             raise ReplayError(str(e)) from None
@@ -233,8 +231,9 @@ def _run(
     """The planner's half of the replay: each frame stepped (and limited), checked, and handed to ``writer``."""
     name, scenario = cell.config.name, planner.scenario
     q_prev = planner.start().copy()
+    limited_q = cell.limited_q()
     if limiter is not None:
-        limiter.reset(q_prev)
+        limiter.reset(q_prev[limited_q])
     stats = _Stats()
     t_prev = 0
     bar = tqdm(
@@ -258,10 +257,12 @@ def _run(
         q_cmd, lag = out.q, None
         if limiter is not None:
             try:
-                step = limiter(out.q, dt)
+                step = limiter(out.q[limited_q], dt)
             except LimiterError as e:
                 raise ReplayError(f"frame {k}: {e}") from None
-            q_cmd, lag = step.q, step.lag
+            q_cmd = out.q.copy()
+            q_cmd[limited_q] = step.q
+            lag = step.lag
         dq = (q_cmd - q_prev) * frames.rate_hz
         q_prev = q_cmd.copy()
         if not (np.isfinite(q_cmd).all() and np.isfinite(dq).all()):

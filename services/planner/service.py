@@ -187,6 +187,7 @@ class PlannerService:
                 theta_m=config.theta_m,
                 warm_start=config.warm_start,
                 reseed_after=config.reseed_after_frames or None,
+                base_velocity_factor=config.velocity_factor,
             )
         except ValueError as exc:  # the core's message names the valid options
             raise PlannerServiceError(str(exc)) from None
@@ -208,19 +209,16 @@ class PlannerService:
         )
         self._frame_s = frame_s
         self.limiter: JointLimiter | None = None
+        self._limited_q = self.cell.limited_q()
         if config.limit_commands:
             try:
                 v, acc, jerk = self.cell.joint_limits()
             except ValueError as exc:
                 raise PlannerServiceError(f"{exc}; or run with --no-limit-commands") from None
-            idx = self._guard_idx
+            # every joint but the differential-drive bases', which the heading planner bounds (core/limiter.py)
+            idx = self._limited_q
             lower, upper = self.cell.lower[idx], self.cell.upper[idx]
-            # the differential-drive bases' joints among the limiter's (its joints are the guard's order)
-            at = np.empty(self.cell.nq, dtype=int)
-            at[idx] = np.arange(len(idx))
-            self.limiter = JointLimiter(
-                config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper, arcs=at[self._diff_q]
-            )
+            self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper)
         self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
         self._target_last_ns: int | None = None  # when the last target was stepped
         self._lag: float | None = None
@@ -399,7 +397,7 @@ class PlannerService:
         settled = self.planner.start(payload=payload, q_seed=measured)
         self.guard.reset(measured[self._guard_idx], time.time_ns() if stamp_ns is None else stamp_ns)
         if self.limiter is not None:
-            self.limiter.reset(measured[self._guard_idx])
+            self.limiter.reset(measured[self._limited_q])
         self._stamp_last = self._target_last_ns = None
         self.q_command = measured
         self.behind = True
@@ -426,7 +424,7 @@ class PlannerService:
         self.planner.bases_at(measured)  # the differential-drive bases drive on from where they stand
         self.guard.reset(measured[self._guard_idx], time.time_ns())
         if self.limiter is not None:
-            self.limiter.reset(measured[self._guard_idx])
+            self.limiter.reset(measured[self._limited_q])
         self._stamp_last = None
         self.q_command = measured
         self.behind = True
@@ -460,8 +458,10 @@ class PlannerService:
                     self._raise_failure()
                     self.poll_control()
                     if self.targets_taken == taken and self.behind and not self.driver_back.is_set():
-                        # no target for a frame: catch up
-                        self.publish_commands(time.time_ns())
+                        # no target for a frame: catch up (the diff-drive bases drive on meanwhile)
+                        stamp = time.time_ns()
+                        self.planner.advance_bases(self._base_dt(stamp))
+                        self.publish_commands(stamp)
                     self._report_guard()
         finally:
             with self._step_lock:
@@ -508,7 +508,7 @@ class PlannerService:
             last = self._target_last_ns
             # D's steering runs on the time between targets (capped like the guard's: a pause is no leap)
             dt = NOMINAL_FRAME_S if last is None else min(max((now - last) * 1e-9, 1e-4), self.config.guard_max_dt_s)
-            out = self.planner.step(checked.pose, dt)
+            out = self.planner.step(checked.pose, dt, self._base_dt(time.time_ns()))
             self._target_last_ns = now
         except (TargetRefused, PlannerStepError) as exc:
             reason = exc.reason if isinstance(exc, TargetRefused) else "step_failed"
@@ -550,6 +550,14 @@ class PlannerService:
         )
         return out
 
+    def _base_dt(self, stamp_ns: int) -> float:
+        """The time the differential-drive bases drive before a command at ``stamp_ns``: since the last command,
+        as the guard credits it (one frame after a (re)start, at most ``guard_max_dt_s``)."""
+        prev = self._stamp_last
+        if prev is None:
+            return self._frame_s
+        return min(max((stamp_ns - prev) * 1e-9, 1e-4), self.config.guard_max_dt_s)
+
     def publish_commands(self, stamp_ns: int) -> GuardStep:
         """Commands towards the planner's current solution, through the limiter and then the guard."""
         q, dq, g = self.next_command(stamp_ns)
@@ -576,7 +584,7 @@ class PlannerService:
         solution, last = self.planner.q, self.q_command
         if solution is None or last is None:
             raise RuntimeError("start() the planner service before it publishes commands")
-        wanted = solution[self._guard_idx]
+        wanted = solution
         limited = False
         self._lag = None
         if self.limiter is not None:
@@ -584,26 +592,27 @@ class PlannerService:
             prev = self._stamp_last
             dt = self._frame_s if prev is None else min(max((stamp_ns - prev) * 1e-9, 1e-4), self.config.guard_max_dt_s)
             try:
-                step = self.limiter(wanted, dt)
+                step = self.limiter(solution[self._limited_q], dt)
             except LimiterError as exc:
                 raise PlannerServiceError(f"the command limiter failed: {exc}") from None
-            wanted, limited, self._lag = step.q, step.limited, step.lag
+            wanted = solution.copy()
+            wanted[self._limited_q] = step.q  # the differential-drive bases as the heading planner drove them
+            limited, self._lag = step.limited, step.lag
         self._stamp_last = stamp_ns
-        g = self.guard(wanted, stamp_ns)
+        g = self.guard(wanted[self._guard_idx], stamp_ns)
         q = last.copy()
         q[self._guard_idx] = g.q
-        if len(self._diff_q) and g.limited:
-            # The guard scales the whole step, which turns a differential-drive base's arc (the limiter's, or
-            # the planner's without one) into a step with a sideways part: back on its arc
-            # (kinematics/mobile_base.py), within the guard's bounds; the guard goes on from there.
-            d = self._diff_q
-            q[d], _ = on_arcs(last[d], q[d], self._diff_velocity * g.dt_s)
-            self.guard.moved_to(q[self._guard_idx])
-        if self.limiter is not None:
-            if g.limited:  # the guard cut the step: the limiter goes on at rest from where the arms are sent
-                self.limiter.hold(q[self._guard_idx])
-            else:
-                self.limiter.moved_to(q[self._guard_idx])  # its own command (on its arcs already)
+        if g.limited:
+            if len(self._diff_q):
+                # The guard scales the whole step, which takes a differential-drive base's arc off its arc: back
+                # on it (kinematics/mobile_base.py), within the guard's bounds. The guard, the limiter and the
+                # heading planner go on from there, at rest (the guard's cut stops the arms).
+                d = self._diff_q
+                q[d], _ = on_arcs(last[d], q[d], self._diff_velocity * g.dt_s)
+                self.guard.moved_to(q[self._guard_idx])
+                self.planner.bases_at(q)
+            if self.limiter is not None:
+                self.limiter.hold(q[self._limited_q])
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
         self.q_command = q
         self.behind = g.limited or limited
@@ -660,13 +669,13 @@ def warm_up(argv: list[str]) -> None:
     cell, planner = svc.cell, svc.planner
     q = planner.start(payload=cell.home, q_seed=cell.rest_q)
     if svc.limiter is not None:
-        svc.limiter.reset(q[svc._guard_idx])
+        svc.limiter.reset(q[svc._limited_q])
     nudged = cell.home.copy()
     nudged.translation = nudged.translation + 1e-3
     for payload in (cell.home, nudged):
         planner.step(payload)
         if svc.limiter is not None and planner.q is not None:
-            svc.limiter(planner.q[svc._guard_idx], svc._frame_s)
+            svc.limiter(planner.q[svc._limited_q], svc._frame_s)
 
 
 def _parse_args(argv=None) -> tuple[PlannerServiceConfig, argparse.Namespace]:

@@ -91,39 +91,79 @@ def _approach(x, x_d, rate, rate_max, jerk, dt):
 
 
 @nb.njit(cache=True)
-def _step(
-    pose,
-    v,
-    omega,
-    acc,
-    alpha,
-    ref,
-    vel_ref,
-    dt,
-    speed,
-    yaw_rate,
-    a_max,
-    al_max,
-    j_max,
-    jl_max,
-    catch_up,
-    min_speed,
-    tau_heading,
-    centripetal,
-    tie,
-    psi_home,
-    out_pose,
-):
-    k = pose.shape[0]
+def _frame(state, bounds, offsets, home, ring, ring_dt, meta, handles, dt, push, ahead, params, out):
+    """One frame of every base: ``state`` (k, 7: x, y, yaw, forward speed, turn rate, their accelerations) and
+    the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
+    poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
+    ``params``: catch_up, min_speed, heading tau, centripetal share, tie. ``push``: ``handles`` are a new
+    reference; else the newest one, ``ahead`` seconds on along its fitted velocity, is followed."""
+    catch_up, min_speed, tau_heading, centripetal, tie = params[0], params[1], params[2], params[3], params[4]
+    k = state.shape[0]
+    W = ring.shape[0]
+    if push:
+        head = meta[1]
+        for i in range(k):
+            ring[head, i, 0] = handles[i, 0] - offsets[i, 0]
+            ring[head, i, 1] = handles[i, 1] - offsets[i, 1]
+        ring_dt[head] = dt
+        n = min(meta[0] + 1, W)
+        meta[0], meta[1] = n, (head + 1) % W
+    else:
+        head = (meta[1] - 1) % W
+        n = meta[0]
+    # the slope of the least-squares line through the last n references, at their own times (newest at 0)
+    ts = np.empty(n)
+    t, slot = 0.0, head
+    for m in range(n):
+        ts[m] = t
+        t -= ring_dt[slot]
+        slot = (slot - 1) % W
+    t_mean = ts.mean()
+    stt = 0.0
+    for m in range(n):
+        stt += (ts[m] - t_mean) ** 2
     for i in range(k):
-        x, y, psi = pose[i, 0], pose[i, 1], pose[i, 2]
-        ex, ey = ref[i, 0] - x, ref[i, 1] - y
+        vx = vy = 0.0
+        if n >= 2 and stt > 0.0:
+            px = py = 0.0
+            slot = head
+            for _ in range(n):
+                px += ring[slot, i, 0]
+                py += ring[slot, i, 1]
+                slot = (slot - 1) % W
+            px /= n
+            py /= n
+            slot = head
+            for m in range(n):
+                vx += (ts[m] - t_mean) * (ring[slot, i, 0] - px)
+                vy += (ts[m] - t_mean) * (ring[slot, i, 1] - py)
+                slot = (slot - 1) % W
+            vx /= stt
+            vy /= stt
+        speed, yaw_rate, a_max, al_max, j_max, jl_max = (
+            bounds[i, 0],
+            bounds[i, 1],
+            bounds[i, 2],
+            bounds[i, 3],
+            bounds[i, 4],
+            bounds[i, 5],
+        )
+        x, y, psi, v, omega, acc, alpha = (
+            state[i, 0],
+            state[i, 1],
+            state[i, 2],
+            state[i, 3],
+            state[i, 4],
+            state[i, 5],
+            state[i, 6],
+        )
+        ex, ey = ring[head, i, 0] + vx * ahead - x, ring[head, i, 1] + vy * ahead - y
         gap = np.hypot(ex, ey)
         # feedback: the gap over catch_up, no faster than what stops within it
         fb = 0.0
         if gap > 0.0:
-            fb = min(gap / catch_up, _stopping_rate(gap, (1.0 - centripetal) * a_max[i], j_max[i])) / gap
-        ux, uy = vel_ref[i, 0] + fb * ex, vel_ref[i, 1] + fb * ey
+            fb = min(gap / catch_up, _stopping_rate(gap, (1.0 - centripetal) * a_max, j_max)) / gap
+        ux, uy = vx + fb * ex, vy + fb * ey
         u = np.hypot(ux, uy)
         # heading: towards u or away from it, the nearer; held below min_speed
         dpsi = 0.0
@@ -133,43 +173,47 @@ def _step(
             other = dpsi - np.pi if dpsi > 0.0 else dpsi + np.pi
             # near a quarter turn either way: the way back towards the start heading (the arm's pan, which
             # turns the other way, stays near its rest)
-            if abs(other) - abs(dpsi) < tie and abs(psi + other - psi_home[i]) < abs(psi + dpsi - psi_home[i]):
+            if abs(other) - abs(dpsi) < tie and abs(psi + other - home[i]) < abs(psi + dpsi - home[i]):
                 dpsi = other
         # turn rate wanted: time-optimal at the acceleration bound, linear near the heading
-        w_cap = yaw_rate[i]
-        if abs(v[i]) > 1e-9:
-            w_cap = min(w_cap, centripetal * a_max[i] / abs(v[i]))
-        w_d = np.sign(dpsi) * min(w_cap, _stopping_rate(abs(dpsi), al_max[i], jl_max[i]), abs(dpsi) / tau_heading)
+        w_cap = yaw_rate
+        if abs(v) > 1e-9:
+            w_cap = min(w_cap, centripetal * a_max / abs(v))
+        w_d = np.sign(dpsi) * min(w_cap, _stopping_rate(abs(dpsi), al_max, jl_max), abs(dpsi) / tau_heading)
         # forward speed wanted: u along the heading, bounded by the turn rate's centripetal share
         c, s = np.cos(psi), np.sin(psi)
-        v_cap = speed[i]
-        if abs(omega[i]) > 1e-9:
-            v_cap = min(v_cap, centripetal * a_max[i] / abs(omega[i]))
+        v_cap = speed
+        if abs(omega) > 1e-9:
+            v_cap = min(v_cap, centripetal * a_max / abs(omega))
         v_d = min(max(ux * c + uy * s, -v_cap), v_cap)
-        a_f = (1.0 - centripetal) * a_max[i]
         # the rates towards their wanted values under acceleration and jerk
-        acc[i] = _approach(v[i], v_d, acc[i], a_f, j_max[i], dt)
-        alpha[i] = _approach(omega[i], w_d, alpha[i], al_max[i], jl_max[i], dt)
-        v[i] = min(max(v[i] + acc[i] * dt, -speed[i]), speed[i])
-        omega[i] = min(max(omega[i] + alpha[i] * dt, -yaw_rate[i]), yaw_rate[i])
-        turn = omega[i] * dt
+        acc = _approach(v, v_d, acc, (1.0 - centripetal) * a_max, j_max, dt)
+        alpha = _approach(omega, w_d, alpha, al_max, jl_max, dt)
+        v = min(max(v + acc * dt, -speed), speed)
+        omega = min(max(omega + alpha * dt, -yaw_rate), yaw_rate)
+        turn = omega * dt
         mid = psi + 0.5 * turn
-        out_pose[i, 0] = x + v[i] * dt * np.cos(mid)
-        out_pose[i, 1] = y + v[i] * dt * np.sin(mid)
-        out_pose[i, 2] = psi + turn
+        out[i, 0] = x + v * dt * np.cos(mid)
+        out[i, 1] = y + v * dt * np.sin(mid)
+        out[i, 2] = psi + turn
+        state[i, 0], state[i, 1], state[i, 2] = out[i, 0], out[i, 1], out[i, 2]
+        state[i, 3], state[i, 4], state[i, 5], state[i, 6] = v, omega, acc, alpha
 
 
 class HeadingPlanner:
     """``reset(poses)`` with the bases' poses (k, 3: x, y, yaw), at rest; then ``step(handles_xy, dt)`` per frame
-    with the handle targets' planar positions (k, 2): the bases' next poses (k, 3). ``arms``: which arm of the
-    cell each base carries, its first (``step_targets`` takes the cell's handle targets, every arm's);
-    ``carried``: all the arms it carries, whose handles' mean it follows (default: ``arms``)."""
+    with a planar handle position per base (k, 2): the bases' next poses (k, 3). ``arms``: which arm of the cell
+    each base carries, its first (``step_targets`` takes the cell's handle targets, every arm's); ``carried``: all
+    the arms it carries, whose handles' mean it follows (default: ``arms``)."""
 
     @classmethod
-    def for_cell(cls, cell: CellModel, **kw) -> HeadingPlanner:
+    def for_cell(cls, cell: CellModel, velocity_factor: float = 1.0, **kw) -> HeadingPlanner:
         """The planner of every differential-drive base of ``cell``, its offsets from the cell's rest geometry
         (the base's start to its handle at the payload's home; to the mean of its handles where it carries more
-        than one arm, a YuMi's two) and its bounds from the cell file."""
+        than one arm, a YuMi's two) and its bounds from the cell file (the velocity bounds times
+        ``velocity_factor``, in (0, 1])."""
+        if not (np.isfinite(velocity_factor) and 0 < velocity_factor <= 1):
+            raise ValueError(f"velocity_factor must be in (0, 1], got {velocity_factor!r}")
         bases = [b for b in cell.bases if b.config.kind == "diff_drive"]
         if not bases:
             raise ValueError(f"cell {cell.config.name!r} has no differential-drive base")
@@ -180,8 +224,8 @@ class HeadingPlanner:
         mb = [b.config for b in bases]
         jerk = [cell.arms[b.arms[0]].jerk for b in bases]
         bounds = BaseBounds(
-            speed=np.array([b.velocity[0] for b in mb]),
-            yaw_rate=np.array([b.velocity[1] for b in mb]),
+            speed=velocity_factor * np.array([b.velocity[0] for b in mb]),
+            yaw_rate=velocity_factor * np.array([b.velocity[1] for b in mb]),
             accel=np.array([b.acceleration[0] for b in mb]),
             yaw_accel=np.array([b.acceleration[1] for b in mb]),
             jerk=np.array([j[0] if j is not None else b.jerk_bounds[0] for j, b in zip(jerk, mb)]),
@@ -218,56 +262,72 @@ class HeadingPlanner:
         self.speed, self.yaw_rate = RATE_SHARE * b.speed, RATE_SHARE * b.yaw_rate
         self.accel, self.yaw_accel = ACCEL_SHARE * b.accel, ACCEL_SHARE * b.yaw_accel
         self.jerk, self.yaw_jerk = JERK_SHARE * b.jerk, JERK_SHARE * b.yaw_jerk
+        self._bounds = np.ascontiguousarray(
+            np.column_stack([self.speed, self.yaw_rate, self.accel, self.yaw_accel, self.jerk, self.yaw_jerk])
+        )
         if not (np.isfinite(catch_up_s) and catch_up_s > 0):
             raise ValueError(f"catch_up_s must be a positive number of seconds, got {catch_up_s!r}")
         if window < 2:
             raise ValueError("the velocity estimate needs at least 2 frames")
         self.catch_up_s, self.min_speed, self.window = catch_up_s, min_speed, window
-        self.pose = np.zeros((k, 3))
-        self.v, self.omega = np.zeros(k), np.zeros(k)
-        self.acc, self.alpha = np.zeros(k), np.zeros(k)
-        self._refs: list[np.ndarray] = []
-        self._dts: list[float] = []
+        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD])
+        self._state = np.zeros((k, 7))  # x, y, yaw, forward speed, turn rate, their accelerations
+        self._ring = np.zeros((window, k, 2))  # the last references, newest at _meta[1] - 1
+        self._ring_dt = np.zeros(window)
+        self._meta = np.zeros(2, dtype=np.int64)  # references held, next slot
         self._home: np.ndarray | None = None  # the first reset's headings
+        self._handles: np.ndarray | None = None  # the last step's
+        self._ahead = 0.0  # s advanced since the last step
+
+    @property
+    def pose(self) -> np.ndarray:
+        """(k, 3) x, y, yaw of every base now."""
+        return self._state[:, :3].copy()
+
+    @property
+    def v(self) -> np.ndarray:
+        return self._state[:, 3].copy()
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self._state[:, 4].copy()
 
     @property
     def home_yaw(self) -> np.ndarray:
-        return self.pose[:, 2] if self._home is None else self._home
+        return self._state[:, 2].copy() if self._home is None else self._home
 
     def reset(self, poses: np.ndarray) -> None:
+        """The bases at ``poses`` (k, 3), at rest, with no reference seen yet."""
         poses = np.asarray(poses, dtype=float)
         if poses.shape != (self.k, 3) or not np.all(np.isfinite(poses)):
             raise ValueError(f"the bases' poses must be ({self.k}, 3) finite numbers")
-        self.pose = poses.copy()
+        self._state[:] = 0.0
+        self._state[:, :3] = poses
         if self._home is None:
             self._home = poses[:, 2].copy()
-        self.v[:], self.omega[:], self.acc[:], self.alpha[:] = 0.0, 0.0, 0.0, 0.0
-        self._refs, self._dts = [], []
+        self._meta[:] = 0
+        self._handles = None
 
     def reference(self, handles_xy: np.ndarray) -> np.ndarray:
         """Where each base would hold its arm in its rest geometry: the handle minus its offset."""
         return np.asarray(handles_xy, dtype=float).reshape(self.k, 2) - self.offsets
 
-    def _velocity(self, ref: np.ndarray, dt: float) -> np.ndarray:
-        """The slope of the least-squares line through the last ``window`` references (their own times)."""
-        self._refs = self._refs[-(self.window - 1) :] + [ref]
-        self._dts = self._dts[-(self.window - 1) :] + [dt]
-        n = len(self._refs)
-        if n < 2:
-            return np.zeros((self.k, 2))
-        t = np.cumsum(self._dts[::-1])[::-1]  # time before the newest, per sample
-        t = -(t - self._dts[-1])
-        t = t - t.mean()
-        P = np.asarray(self._refs)
-        return np.tensordot(t, P - P.mean(axis=0), axes=(0, 0)) / float(t @ t)
-
     def copy(self) -> HeadingPlanner:
         """An independent planner in the same state (a planner going on as another scenario)."""
         out = copy.copy(self)
-        for name in ("pose", "v", "omega", "acc", "alpha"):
+        for name in ("_state", "_ring", "_ring_dt", "_meta"):
             setattr(out, name, getattr(self, name).copy())
-        out._refs, out._dts = list(self._refs), list(self._dts)
         return out
+
+    def advance(self, dt: float) -> np.ndarray | None:
+        """The bases' poses after ``dt`` more seconds with no new handles: towards the last reference carried on
+        along its fitted velocity (None before the first step)."""
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if self._handles is None:
+            return None
+        self._ahead += dt
+        return self._run(self._handles, dt, False)
 
     def step_targets(self, targets: list[pin.SE3], dt: float) -> np.ndarray:
         """``step`` from the cell's handle targets (every arm's; each base's own picked by ``carried``, the mean
@@ -278,33 +338,31 @@ class HeadingPlanner:
         return self.step(np.array(xy), dt)
 
     def step(self, handles_xy: np.ndarray, dt: float) -> np.ndarray:
+        """The bases' poses (k, 3) after a frame of ``dt`` seconds towards the handles at ``handles_xy``."""
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        ref = self.reference(handles_xy)
-        vel = self._velocity(ref, dt)
-        out = np.empty_like(self.pose)
-        _step(
-            self.pose,
-            self.v,
-            self.omega,
-            self.acc,
-            self.alpha,
-            ref,
-            vel,
-            dt,
-            self.speed,
-            self.yaw_rate,
-            self.accel,
-            self.yaw_accel,
-            self.jerk,
-            self.yaw_jerk,
-            self.catch_up_s,
-            self.min_speed,
-            HEADING_TAU_S,
-            CENTRIPETAL,
-            TIE_RAD,
+        h = np.asarray(handles_xy, dtype=float)
+        if h.shape != (self.k, 2) or not np.all(np.isfinite(h)):
+            raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
+        self._handles = h.copy()
+        self._ahead = 0.0
+        return self._run(h, dt, True)
+
+    def _run(self, h: np.ndarray, dt: float, push: bool) -> np.ndarray:
+        out = np.empty((self.k, 3))
+        _frame(
+            self._state,
+            self._bounds,
+            self.offsets,
             self.home_yaw,
+            self._ring,
+            self._ring_dt,
+            self._meta,
+            h,
+            dt,
+            push,
+            self._ahead,
+            self._params,
             out,
         )
-        self.pose = out
-        return out.copy()
+        return out

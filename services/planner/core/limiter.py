@@ -35,13 +35,11 @@ Every command lies on that one trajectory, whose jerk, acceleration and velocity
 instant, so the backward differences of the commands at any frame rate are within them too (a backward
 difference is a weighted mean of the derivative over its window); the velocity guard stays the last check.
 
-Differential-drive bases (``arcs``: their x, y, yaw among the joints): each joint limited on its own would move
-such a base sideways wherever the limiter cuts into a step (the targets themselves are on arcs, the heading
-planner's). So each frame's state is put on the arc from the last one (kinematics/mobile_base.py, ``on_arcs``,
-each axis within its velocity bound over the frame), and its velocity and acceleration with it: the velocity
-along the heading it ends at, the acceleration along it plus the turn's centripetal part (v omega across it),
-each within its bound. The next frame plans on from that state, which is the command: the limiter never plans
-from a sideways motion it did not command.
+Differential-drive bases are not given to it (``CellModel.limited_q``): limited joint by joint, a base's x, y
+and yaw leave its arc wherever the limiter cuts into a step, and put back on the arc from where it stood, the
+shortened arc ends beside the planned path, which a base that cannot move sideways never makes up (measured on
+square2m's second side: 4-5 cm offline, 7-30 cm live). The heading planner bounds their motion itself
+(services/planner/core/heading.py), along arcs.
 
 Joint position limits (``lower``, ``upper``) are not ruckig's to keep (its open-source edition ignores
 ``max_position``): a time-optimal move to a target near a limit can swing past it, and so can a velocity loop.
@@ -77,8 +75,6 @@ from typing import Literal
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
-
-from kinematics.mobile_base import on_arcs
 
 # Target derivatives are kept this far inside the limits: ruckig refuses a target state it could not hold.
 TARGET_SLACK = 0.98
@@ -125,7 +121,6 @@ class JointLimiter:
         upper: np.ndarray | None = None,
         over_limit: OverLimit = "clip",
         rest_tol: float = REST_TOL,
-        arcs: np.ndarray | None = None,
         fast: bool = True,
     ):
         if not (np.isfinite(catch_up_s) and catch_up_s > 0):
@@ -147,12 +142,6 @@ class JointLimiter:
         if lo.shape != (n,) or hi.shape != (n,) or np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
             raise ValueError(f"position limits must be {n} lower <= upper bounds")
         self.lower, self.upper = lo, hi
-        # (k, 3): each differential-drive base's x, y, yaw among the joints
-        self.arcs = np.zeros((0, 3), dtype=int) if arcs is None else np.asarray(arcs, dtype=int).reshape(-1, 3)
-        if self.arcs.size and (
-            self.arcs.min() < 0 or self.arcs.max() >= n or len(set(self.arcs.ravel())) < self.arcs.size
-        ):
-            raise ValueError(f"arcs must name distinct joints among the {n}")
         self._bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
         self._finite = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
         # the per-frame arithmetic's constants, computed as the expressions below would
@@ -283,44 +272,6 @@ class JointLimiter:
         """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
         self.reset(q)
 
-    def _on_arcs(self, p: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float, moved: bool) -> None:
-        """The differential-drive bases' part of the state (``p``, ``v``, ``a``, changed in place) on their arcs
-        from the last state: the position where ``moved`` (a frame that did not pass the target through, which
-        is on its arc already), the velocity along the heading, the acceleration along it and across it the
-        turn's v omega; within the bounds."""
-        d, last = self.arcs, self.q
-        if last is None:
-            raise RuntimeError("call reset() with the arms' configuration before the first command")
-        if moved:
-            p[d], _ = on_arcs(last[d], p[d], self.v_max[d] * dt)
-        ix, iy, it = d[:, 0], d[:, 1], d[:, 2]
-        c, s = np.cos(p[it]), np.sin(p[it])
-        vf = c * v[ix] + s * v[iy]
-        # the forward speed no faster than x's and y's bounds allow along this heading (scaled, not clipped
-        # per axis, which would turn the velocity off the heading)
-        with np.errstate(divide="ignore"):
-            vf = np.sign(vf) * np.minimum(
-                np.abs(vf), np.minimum(self.v_max[ix] / np.abs(c), self.v_max[iy] / np.abs(s))
-            )
-        af = c * a[ix] + s * a[iy]
-        cross = vf * v[it]
-        ax, ay = af * c - cross * s, af * s + cross * c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k = np.minimum(1.0, np.minimum(self.a_max[ix] / np.abs(ax), self.a_max[iy] / np.abs(ay)))
-        k = np.nan_to_num(k, nan=1.0)
-        v[ix], v[iy] = vf * c, vf * s
-        a[ix], a[iy] = k * ax, k * ay
-
-    def moved_to(self, q: np.ndarray) -> None:
-        """The command that went out is ``q`` (the limiter's own to rounding, or put on its arcs after it): the
-        next frame plans on from there."""
-        if self.q is None:
-            raise RuntimeError("call reset() with the arms' configuration before the first command")
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"q must be {self.n} finite numbers")
-        self.q = q.copy()
-
     def target_derivatives(
         self, q_target: np.ndarray, dt: float, window: int | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -417,9 +368,6 @@ class JointLimiter:
                 p, v, a = (np.asarray(x) for x in self._brake_traj.at_time(dt))
                 reached = False
             self.braked += 1
-        if len(self.arcs):
-            p, v, a = p.copy(), v.copy(), a.copy()
-            self._on_arcs(p, v, a, dt, not reached)
         out = (p < self.lower) | (p > self.upper)
         if out.any():
             p, v, a = _clip(p, self.lower, self.upper), np.where(out, 0.0, v), np.where(out, 0.0, a)

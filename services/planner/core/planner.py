@@ -101,7 +101,10 @@ class Planner:
         theta_m: float | None = None,
         warm_start: WarmStart | None = None,
         reseed_after: int | None = None,
+        base_velocity_factor: float = 1.0,
     ):
+        """``base_velocity_factor``: the share of their velocity bounds the heading planner drives differential-
+        drive bases at most (the live service's velocity factor: nothing after it bounds them again)."""
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
         self.cell = cell
@@ -159,7 +162,10 @@ class Planner:
         self.mobile = cell.mobile
         self._arm_start = self.ik.arm_start + np.array([a.n_base for a in cell.arms])
         # Differential-drive bases: driven by the heading planner, the IK solves their arms with them held there
-        self.heading = HeadingPlanner.for_cell(cell) if len(self.ik.diff_q) else None
+        self.base_velocity_factor = base_velocity_factor
+        self.heading = (
+            HeadingPlanner.for_cell(cell, velocity_factor=base_velocity_factor) if len(self.ik.diff_q) else None
+        )
         self._starting = False  # start() settles with the bases held where they are
 
     # --- start -----------------------------------------------------------------------------------------
@@ -305,6 +311,7 @@ class Planner:
             theta_m=self.manip.theta_m,
             warm_start=self.warm_start,
             reseed_after=self.reseed_after,
+            base_velocity_factor=self.base_velocity_factor,
         )
         if self.q is not None:  # else not started yet: neither is the next one
             nxt.q = self.q.copy()
@@ -323,9 +330,10 @@ class Planner:
         return nxt
 
     # --- step ------------------------------------------------------------------------------------------
-    def step(self, payload: pin.SE3, dt_s: float | None = None) -> StepOutput:
+    def step(self, payload: pin.SE3, dt_s: float | None = None, base_dt_s: float | None = None) -> StepOutput:
         """One frame towards ``payload``; ``dt_s`` is the time since the last frame (D's steering uses it;
-        default ``NOMINAL_FRAME_S``)."""
+        default ``NOMINAL_FRAME_S``), ``base_dt_s`` the time the differential-drive bases drive this frame
+        (default ``dt_s``; live: since the last command, which ``advance_bases`` may have moved them in)."""
         q_guess = self.q_guess
         if q_guess is None:
             raise RuntimeError("call start() before step()")
@@ -333,7 +341,7 @@ class Planner:
         targets = self.cell.handle_targets(payload)
         dt = NOMINAL_FRAME_S if dt_s is None else dt_s
         if self.heading is not None and not self._starting:
-            self.ik.hold = self.heading.step_targets(targets, dt)
+            self.ik.hold = self.heading.step_targets(targets, dt if base_dt_s is None else base_dt_s)
         if self.scenario == "D":
             return self._step_d(targets, dt, t0)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
@@ -379,6 +387,19 @@ class Planner:
         out = np.empty(len(self.cell.arms))
         kernels.manipulability(jac_local, self._arm_start, self.ik.arm_stop, out)
         return out
+
+    def advance_bases(self, dt_s: float) -> None:
+        """The differential-drive bases driven on by ``dt_s`` towards the last frame's handles, the arms' solution
+        as it is (the live service between targets, so that the bases move with the commands' time, smoothly and
+        within what the velocity guard credits, rather than in one step at the next target)."""
+        if self.heading is None or self.q is None or self._starting:
+            return
+        pose = self.heading.advance(dt_s)
+        if pose is None:
+            return
+        q = self.q.copy()
+        q[self.ik.diff_q] = pose
+        self.q, self.ik.hold = q, pose
 
     def bases_at(self, q: np.ndarray) -> None:
         """The differential-drive bases stand at ``q``'s base entries (a restarted driver's measured state), not
