@@ -8,7 +8,9 @@ Writes ``<out>/logs/*.mcap``, ``<out>/mobile.md``, ``<out>/mobile.json`` and ``<
 (each base's path in the plane beside the handle targets', scenario B). m in the table is each arm's own joints'
 (as in the main report); m over arm + base is the JSON's ``manipulability_with_base``. The targets (issue 12):
 a mobile cell tracks every handle at mean <= 1 mm and p99 <= 5 mm where the fixed cell's p99 is > 100 mm; a
-differential-drive base never moves sideways (<= 1e-6 m/s) and keeps its velocity bounds. Scenario ``pink`` on
+differential-drive base never moves sideways (<= 1e-6 m/s) and keeps its velocity and acceleration bounds (the
+heading planner drives it, services/planner/core/heading.py; accelerations: second differences of the commands over
+their own times). Scenario ``pink`` on
 ``ur5_trio_omni`` is the peer: pink with an OmniwheelTask per wheel of a wheeled copy of the cell's model, the fixed
 cells' scenario-A costs and the bases' velocity bounds, one QP solve a frame (``analysis/omni_peer.py``). Jerk: the
 p99 of each arm's joint jerk norm (its base's joints included); frame time: the planner's (or pink's) step, measured
@@ -60,6 +62,24 @@ def base_checks(run: RunResult) -> dict:
     return out
 
 
+def base_accel_checks(run: RunResult) -> dict:
+    """Per base: the largest |d2x/dt2|, |d2y/dt2| and |d2yaw/dt2| (second differences of the commands over their
+    own times) over its acceleration bounds (<= 1 is within them)."""
+    cell = CellModel.load(run.cell)
+    t = run.series.t[:, 0]
+    out = {}
+    for arm, q in zip(cell.arms, run.series.q_arms):
+        if not arm.n_base or arm.acceleration is None or len(q) < 3:
+            continue
+        dt = np.diff(t)
+        ok = dt > 0
+        rate = np.diff(q[:, :3], axis=0)[ok] / dt[ok, None]
+        mid = 0.5 * (t[1:] + t[:-1])[ok]
+        acc = np.abs(np.diff(rate, axis=0)) / np.diff(mid)[:, None]
+        out[arm.name] = float(np.max(acc / arm.acceleration[:3]))
+    return out
+
+
 def targets(run: RunResult) -> dict:
     e = run.metrics["pos_err_mm"]
     if run.cell in FIXED:
@@ -69,20 +89,21 @@ def targets(run: RunResult) -> dict:
     if any(b["kind"] == "diff_drive" for b in bases.values()):
         out["never_sideways"] = all(b["max_sideways_m_s"] <= SIDEWAYS_M_S for b in bases.values())
         out["within_velocity_bounds"] = all(v <= 1.0 + 1e-9 for v in base_checks(run).values())
+        out["within_acceleration_bounds"] = all(v <= 1.0 + 1e-9 for v in base_accel_checks(run).values())
     return out
 
 
 def table(runs: list[RunResult]) -> list[str]:
     rows = [
         "| cell | trajectory | scenario | pos. error mean / p99 / max [mm] | m arm (arm + base) | "
-        "base speed max [m/s] | yaw rate max [rad/s] | sideways max [m/s] | velocity use | jerk p99 | "
+        "base speed max [m/s] | yaw rate max [rad/s] | sideways max [m/s] | velocity / acceleration use | jerk p99 | "
         "frame time p50 [ms] | targets |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         e, bases = r.metrics["pos_err_mm"], r.metrics.get("bases", {})
         m, mb = r.metrics["manipulability"]["mean"], r.metrics.get("manipulability_with_base", {}).get("mean")
-        use = base_checks(r)
+        use, acc = base_checks(r), base_accel_checks(r)
         met = targets(r)
         rows.append(
             f"| {r.cell} | {r.trajectory} | {r.scenario} | {e['mean']:.3g} / {e['p99']:.3g} / {e['max']:.3g} | "
@@ -95,7 +116,7 @@ def table(runs: list[RunResult]) -> list[str]:
             + " | "
             + (f"{max(b['max_sideways_m_s'] for b in bases.values()):.2g}" if bases else "-")
             + " | "
-            + (f"{max(use.values()):.2f}" if use else "-")
+            + (f"{max(use.values()):.2f} / {max(acc.values()):.2f}" if use and acc else "-")
             + f" | {r.metrics['jerk']['p99']:.3g} | {r.metrics['frame_time_ms']['p50']:.3g} | "
             + ", ".join(f"{k} {'✓' if v else '✗'}" for k, v in met.items())
             + " |"
@@ -162,8 +183,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def write_report(runs: list[RunResult], out: Path) -> None:
-    """``<out>/mobile.json`` (every run's metrics, targets and base velocity use) and ``<out>/mobile.md``."""
-    summary = [r.to_json() | {"targets": targets(r), "base_velocity_use": base_checks(r)} for r in runs]
+    """``<out>/mobile.json`` (every run's metrics, targets and base velocity and acceleration use) and
+    ``<out>/mobile.md``."""
+    summary = [
+        r.to_json()
+        | {"targets": targets(r), "base_velocity_use": base_checks(r), "base_acceleration_use": base_accel_checks(r)}
+        for r in runs
+    ]
     (out / "mobile.json").write_text(json.dumps({"runs": summary}, indent=1) + "\n")
     lines = [
         "# Mobile bases: the long payload paths",
