@@ -57,8 +57,7 @@ def test_the_services_commands_keep_the_bases_on_arcs_and_within_the_limits(fact
     velocity bounds, with the payload jumping 0.15 m sideways for a moment (a tracker's glitch: the limiter cuts
     into every arm joint's step), and at 0.6 of them (the heading planner then drives the bases at that) with a
     catch-up command between every other pair of targets, as the service sends while the arms lag (the bases
-    drive on in it, the last target stepped again, ``Planner.step(again=True)``, so that the next target's step is
-    no longer than the guard credits)."""
+    drive on in it, ``Planner.advance_bases``, so the next target's step is no longer than the guard credits)."""
     cell = CellModel.load("ur5_trio_diffdrive")
     svc = PlannerService(PlannerServiceConfig(cell=cell.config.name, scenario="B", velocity_factor=factor), cell=cell)
     assert svc.limiter is not None
@@ -66,20 +65,18 @@ def test_the_services_commands_keep_the_bases_on_arcs_and_within_the_limits(fact
     svc.settle(cell.rest_q, stamp_ns=0)
     qs, cut, ts = [svc.q_command.copy()], [], [0]
     d = cell.diff_drive_q
-    last_pose = cell.home
     for k, pose in enumerate(payload_poses(cell, "square2m", 2400)):
         if 600 <= k < 610:
             pose = pose.copy()
             pose.translation = pose.translation + [0.0, jump, 0.0]
         stamp = (k + 1) * step_ns
         if catch_up and k % 2:  # a command between the last target and this one, halfway
-            svc.planner.step(last_pose, DT / 2, svc._base_dt(stamp - step_ns // 2), again=True)
+            svc.planner.advance_bases(svc._base_dt(stamp - step_ns // 2))
             q, _, g = svc.next_command(stamp - step_ns // 2)
             qs.append(q)
             cut.append(g.limited)
             ts.append(stamp - step_ns // 2)
         svc.planner.step(pose, DT, svc._base_dt(stamp))
-        last_pose = pose
         q, _, g = svc.next_command(stamp)
         qs.append(q)
         cut.append(g.limited)

@@ -221,7 +221,6 @@ class PlannerService:
             self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper)
         self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
         self._target_last_ns: int | None = None  # when the last target was stepped
-        self._target_pose: pin.SE3 | None = None  # the last target stepped (checked)
         self._lag: float | None = None
         self.step_index = 0  # 0: the start solution; then one per payload target
         self.behind = True  # the last command was limited: the arms still lag the planner's solution
@@ -459,8 +458,10 @@ class PlannerService:
                     self._raise_failure()
                     self.poll_control()
                     if self.targets_taken == taken and self.behind and not self.driver_back.is_set():
-                        # no target for a frame: catch up
-                        self.catch_up(time.time_ns())
+                        # no target for a frame: catch up (the diff-drive bases drive on meanwhile)
+                        stamp = time.time_ns()
+                        self.planner.advance_bases(self._base_dt(stamp))
+                        self.publish_commands(stamp)
                     self._report_guard()
         finally:
             with self._step_lock:
@@ -509,7 +510,6 @@ class PlannerService:
             dt = NOMINAL_FRAME_S if last is None else min(max((now - last) * 1e-9, 1e-4), self.config.guard_max_dt_s)
             out = self.planner.step(checked.pose, dt, self._base_dt(time.time_ns()))
             self._target_last_ns = now
-            self._target_pose = checked.pose
         except (TargetRefused, PlannerStepError) as exc:
             reason = exc.reason if isinstance(exc, TargetRefused) else "step_failed"
             self.targets_refused[reason] = self.targets_refused.get(reason, 0) + 1
@@ -549,23 +549,6 @@ class PlannerService:
             )
         )
         return out
-
-    def catch_up(self, stamp_ns: int) -> GuardStep:
-        """A command while no target comes and the arms lag. A cell with differential-drive bases steps its last
-        target again first (``Planner.step(again=True)``): its bases drive on with the commands' time (stepped
-        only at targets, a base's step would span two commands' time and the guard would cut it: measured live,
-        the bases fell 0.3 m behind), and its arms are solved where the bases are (advanced alone, the bases
-        carried the tools 27 mm off their handles once the targets stopped)."""
-        pose, last = self._target_pose, self._target_last_ns
-        if len(self._diff_q) and pose is not None and last is not None:
-            now = time.monotonic_ns()
-            dt = min(max((now - last) * 1e-9, 1e-4), self.config.guard_max_dt_s)
-            try:
-                self.planner.step(pose, dt, self._base_dt(stamp_ns), again=True)
-                self._target_last_ns = now
-            except PlannerStepError:
-                self.targets_refused["step_failed"] = self.targets_refused.get("step_failed", 0) + 1
-        return self.publish_commands(stamp_ns)
 
     def _base_dt(self, stamp_ns: int) -> float:
         """The time the differential-drive bases drive before a command at ``stamp_ns``: since the last command,

@@ -330,14 +330,10 @@ class Planner:
         return nxt
 
     # --- step ------------------------------------------------------------------------------------------
-    def step(
-        self, payload: pin.SE3, dt_s: float | None = None, base_dt_s: float | None = None, again: bool = False
-    ) -> StepOutput:
+    def step(self, payload: pin.SE3, dt_s: float | None = None, base_dt_s: float | None = None) -> StepOutput:
         """One frame towards ``payload``; ``dt_s`` is the time since the last frame (D's steering uses it;
         default ``NOMINAL_FRAME_S``), ``base_dt_s`` the time the differential-drive bases drive this frame
-        (default ``dt_s``; live: since the last command). ``again``: ``payload`` is the last frame's target once
-        more (the live service between targets, so that the bases drive on with the commands' time and the arms
-        are solved where they are): the heading planner carries its last reference on instead of taking a new one."""
+        (default ``dt_s``; live: since the last command, which ``advance_bases`` may have moved them in)."""
         q_guess = self.q_guess
         if q_guess is None:
             raise RuntimeError("call start() before step()")
@@ -345,9 +341,7 @@ class Planner:
         targets = self.cell.handle_targets(payload)
         dt = NOMINAL_FRAME_S if dt_s is None else dt_s
         if self.heading is not None and not self._starting:
-            base_dt = dt if base_dt_s is None else base_dt_s
-            pose = self.heading.advance(base_dt) if again else None
-            self.ik.hold = self.heading.step_targets(targets, base_dt) if pose is None else pose
+            self.ik.hold = self.heading.step_targets(targets, dt if base_dt_s is None else base_dt_s)
         if self.scenario == "D":
             return self._step_d(targets, dt, t0)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
@@ -393,6 +387,19 @@ class Planner:
         out = np.empty(len(self.cell.arms))
         kernels.manipulability(jac_local, self._arm_start, self.ik.arm_stop, out)
         return out
+
+    def advance_bases(self, dt_s: float) -> None:
+        """The differential-drive bases driven on by ``dt_s`` towards the last frame's handles, the arms' solution
+        as it is (the live service between targets, so that the bases move with the commands' time, smoothly and
+        within what the velocity guard credits, rather than in one step at the next target)."""
+        if self.heading is None or self.q is None or self._starting:
+            return
+        pose = self.heading.advance(dt_s)
+        if pose is None:
+            return
+        q = self.q.copy()
+        q[self.ik.diff_q] = pose
+        self.q, self.ik.hold = q, pose
 
     def bases_at(self, q: np.ndarray) -> None:
         """The differential-drive bases stand at ``q``'s base entries (a restarted driver's measured state), not
