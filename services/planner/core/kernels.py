@@ -30,16 +30,7 @@ def _cholesky_solve(H, g, out):
             for k in range(j):
                 t -= H[i, k] * H[j, k]
             H[i, j] = t / d
-    for i in range(n):
-        t = g[i]
-        for k in range(i):
-            t -= H[i, k] * out[k]
-        out[i] = t / H[i, i]
-    for i in range(n - 1, -1, -1):
-        t = out[i]
-        for k in range(i + 1, n):
-            t -= H[k, i] * out[k]
-        out[i] = t / H[i, i]
+    _solve_factored(H, g, out)
 
 
 @nb.njit(cache=True)
