@@ -1,7 +1,8 @@
 """Standby processes (services/runtime/standby.py, services/launch/child.py's Standby): a process started ahead
 with a service's imports done becomes the service it is handed, its output appended to the service's log after
 the launcher's command line; one that does not fit (another module, another environment) is not used; one never
-handed anything exits without running its service; a failing warm-up does not keep it from running.
+handed anything exits without running its service; a failing warm-up does not keep it from running;
+one that dies warming up is never taken as ready and says why.
 
 Real processes; the module run is the health check's command line (``--help``: no bus needed) and, for the
 warm-up, the planner's.
@@ -59,7 +60,9 @@ def test_a_standby_that_does_not_fit_is_left_alone_and_the_service_starts_cold(t
 def test_a_standby_never_handed_anything_runs_nothing(tmp_path):
     standby = Standby("health", [*HEALTH, "--cell", "ur5_trio", "recorder"])
     proc = standby.proc
-    assert proc is not None and until(standby.check_ready, timeout=60)
+    assert proc is not None
+    until(lambda: standby.check_ready() or not standby.running, timeout=60)
+    assert standby.ready, f"it died warming up: {standby.error()}"
     standby.close()
     assert proc.returncode == 0  # it read the end of its input and left, with no bus session ever opened
 
@@ -71,6 +74,14 @@ def test_a_failing_warm_up_still_leaves_a_standby_that_runs(tmp_path):
     child = Child("planner", [*PLANNER, "--help"], tmp_path / "planner.log").start(standby=standby)
     assert standby.handed and _finished(child) == 0
     assert "usage: python -m services.planner.service" in (tmp_path / "planner.log").read_text()
+
+
+def test_a_standby_that_dies_warming_up_is_never_ready_and_says_why():
+    standby = Standby("x", [sys.executable, "-m", "no_such_module_here"])
+    until(lambda: not standby.running, timeout=60)
+    assert not standby.check_ready()
+    assert "No module named 'no_such_module_here'" in standby.error()
+    standby.close()
 
 
 @pytest.mark.parametrize(

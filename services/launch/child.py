@@ -12,6 +12,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -159,11 +160,13 @@ class Standby:
         self.env = dict(env or {})
         self.ready = False
         self.handed = False  # became its service
+        # what it says before it is handed (a failed import: why it died); its service's output goes to its log
+        self._errors = tempfile.TemporaryFile()  # noqa: SIM115 (read by error() for its whole life)
         self.proc: subprocess.Popen | None = subprocess.Popen(
             [self.python, "-m", STANDBY_MODULE, self.module, *argv[3:]],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
+            stderr=self._errors,
             env=child_env(self.env),
             start_new_session=True,
             preexec_fn=_PREEXEC,
@@ -178,13 +181,19 @@ class Standby:
         return self.proc is not None and self.proc.poll() is None
 
     def check_ready(self) -> bool:
-        """Whether its warm-up is done (it said ``ready``); never blocks."""
+        """Whether its warm-up is done (it said ``ready``); never blocks. One that died before that never is
+        (``running`` turns False; ``error`` says why)."""
         if not self.ready and self.running:
             assert self.proc is not None and self.proc.stdout is not None
             if select.select([self.proc.stdout], [], [], 0)[0]:
-                data = os.read(self.proc.stdout.fileno(), 4096)
-                self.ready = b"ready" in data or not data
+                self.ready = b"ready" in os.read(self.proc.stdout.fileno(), 4096)
         return self.ready
+
+    def error(self) -> str:
+        """The last line it wrote to stderr before it was handed (empty if none)."""
+        self._errors.seek(0)
+        lines = self._errors.read()[-4096:].decode(errors="replace").strip().splitlines()
+        return lines[-1] if lines else ""
 
     def fits(self, argv: list[str], env: dict[str, str] | None) -> bool:
         return (

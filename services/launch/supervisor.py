@@ -204,8 +204,9 @@ class Supervisor:
         if not self.standby or not self.book.policy.limit or self._pending or self._awaiting:
             return
         for name in [n for n, s in self._standbys.items() if not s.running]:
-            del self._standbys[name]  # died on its own: started again below, twice at most
+            died = self._standbys.pop(name)  # died on its own: started again below, twice at most
             self._standby_failures[name] += 1
+            self.say(f"warning: {name}'s standby process died before it was needed: {died.error() or 'no message'}")
         if not all(s.check_ready() for s in self._standbys.values()):
             return
         eligible = [
