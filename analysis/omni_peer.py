@@ -34,10 +34,9 @@ from pink.limits import ConfigurationLimit, VelocityLimit
 from pink.tasks import FrameTask, OmniwheelTask, PostureTask
 
 from kinematics.cell_model import CellModel
-from kinematics.manipulability import manipulability
 from services.planner.core.planner import Planner, StepOutput
 
-from .pink_peer import FRAME_S, SETTLE_STEPS, SOLVER
+from .pink_peer import FRAME_S, SETTLE_STEPS, SOLVER, peer_output
 
 # The wheels: assumed values for a platform carrying a UR5 (from no product's datasheet). They set how fast the
 # wheels spin for a base motion, never the base's or the arms' motion (the base is holonomic, the wheels unbounded).
@@ -207,24 +206,7 @@ class PinkOmniPlanner:
         elapsed = time.perf_counter() - t0
         q = self.peer.wheeled.cell_q(self.peer.configuration.q).copy()
         pos_err, rot_err, free = self.peer.errors()
-        jac = self._our.ik.tools.compute(q)[2]
-        arms = self.cell.arms
-        m_all = np.array([manipulability(jac[i][:, a.q_idx]) for i, a in enumerate(arms)])
-        m_arm = np.array([manipulability(jac[i][:, a.q_idx[a.n_base :]]) for i, a in enumerate(arms)])
-        n = len(arms)
-        return StepOutput(
-            q,
-            self.cell.handle_targets(payload),
-            m_all,
-            pos_err,
-            rot_err,
-            free,
-            np.ones(n, dtype=int),
-            np.zeros(n, dtype=int),
-            elapsed,
-            elapsed,
-            manipulability_arm=m_arm,
-        )
+        return peer_output(self.cell, self._our, q, payload, pos_err, rot_err, free, elapsed)
 
 
 def pink_planner(cell: CellModel):

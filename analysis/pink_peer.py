@@ -169,6 +169,40 @@ class PinkPeer:
         return np.array(pos), np.array(rot)
 
 
+def peer_output(
+    cell: CellModel,
+    ours: Planner,
+    q: np.ndarray,
+    payload: pin.SE3,
+    pos_err: np.ndarray,
+    rot_err: np.ndarray,
+    free: np.ndarray,
+    elapsed: float,
+) -> StepOutput:
+    """A peer's step as our planner reports one, its m measured with our tool Jacobians (``ours``): over each
+    arm's block, and on a mobile cell also over the arm's own joints. One solve, no reseeds."""
+    jac = ours.ik.tools.compute(q)[2]
+    arms = cell.arms
+    m = np.array([manipulability(jac[i][:, a.q_idx]) for i, a in enumerate(arms)])
+    m_arm = (
+        np.array([manipulability(jac[i][:, a.q_idx[a.n_base :]]) for i, a in enumerate(arms)]) if cell.mobile else None
+    )
+    n = len(arms)
+    return StepOutput(
+        q,
+        cell.handle_targets(payload),
+        m,
+        pos_err,
+        rot_err,
+        free,
+        np.ones(n, dtype=int),
+        np.zeros(n, dtype=int),
+        elapsed,
+        elapsed,
+        manipulability_arm=m_arm,
+    )
+
+
 class PinkPlanner:
     """pink's manipulability set-up behind our planner's interface, for the offline replay and the report."""
 
@@ -206,18 +240,4 @@ class PinkPlanner:
         self.q = q
         pos_err, rot_err = self.peer.errors()
         free = np.array([b.phi(self.peer.configuration) for b in self.peer.bounds])
-        jac = self._our.ik.tools.compute(q)[2]
-        m = np.array([manipulability(jac[i][:, a.q_idx]) for i, a in enumerate(self.cell.arms)])
-        A = len(self.cell.arms)
-        return StepOutput(
-            q,
-            self.cell.handle_targets(payload),
-            m,
-            pos_err,
-            rot_err,
-            free,
-            np.ones(A, dtype=int),
-            np.zeros(A, dtype=int),
-            elapsed,
-            elapsed,
-        )
+        return peer_output(self.cell, self._our, q, payload, pos_err, rot_err, free, elapsed)
