@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -553,17 +554,21 @@ class FakeDriver:
         self.thread.join(5)
 
 
-def _quiet(obs, for_s: float = 0.3):
-    """A predicate: no command observed for ``for_s`` seconds."""
-    seen = {"n": -1, "since": 0.0}
+def _caught_up(svc: PlannerService, obs: Observer) -> Callable[[], bool]:
+    """A predicate: the planner is not behind (so it puts nothing more without a new target) and every arm's
+    newest observed command is the service's current one (so none of its commands is still on its way)."""
 
-    def quiet() -> bool:
-        n, now = len(obs.commands), time.monotonic()
-        if n != seen["n"]:
-            seen["n"], seen["since"] = n, now
-        return now - seen["since"] >= for_s
+    def caught_up() -> bool:
+        if svc.behind:
+            return False
+        q = svc.q_command
+        for a in obs.cell.arms:
+            mine = obs.commands_of(a.name)
+            if not mine or np.abs(np.subtract(mine[-1].q, q[a.q_idx])).max() > 1e-12:
+                return False
+        return True
 
-    return quiet
+    return caught_up
 
 
 def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(ur5):
@@ -587,15 +592,14 @@ def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(
             stood = driver.q.copy()
             assert until(lambda: svc._driver_gone, timeout=10)
             stream(targets, ur5, 0.3, 1.0)  # the payload moves on; the arms do not
-            assert until(lambda: not svc.behind, timeout=30)
-            # and the planner is done with the stream: a command still on its way when the driver is back would
+            # the planner is done with the stream: a command still on its way when the driver is back would
             # move the fake arms (they follow every command at once) to the last command before the resync reads
-            # them (seen under load: "0 rad from the last command", and then nothing to walk)
-            assert until(_quiet(obs), timeout=30)
+            # them (seen under load: "0 rad from the last command", and then nothing to walk). The last catch-up
+            # command is put after ``behind`` is cleared, so not behind alone does not say it landed.
+            assert until(_caught_up(svc, obs), timeout=60)
             last = svc.q_command.copy()
             idx = np.concatenate([a.q_idx for a in ur5.arms])
             assert np.abs(last - stood)[idx].max() > 0.01  # the commands left the arms behind
-            time.sleep(0.3)  # the last catch-up command is put after ``behind`` is cleared: let it land first
             n = len(obs.commands)
             driver.start()
             assert until(lambda: svc.driver_resyncs == 1, timeout=30)
