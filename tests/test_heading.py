@@ -9,7 +9,7 @@ import pytest
 
 from bench.common import payload_poses
 from kinematics.cell_model import CellModel
-from services.planner.core.heading import BaseBounds, HeadingPlanner
+from services.planner.core.heading import WIND_RAD, BaseBounds, HeadingPlanner
 from services.planner.core.ik import CellIK
 from services.planner.core.planner import Planner
 
@@ -84,6 +84,23 @@ def test_a_base_drives_backwards_rather_than_turn_round():
     assert np.diff(poses[-100:, 0, 0]).max() < 0
 
 
+def test_a_base_following_a_circle_turns_back_rather_than_wind_past_its_bound():
+    """A reference circling its start (the bench's circle: 0.2 m radius at 0.1 m/s, three laps) would turn the base
+    with it for ever; past WIND_RAD from its start heading it turns the other way round and drives backwards."""
+    hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
+    hp.reset(np.zeros((1, 3)))
+    t = np.arange(int(3 * 2 * np.pi * 0.2 / 0.1 * 144)) * DT
+    refs = 0.2 * np.column_stack([np.cos(0.5 * t) - 1.0, np.sin(0.5 * t)])[:, None, :]
+    poses = _drive(hp, refs)
+    yaw = poses[:, 0, 2]
+    assert np.abs(yaw).max() <= WIND_RAD + 0.05  # where it turned back (unbounded: 17.3 rad after the three laps)
+    assert yaw.max() - yaw.min() > np.pi  # it did follow the circle round, both ways
+    assert _sideways(poses).max() < 1e-12
+    assert _use(poses, 1, LIMITS["velocity"]) <= 1.0 and _use(poses, 2, LIMITS["acceleration"]) <= 1.0
+    # the arm takes up the lag while the base turns back (measured 0.068 m; 0.063 m unbounded)
+    assert np.linalg.norm(poses[1:, :, :2] - refs, axis=2).max() < 0.1
+
+
 def test_a_base_at_rest_holds_its_heading_for_a_small_gap():
     hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
     hp.reset(np.zeros((1, 3)))
@@ -145,22 +162,30 @@ def test_held_joints_get_no_step_and_the_compiled_system_matches_the_reference(r
     np.testing.assert_array_equal(r.q[ik.diff_q], ik.hold)  # a solve starts them at the hold and keeps them
 
 
-def _replay(cell: CellModel, scenario: str, trajectory: str) -> tuple[np.ndarray, np.ndarray]:
+def _replay(cell: CellModel, scenario: str, trajectory: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     planner = Planner(cell, scenario)
     planner.start()
-    qs, errs = [planner.q.copy()], []
+    qs, errs, iterations = [planner.q.copy()], [], []
     for p in payload_poses(cell, trajectory):
         out = planner.step(p)
         qs.append(out.q.copy())
         errs.append(out.pos_err)
-    return np.array(qs), np.array(errs)
+        iterations.append(out.iterations.max())
+    return np.array(qs), np.array(errs), np.array(iterations)
 
 
-@pytest.mark.parametrize("trajectory", ["square2m", "carry"])
+@pytest.mark.parametrize("trajectory", ["square2m", "carry", "circle"])
 def test_the_differential_drive_cell_tracks_the_long_paths_without_a_sideways_motion(trajectory):
+    """circle (make bench's step-time path, 4484 frames): its bases follow the circle round, turning back at
+    WIND_RAD; unbounded, each UR5's pan turned against its base to its limit and the arms lost the payload
+    (145 mm mean)."""
     cell = CellModel.load("ur5_trio_diffdrive")
-    qs, errs = _replay(cell, "B", trajectory)
+    qs, errs, iterations = _replay(cell, "B", trajectory)
     assert errs.mean() <= 1e-3 and np.percentile(errs, 99) <= 5e-3
+    if trajectory == "circle":
+        # the arms' warm start carries on their motion's change (planner.py, _start_point): measured 0.98 Newton
+        # iterations a frame (ur5_trio's 0.93), 1.41 with their motion alone carried on
+        assert iterations.mean() < 1.2
     for a in cell.arms:
         b = qs[:, None, a.base_idx]
         assert (_sideways(b) / DT).max() <= 1e-6  # m/s, the issue's bound (measured 3e-14: rounding)

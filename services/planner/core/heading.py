@@ -53,6 +53,12 @@ MIN_SPEED = 0.02  # m/s: a wanted velocity below this turns no base
 CATCH_UP_S = 0.5  # s: a gap is closed at gap / this (feedback), the reference's own velocity on top
 WINDOW = 7  # frames of the reference the velocity estimate is fitted over (49 ms at 144 Hz)
 TIE_RAD = 0.2  # rad: two headings whose turns differ by less are a tie, broken towards the start heading
+# rad: the farthest a base's heading is turned from its start heading; past it the base turns the other way round
+# (a half turn) and drives backwards. A reference that circles (bench's circle: 0.2 m radius, 0.1 m/s) turned the
+# bases with it, 2.1 turns over its 31 s, while each UR5's pan turned the other way until its +-2 pi limit, where
+# the arms lost the payload (145 mm mean, 690 mm at worst). Beyond a quarter turn and its overshoot (square2m's
+# corners: 1.92 rad), so the quarter-turn rule's paths never meet it; within what a UR5's pan takes from its rest.
+WIND_RAD = 0.75 * np.pi
 HEADING_TAU_S = 0.05  # s: the turn rate for a heading error below the time-optimal profile's linear region
 
 
@@ -95,9 +101,10 @@ def _frame(state, bounds, offsets, home, ring, ring_dt, meta, handles, dt, push,
     """One frame of every base: ``state`` (k, 7: x, y, yaw, forward speed, turn rate, their accelerations) and
     the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
-    ``params``: catch_up, min_speed, heading tau, centripetal share, tie. ``push``: ``handles`` are a new
+    ``params``: catch_up, min_speed, heading tau, centripetal share, tie, wind. ``push``: ``handles`` are a new
     reference; else the newest one, ``ahead`` seconds on along its fitted velocity, is followed."""
     catch_up, min_speed, tau_heading, centripetal, tie = params[0], params[1], params[2], params[3], params[4]
+    wind = params[5]
     k = state.shape[0]
     W = ring.shape[0]
     if push:
@@ -174,6 +181,10 @@ def _frame(state, bounds, offsets, home, ring, ring_dt, meta, handles, dt, push,
             # near a quarter turn either way: the way back towards the start heading (the arm's pan, which
             # turns the other way, stays near its rest)
             if abs(other) - abs(dpsi) < tie and abs(psi + other - home[i]) < abs(psi + dpsi - home[i]):
+                dpsi = other
+            # never wound further than ``wind`` from the start heading: the other way round (a reference that
+            # circles would turn the base with it for ever, and its arm's pan the other way, to its limit)
+            if abs(psi + dpsi - home[i]) > wind:
                 dpsi = other
         # turn rate wanted: time-optimal at the acceleration bound, linear near the heading
         w_cap = yaw_rate
@@ -270,7 +281,7 @@ class HeadingPlanner:
         if window < 2:
             raise ValueError("the velocity estimate needs at least 2 frames")
         self.catch_up_s, self.min_speed, self.window = catch_up_s, min_speed, window
-        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD])
+        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD, WIND_RAD])
         self._state = np.zeros((k, 7))  # x, y, yaw, forward speed, turn rate, their accelerations
         self._ring = np.zeros((window, k, 2))  # the last references, newest at _meta[1] - 1
         self._ring_dt = np.zeros(window)

@@ -167,6 +167,11 @@ class Planner:
             HeadingPlanner.for_cell(cell, velocity_factor=base_velocity_factor) if len(self.ik.diff_q) else None
         )
         self._starting = False  # start() settles with the bases held where they are
+        self._q_before2: np.ndarray | None = None  # the solution of the frame before self.q_before's
+        # (nq,) the joints of a one-arm block whose base the heading planner drives (see _start_point)
+        held = np.zeros(self.blocks.n, dtype=bool)
+        held[self.ik.block_of[self.ik.diff_q.ravel()]] = True
+        self._held_block = (held & (np.diff(self.blocks.arm_ptr) == 1))[self.ik.block_of]
 
     # --- start -----------------------------------------------------------------------------------------
     def start(
@@ -223,7 +228,7 @@ class Planner:
             q = self.ik.solve(targets, q, ref, free=True, max_iterations=300).q
         self.q = q
         self.q_guess = q.copy()
-        self.q_before = None  # a planner started again must not carry on the last run's motion
+        self.q_before = self._q_before2 = None  # a planner started again must not carry on the last run's motion
         if self.scenario == "C":
             for _ in range(settle_steps):
                 out = self.step(payload)
@@ -241,7 +246,7 @@ class Planner:
                 self.step(payload)
                 if np.max(np.abs(self.q - q_was)) < SETTLED_STEP:
                     break
-        self.q_before = None  # frame 1 starts at rest: no settling motion to carry on
+        self.q_before = self._q_before2 = None  # frame 1 starts at rest: no settling motion to carry on
         self.q_start = self.q.copy()
         self.off_frames[:] = 0
         return self.q
@@ -317,6 +322,7 @@ class Planner:
             nxt.q = self.q.copy()
             nxt.q_guess = self.q.copy()
         nxt.q_before = None if self.q_before is None else self.q_before.copy()
+        nxt._q_before2 = None if self._q_before2 is None else self._q_before2.copy()
         nxt.q_anchor = self.q_anchor.copy()
         nxt.q_start = None if self.q_start is None else self.q_start.copy()
         nxt.off_frames = self.off_frames.copy()
@@ -364,7 +370,7 @@ class Planner:
 
     def _finish(self, r, targets, m, choice, t0: float, reseeded, jac_local: np.ndarray) -> StepOutput:
         """The step's solution becomes the planner's state; its output, as both step paths report it."""
-        self.q_before, self.q = self.q, r.q
+        self._q_before2, self.q_before, self.q = self.q_before, self.q, r.q
         self.free_angle = r.free_angle
         return StepOutput(
             r.q,
@@ -411,7 +417,7 @@ class Planner:
         held = np.asarray(q, dtype=float)[d]
         self.heading.reset(held)
         self.ik.hold = held
-        for name in ("q", "q_guess", "q_before"):
+        for name in ("q", "q_guess", "q_before", "_q_before2"):
             x = getattr(self, name)
             if x is not None:
                 x = x.copy()
@@ -560,6 +566,13 @@ class Planner:
         if self.warm_start != "extrapolate" or self.q is None or self.q_before is None:
             return q_guess
         motion = self.q - self.q_before
+        if self._q_before2 is not None and self._held_block.any():
+            # an arm on a base the heading planner drives answers the base's motion, which accelerates and turns
+            # (jerk-bounded): its last motion's change is carried on as well (ur5_trio_diffdrive's Newton
+            # iterations on circle 1.41 -> 0.98 a frame, ur5_trio's 0.93; errors as before to 1e-4 mm). Not on a
+            # YuMi's coupled block, whose solves stop short of convergence: there the second difference carries
+            # the solver's slack, and carried on it took carry C's p99 from 140 to 537 mm (square2m A's 47 to 57 mm)
+            motion += np.where(self._held_block, motion - (self.q_before - self._q_before2), 0.0)
         jumped = np.maximum.reduceat(np.abs(motion), self.ik.block_start) > MAX_PREDICTED_STEP
         motion[jumped[self.ik.block_of]] = 0.0
         return self.ik.clip(q_guess + motion)
