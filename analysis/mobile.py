@@ -52,11 +52,11 @@ def base_checks(run: RunResult) -> dict:
     """Per base (by robot): the largest |dx/dt|, |dy/dt| and |dyaw/dt| over its velocity bounds (<= 1 is within
     them)."""
     cell = CellModel.load(run.cell)
-    t = run.series.t[:, 0]
+    t = run.series.full().t[:, 0]
     dt = np.diff(t)
     out = {}
     for b in cell.bases:
-        arm, q = cell.arms[b.arms[0]], run.series.q_arms[b.arms[0]]
+        arm, q = cell.arms[b.arms[0]], run.series.full().q_arms[b.arms[0]]
         rate = np.abs(np.diff(q[:, :3], axis=0))[dt > 0] / dt[dt > 0, None]
         out[b.robot] = float(np.max(rate / arm.velocity[:3]))
     return out
@@ -66,9 +66,9 @@ def base_accel_checks(run: RunResult) -> dict:
     """Per base: the largest |d2x/dt2|, |d2y/dt2| and |d2yaw/dt2| (second differences of the commands over their
     own times) over its acceleration bounds (<= 1 is within them)."""
     cell = CellModel.load(run.cell)
-    t = run.series.t[:, 0]
+    t = run.series.full().t[:, 0]
     out = {}
-    for arm, q in zip(cell.arms, run.series.q_arms):
+    for arm, q in zip(cell.arms, run.series.full().q_arms):
         if not arm.n_base or arm.acceleration is None or len(q) < 3:
             continue
         dt = np.diff(t)
@@ -133,11 +133,11 @@ def plot_base_paths(run: RunResult, path: Path) -> None:
     cell = CellModel.load(run.cell)
     fig, ax = plt.subplots(figsize=(7, 6))
     for b in cell.bases:
-        q = run.series.q_arms[b.arms[0]]
+        q = run.series.full().q_arms[b.arms[0]]
         (line,) = ax.plot(q[:, 0], q[:, 1], lw=1.2, label=f"base {b.robot}")
         ax.plot(q[0, 0], q[0, 1], "o", color=line.get_color())
         for i in b.arms:
-            xy = run.series.target_xyz[:, i, :2]
+            xy = run.series.full().target_xyz[:, i, :2]
             ax.plot(xy[:, 0], xy[:, 1], ":", color=line.get_color(), lw=0.8)
         step = max(1, len(q) // 25)
         ax.quiver(

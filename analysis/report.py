@@ -21,14 +21,12 @@ from tqdm import tqdm
 from services.runtime.mcap_log import LogReadError
 
 from . import claims, d_report, markdown, paper_values, plots, selection
-from .run_stream import Collector
-from .runs import RunAnalysisError, RunResult, analyze_collected
-from .segments import runs_of, stream_run
+from .run_streamed import analyze_streamed
+from .runs import RunAnalysisError, RunResult
+from .segments import runs_of
 from .selection import Selection
 
 PROG = "teleop-report"
-# Payload targets are not measured; leaving them undecoded saves a fifth of the reading time.
-TOPICS = ("command", "handle_target", "planner_diagnostics")
 
 
 class ReportError(Exception):
@@ -39,10 +37,8 @@ def analyze_path(path: str | Path) -> RunResult:
     """Read and measure one log (with its later segments, if the recorder restarted); every failure becomes a
     ReportError naming the file."""
     try:
-        # streamed: the messages go into the collector's columns as they are read, none is kept
-        collector = Collector()
-        data, notes = stream_run(path, TOPICS, collector)
-        run = analyze_collected(data, collector.result(), path)
+        # streamed: the messages become frames and the frames statistics as they are read, none is kept
+        run, data, notes = analyze_streamed(path)
         run.notes.extend(notes)
     except (LogReadError, RunAnalysisError) as e:
         raise ReportError(str(e)) from None

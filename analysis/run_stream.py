@@ -1,11 +1,11 @@
-"""A log's planner messages gathered as they are read (``read_log``'s sink), into compact columns.
+"""A log's planner messages gathered as they are read, into compact columns: the in-memory reading.
 
-What the report measures of a message is a few numbers (a command's stamp and q, a handle target's position, the
-diagnostics' frame time, m and step kind per arm); a decoded pydantic message is a hundred times its numbers in
-memory. The collector keeps the numbers in typed arrays (8 bytes a value) and drops the message, so reading an
-hour-long log holds its numbers, not its messages. After the stream, :meth:`Collected.frames` numbers the planner
-steps across restarts and keeps the last message per step and arm, as the in-memory reading did
-(a dict per (step, arm), filled in file order).
+``analysis.runs.analyze`` measures every frame of a log held this way; it is the reference the report's streamed
+reading (``analysis.run_streamed``, memory bounded by the cell) must equal, and the reading of a log whose head
+holds no cell. What the report measures of a message is a few numbers (a command's stamp and q, a handle target's
+position, the diagnostics' frame time, m and step kind per arm); the collector keeps the numbers in typed arrays
+(8 bytes a value) and drops the message. After the stream, :meth:`Collected.frames` numbers the planner steps
+across restarts and keeps the last message per step and arm (a dict per (step, arm), filled in file order).
 """
 
 from __future__ import annotations

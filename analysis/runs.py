@@ -29,21 +29,27 @@ class RunAnalysisError(ValueError):
 
 @dataclass
 class RunSeries:
-    """Per frame (N) and arm (A), aligned by planner step."""
+    """Per frame (N) and arm (A), aligned by planner step. A long run's series is ``decimated``: the plots'
+    ``steps``, ``m`` and ``pos_err_mm`` as a min/max envelope (analysis.decimate) and nothing else."""
 
     steps: np.ndarray  # (N,)
-    t: np.ndarray  # (N, A) command stamps [s] from the first command of the run
-    q_arms: list[np.ndarray]  # per arm (N, n_a) commanded q
-    target_xyz: np.ndarray  # (N, A, 3) handle target positions [m]
-    tool_xyz: np.ndarray  # (N, A, 3) FK of the commanded q [m]
     m: np.ndarray  # (N, A) m(q) at the commanded q
-    m_logged: np.ndarray  # (N, A) the planner's own m
-    manip_fired: np.ndarray  # (N, A) bool: scenario C's step was kept
-    frame_time_us: np.ndarray  # (N,)
+    pos_err_mm: np.ndarray  # (N, A) FK of the commanded q against the handle target
+    # every frame's data (empty in a decimated series: use full() where they are needed)
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N, A) command stamps [s] from the run's first
+    q_arms: list[np.ndarray] = field(default_factory=list)  # per arm (N, n_a) commanded q
+    target_xyz: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N, A, 3) handle target positions [m]
+    tool_xyz: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N, A, 3) FK of the commanded q [m]
+    m_logged: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N, A) the planner's own m
+    manip_fired: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N, A) bool: scenario C's step kept
+    frame_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,)
+    decimated: bool = False
 
-    @property
-    def pos_err_mm(self) -> np.ndarray:
-        return metrics.position_error_mm(self.tool_xyz, self.target_xyz)
+    def full(self) -> RunSeries:
+        """This series, which must hold every frame (a decimated one has only the plots' envelope)."""
+        if self.decimated:
+            raise ValueError(f"the run's series is decimated (more than {len(self.steps)} frames): no per-frame data")
+        return self
 
 
 @dataclass
@@ -63,10 +69,10 @@ class RunResult:
     series: RunSeries
     notes: list[str] = field(default_factory=list)
     limited: bool = False  # the commands went through the acceleration- and jerk-limiter (run metadata)
-
-    @property
-    def frames(self) -> int:
-        return len(self.series.steps)
+    frames: int = 0
+    per_arm: dict = field(default_factory=dict)
+    checks: dict = field(default_factory=dict)
+    approximate: dict | None = None  # the statistics past their sample cap (analysis.quantiles), if any
 
     @property
     def formulation(self) -> str:
@@ -86,7 +92,6 @@ class RunResult:
         return self.formulation == self.default_formulation
 
     def to_json(self) -> dict:
-        s = self.series
         out: dict[str, object] = {
             "log": self.log,
             "cell": self.cell,
@@ -100,20 +105,10 @@ class RunResult:
             "arms": list(self.arms),
         }
         out.update(self.metrics)
-        per_arm_m = [metrics.mean_std_min(s.m[:, i]) for i in range(len(self.arms))]
-        out["per_arm"] = {
-            a: {
-                "pos_err_mm": metrics.mean_std(s.pos_err_mm[:, i]),
-                "manipulability": per_arm_m[i],
-                "manip_steps_kept": int(s.manip_fired[:, i].sum()),
-            }
-            for i, a in enumerate(self.arms)
-        }
-        out["checks"] = {
-            "max_abs_m_vs_logged": float(np.max(np.abs(s.m - s.m_logged))) if self.frames else None,
-            "median_command_dt_s": _median_dt(s.t),
-            "rate_hz": self.rate_hz,
-        }
+        out["per_arm"] = self.per_arm
+        out["checks"] = self.checks
+        if self.approximate is not None:
+            out["approximate"] = self.approximate
         out["notes"] = list(self.notes)
         return out
 
@@ -134,40 +129,28 @@ def analyze(log_data, path: str | Path) -> RunResult:
     return analyze_collected(log_data, collector.result(), path)
 
 
-def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunResult:
-    """Measure one log whose planner messages were gathered by a :class:`Collector` (read_log's sink, while
-    streaming it); ``log_data`` gives the log's metadata (its messages are not used)."""
-    path = str(path)
-    meta = log_data.run_meta or {}
-    cell_meta = log_data.cell_meta
+def cell_of(cell_meta: dict | None, urdf_texts: dict, path: str) -> CellModel:
+    """The cell a log ran on, rebuilt from its metadata; a RunAnalysisError naming the file if it cannot be."""
     if not cell_meta or "config" not in cell_meta:
         raise RunAnalysisError(f"{path}: no cell metadata; the report needs it to rebuild the kinematics")
     try:
-        cell = CellModel.from_meta(cell_meta, log_data.urdf_texts or None)
+        return CellModel.from_meta(cell_meta, urdf_texts or None)
     except Exception as e:  # pydantic, Pinocchio and URDF parsing each raise their own types
         raise RunAnalysisError(f"{path}: cannot rebuild the cell from the log's metadata: {e}") from e
+
+
+def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunResult:
+    """Measure one log whose planner messages were gathered by a :class:`Collector`, every frame in memory: the
+    reference the streamed reading (analysis.run_streamed) must equal; ``log_data`` gives the log's metadata
+    (its messages are not used)."""
+    path = str(path)
+    cell = cell_of(log_data.cell_meta, log_data.urdf_texts, path)
     names = [a.name for a in cell.arms]
     frames = collected.frames(names)
     collected.c.drop_message_index()  # read once: what follows needs only the steps' rows
     steps = frames.steps
-    if len(steps) == 0:
-        raise RunAnalysisError(
-            f"{path}: no planner step with a command and handle target for every arm and diagnostics"
-        )
     c = collected.c
-    if c.ragged:
-        raise RunAnalysisError(f"{path}: {c.ragged}")
-    notes = []
-    if frames.planner_starts > 1:
-        notes.append(
-            f"the planner started {frames.planner_starts} times (restarted); each restart's steps are "
-            f"numbered on from the last step before it"
-        )
-    if frames.incomplete:
-        notes.append(
-            f"{frames.incomplete} step(s) without a command, target or diagnostics for every arm were left out"
-        )
-
+    check_frames(len(steps), c.ragged, path)
     cmd_rows = frames.cmd_rows
     stamps = _column(c.cmd_stamp, np.int64)[cmd_rows]
     t = (stamps - stamps[0].min()).astype(float) * 1e-9
@@ -180,28 +163,21 @@ def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunRe
     m_by_arm, fired_by_arm = collected.diagnostics_by_arm(names)
     m_logged, fired = m_by_arm[frames.diag_rows], fired_by_arm[frames.diag_rows]
     frame_time_us = _column(c.frame_time, np.float64)[frames.diag_rows]
-    series_parts = (steps, t, q_arms, target_xyz)
     scenario_id = _column(c.scenario_id, np.int8)[cmd_rows]
-    tool_xyz, m, m_with_base = _kinematics(cell, q_arms)
-    series = RunSeries(*series_parts, tool_xyz, m, m_logged, fired, frame_time_us)
-
-    scenario = meta.get("scenario") or c.scenarios[scenario_id[0, 0]]
-    logged_scenarios = {c.scenarios[i] for i in np.unique(scenario_id).tolist()}
-    if logged_scenarios != {scenario}:
-        notes.append(f"run metadata says scenario {scenario}, commands say {sorted(logged_scenarios)}")
-    default_reg = cell.config.ik.regularization
-    rate = _float_or_none(meta.get("rate_hz"))
-    dt = _median_dt(t)
-    if rate and dt and abs(dt * rate - 1.0) > 0.1:
-        notes.append(
-            f"median command interval {dt * 1e3:.3g} ms does not match the run's {rate:g} Hz; "
-            f"derivatives use the command stamps as logged"
-        )
-    if meta.get("source") == "live":
-        notes.append(
-            "live log: its command stamps carry the scheduler's jitter, so its velocity, acceleration and jerk are "
-            "not comparable with the paper's (exact 1/144 s steps, as in an offline replay)"
-        )
+    tool_xyz, m, m_with_base = kinematics_of(cell, q_arms)
+    pos_err = metrics.position_error_mm(tool_xyz, target_xyz)
+    series = RunSeries(
+        steps,
+        m,
+        pos_err,
+        t,
+        q_arms,
+        target_xyz,
+        tool_xyz,
+        m_logged=m_logged,
+        manip_fired=fired,
+        frame_time_us=frame_time_us,
+    )
     # each derivative needs order + 1 frames; with fewer its statistics stay NaN, which the report prints as n/a
     result_metrics = metrics.run_metrics(t, q_arms, tool_xyz, target_xyz, m, frame_time_us)
     result_metrics["payload_drift_mm"] = metrics.distribution(_blocks(metrics.payload_drift_mm, tool_xyz, target_xyz))
@@ -215,6 +191,92 @@ def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunRe
         limits = [(a.velocity, a.acceleration, a.jerk) for a in cell.arms]
         bounds = [(a.lower, a.upper) for a in cell.arms]
         result_metrics["limit_use"] = metrics.limit_use(q_arms, t, limits, bounds)  # type: ignore[arg-type]
+    per_arm_m = [metrics.mean_std_min(m[:, i]) for i in range(len(names))]
+    per_arm = {
+        a: {
+            "pos_err_mm": metrics.mean_std(pos_err[:, i]),
+            "manipulability": per_arm_m[i],
+            "manip_steps_kept": int(fired[:, i].sum()),
+        }
+        for i, a in enumerate(names)
+    }
+    return finish_run(
+        log_data.run_meta,
+        cell,
+        path,
+        metrics=result_metrics,
+        series=series,
+        frames=len(steps),
+        per_arm=per_arm,
+        max_abs_m_vs_logged=float(np.max(np.abs(m - m_logged))),
+        median_dt=_median_dt(t),
+        first_scenario=c.scenarios[scenario_id[0, 0]],
+        scenarios={c.scenarios[i] for i in np.unique(scenario_id).tolist()},
+        planner_starts=frames.planner_starts,
+        incomplete=frames.incomplete,
+    )
+
+
+def check_frames(n: int, ragged: str | None, path: str) -> None:
+    if n == 0:
+        raise RunAnalysisError(
+            f"{path}: no planner step with a command and handle target for every arm and diagnostics"
+        )
+    if ragged:
+        raise RunAnalysisError(f"{path}: {ragged}")
+
+
+def finish_run(
+    meta: dict | None,
+    cell: CellModel,
+    path: str,
+    *,
+    metrics: dict,
+    series: RunSeries,
+    frames: int,
+    per_arm: dict,
+    max_abs_m_vs_logged: float | None,
+    median_dt: float | None,
+    first_scenario: str,
+    scenarios: set[str],
+    planner_starts: int,
+    incomplete: int,
+    approximate: dict | None = None,
+    notes: list[str] | None = None,
+) -> RunResult:
+    """The run's result and the notes on what its log says about itself (both readings share them)."""
+    meta = meta or {}
+    notes = list(notes or [])
+    if planner_starts > 1:
+        notes.insert(
+            0,
+            f"the planner started {planner_starts} times (restarted); each restart's steps are "
+            f"numbered on from the last step before it",
+        )
+    if incomplete:
+        notes.append(f"{incomplete} step(s) without a command, target or diagnostics for every arm were left out")
+    scenario = meta.get("scenario") or first_scenario
+    if scenarios != {scenario}:
+        notes.append(f"run metadata says scenario {scenario}, commands say {sorted(scenarios)}")
+    default_reg = cell.config.ik.regularization
+    rate = _float_or_none(meta.get("rate_hz"))
+    dt = median_dt
+    if rate and dt and abs(dt * rate - 1.0) > 0.1:
+        notes.append(
+            f"median command interval {dt * 1e3:.3g} ms does not match the run's {rate:g} Hz; "
+            f"derivatives use the command stamps as logged"
+        )
+    if meta.get("source") == "live":
+        notes.append(
+            "live log: its command stamps carry the scheduler's jitter, so its velocity, acceleration and jerk are "
+            "not comparable with the paper's (exact 1/144 s steps, as in an offline replay)"
+        )
+    if approximate is not None:
+        notes.append(
+            f"more than {approximate['sample_cap']} samples: the percentiles and medians of "
+            f"{', '.join(approximate['statistics'])} are from a log-bucketed histogram, within "
+            f"{approximate['percentile_rel_err']:.1%} of the exact values (means, std, min, max are exact)"
+        )
     return RunResult(
         path,
         cell.config.name,
@@ -224,13 +286,21 @@ def analyze_collected(log_data, collected: Collected, path: str | Path) -> RunRe
         default_reg,
         _float_or_none(meta.get("theta_m")),
         cell.config.manipulability.theta_m,
-        names,
+        [a.name for a in cell.arms],
         rate,
         meta.get("source", ""),
-        result_metrics,
+        metrics,
         series,
         notes,
         limited=meta.get("limiter") == "on",
+        frames=frames,
+        per_arm=per_arm,
+        checks={
+            "max_abs_m_vs_logged": max_abs_m_vs_logged,
+            "median_command_dt_s": median_dt,
+            "rate_hz": rate,
+        },
+        approximate=approximate,
     )
 
 
@@ -241,7 +311,7 @@ def _joint_order(names: list[str], arm, path: str) -> np.ndarray:
         raise RunAnalysisError(f"{path}: commands for arm {arm.name!r} lack joints {e.missing}") from None
 
 
-def _kinematics(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def kinematics_of(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tool positions (N, A, 3), m (N, A) of each arm's own joints and m over its joints and its mobile base's
     (the same where the base is fixed) at the commanded configurations, a block of frames at a time (the
     Jacobians of a whole hour would take gigabytes; each frame's values are its own, so blocks change nothing)."""

@@ -5,7 +5,10 @@ Each report runs as its own process (``python -m analysis.report LOG --json --md
 and measured by its peak resident set (its VmHWM); the figures are those of the median of
 ``rounds`` runs per length. Time per logged minute at both lengths says whether the time grows linearly; the
 hour's figures are measured with ``--minutes 6 60`` and otherwise extrapolated from the longer log (say so).
-Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS. Writes the ``report_scale`` key of bench.json.
+Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS, and its memory bounded by the cell, not the
+log: the longer log's peak RSS within ``RSS_BOUND`` times the shorter's (the report keeps at most a fixed number of
+samples per metric and of frames for the plots, analysis/quantiles.py and analysis/run_accumulator.py). Writes the
+``report_scale`` key of bench.json.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ from .long_log import write_long_log
 from .output import write_merged
 
 MINUTES = (3.0, 12.0)  # the default: a few minutes of CPU in make bench; --minutes 6 60 for the full hour
-TARGETS = {"hour_s": 60.0, "hour_peak_rss_mb": 1024.0}
+RSS_BOUND = 1.1
+TARGETS = {"hour_s": 60.0, "hour_peak_rss_mb": 1024.0, "rss_long_over_short": RSS_BOUND}
 
 
 # The report's main, then its own peak RSS: VmHWM of the process's memory after exec. (wait4's ru_maxrss would
@@ -34,12 +38,16 @@ _CHILD = (
     "rc = main(sys.argv[1:])\n"
     "hwm = [line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:')]\n"
     "print('VmHWM_kB', hwm[0] if hwm else -1, file=sys.stderr)\n"
+    "import os\n"
+    "t = os.times()\n"
+    "print('cpu_s', t.user + t.system, file=sys.stderr)\n"
     "sys.exit(rc)\n"
 )
 
 
-def _report(log: Path, tmp: Path) -> tuple[float, float]:
-    """(wall seconds, peak RSS in MB) of one teleop-report process."""
+def _report(log: Path, tmp: Path) -> tuple[float, float, float]:
+    """(wall seconds, peak RSS in MB, CPU seconds) of one teleop-report process. CPU time is what to compare
+    across runs on a shared machine: the wall clock carries the other work's load."""
     args = [str(log), "--json", str(tmp / "r.json"), "--md", str(tmp / "r.md"), "--force"]
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _CHILD, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -48,7 +56,8 @@ def _report(log: Path, tmp: Path) -> tuple[float, float]:
     if proc.returncode != 0:
         raise RuntimeError(f"teleop-report exited {proc.returncode}: {err[-1:]}")
     hwm = [float(line.split()[1]) for line in err if line.startswith("VmHWM_kB")]
-    return wall, (hwm[-1] / 1024.0 if hwm else float("nan"))
+    cpu = [float(line.split()[1]) for line in err if line.startswith("cpu_s")]
+    return wall, (hwm[-1] / 1024.0 if hwm else float("nan")), (cpu[-1] if cpu else float("nan"))
 
 
 def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dict:
@@ -60,8 +69,9 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
             path = tmp / f"long_{m:g}min.mcap"
             made = write_long_log(path, m, log=lambda s: None)
             runs = [_report(path, tmp) for _ in range(rounds)]
-            wall = statistics.median(w for w, _ in runs)
-            rss = statistics.median(r for _, r in runs)
+            wall = statistics.median(w for w, _, _ in runs)
+            rss = statistics.median(r for _, r, _ in runs)
+            cpu = statistics.median(c for _, _, c in runs)
             out[f"{m:g}min"] = {
                 "minutes": m,
                 "messages": made["messages"],
@@ -69,19 +79,21 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
                 "generate_s": made["write_s"],
                 "report_s": wall,
                 "report_s_per_min": wall / m,
+                "report_cpu_s": cpu,
                 "peak_rss_mb": rss,
-                "report_s_rounds": [w for w, _ in runs],
+                "report_s_rounds": [w for w, _, _ in runs],
             }
             path.unlink()
             log(
                 f"report of a {m:g} min log ({made['messages'] / 1e6:.2f} M messages, {made['bytes'] / 1e6:.0f} MB): "
-                f"{wall:.1f} s, peak RSS {rss:.0f} MB"
+                f"{wall:.1f} s ({cpu:.1f} s CPU), peak RSS {rss:.0f} MB"
             )
     short, long_ = (out[f"{m:g}min"] for m in (min(minutes), max(minutes)))
     # linear model through the two lengths: fixed start-up cost plus a cost per minute
     per_min = (long_["report_s"] - short["report_s"]) / (long_["minutes"] - short["minutes"])
     fixed = short["report_s"] - per_min * short["minutes"]
     rss_per_min = (long_["peak_rss_mb"] - short["peak_rss_mb"]) / (long_["minutes"] - short["minutes"])
+    rss_ratio = long_["peak_rss_mb"] / short["peak_rss_mb"]
     measured_hour = max(minutes) >= 60.0
     hour_s = long_["report_s"] if measured_hour else fixed + 60.0 * per_min
     hour_rss = long_["peak_rss_mb"] if measured_hour else short["peak_rss_mb"] + rss_per_min * (60.0 - short["minutes"])
@@ -91,9 +103,14 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
         "load_avg_after": list(os.getloadavg()),
         "logs": out,
         "fit": {"fixed_s": fixed, "s_per_min": per_min, "rss_mb_per_min": rss_per_min},
+        "rss_long_over_short": rss_ratio,
         "hour": {"report_s": hour_s, "peak_rss_mb": hour_rss, "measured": measured_hour},
         "targets": TARGETS,
-        "meets_targets": {"hour_s": bool(hour_s <= TARGETS["hour_s"]), "hour_peak_rss_mb": bool(hour_rss <= 1024.0)},
+        "meets_targets": {
+            "hour_s": bool(hour_s <= TARGETS["hour_s"]),
+            "hour_peak_rss_mb": bool(hour_rss <= TARGETS["hour_peak_rss_mb"]),
+            "rss_bounded": bool(rss_ratio <= RSS_BOUND),
+        },
     }
 
 
@@ -113,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"report: {r['fit']['s_per_min']:.2f} s a logged minute + {r['fit']['fixed_s']:.1f} s; one hour "
         f"{'measured' if h['measured'] else 'extrapolated'}: {h['report_s']:.0f} s, {h['peak_rss_mb']:.0f} MB peak; "
+        f"peak RSS {r['rss_long_over_short']:.2f}x from {args.minutes[0]:g} to {args.minutes[1]:g} min; "
         f"meets targets: {r['meets_targets']}; wrote {args.out}"
     )
     return 0

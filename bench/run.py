@@ -377,7 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         h = results["report_scale"]["hour"]
         print(
             f"report: one hour {'measured' if h['measured'] else 'extrapolated'} {h['report_s']:.0f} s, "
-            f"{h['peak_rss_mb']:.0f} MB peak"
+            f"{h['peak_rss_mb']:.0f} MB peak; peak RSS x{results['report_scale']['rss_long_over_short']:.2f} "
+            f"from the shorter log to the longer"
         )
     if "replay_speed" in results:
         rs = results["replay_speed"]

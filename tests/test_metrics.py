@@ -3,7 +3,7 @@ import pinocchio as pin
 import pytest
 
 from analysis import metrics
-from analysis.runs import _joint_order, _kinematics
+from analysis.runs import _joint_order, kinematics_of
 from kinematics.cell_model import CellModel
 from services.planner.core.planner import Planner
 
@@ -90,7 +90,7 @@ def ur5_solution():
 
 
 def _tool(cell, q):
-    return _kinematics(cell, [q[None, a.q_idx] for a in cell.arms])[0]
+    return kinematics_of(cell, [q[None, a.q_idx] for a in cell.arms])[0]
 
 
 def test_position_error_is_zero_at_an_exact_ik_solution_and_the_offset_when_shifted(ur5_solution):
@@ -126,8 +126,8 @@ def test_a_mobile_cells_m_is_its_arms_own_and_with_its_base():
     rng = np.random.default_rng(1)
     qs = np.tile(cell.rest_q, (4, 1))
     qs[:, 3:9] = fixed.rest_q[:6] + rng.normal(0, 0.3, (4, 6))
-    _, m, m_with_base = _kinematics(cell, [qs[:, a.q_idx] for a in cell.arms])
-    _, m_fixed, _ = _kinematics(fixed, [qs[:, a.q_idx[3:]] for a in cell.arms])
+    _, m, m_with_base = kinematics_of(cell, [qs[:, a.q_idx] for a in cell.arms])
+    _, m_fixed, _ = kinematics_of(fixed, [qs[:, a.q_idx[3:]] for a in cell.arms])
     np.testing.assert_allclose(m, m_fixed, rtol=1e-9)
     assert np.all(m_with_base > m)  # three more columns in J J^T
 
@@ -136,7 +136,7 @@ def test_manipulability_matches_a_direct_numpy_computation():
     cell = CellModel.load("yumi_pair")
     rng = np.random.default_rng(0)
     qs = rng.uniform(cell.lower, cell.upper, size=(5, cell.nq))
-    _, m, m_with_base = _kinematics(cell, [qs[:, a.q_idx] for a in cell.arms])
+    _, m, m_with_base = kinematics_of(cell, [qs[:, a.q_idx] for a in cell.arms])
     np.testing.assert_array_equal(m, m_with_base)  # no mobile base: the same numbers
     data = cell.model.createData()
     for k, q in enumerate(qs):

@@ -488,17 +488,29 @@ class _SinkList(list):
 def read_log_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """The metadata records a log holds before its first message (a LogWriter writes them all there), without
     reading on; {} for a file that is not an MCAP or is cut before them."""
+    return read_log_head(path)[0]
+
+
+def read_log_head(path: str | Path) -> tuple[dict[str, dict[str, str]], dict[str, str]]:
+    """The metadata records and the URDF texts (by robot kind) a log holds before its first message, without
+    reading on: what a reader needs to rebuild the cell before the messages stream by. ({}, {}) for a file that
+    is not an MCAP or is cut before them."""
     metadata: dict[str, dict[str, str]] = {}
+    urdf_texts: dict[str, str] = {}
     try:
         with open(path, "rb") as f:
             for record in StreamReader(f).records:
                 if isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Attachment):
+                    name = record.name
+                    if name.startswith(URDF_PREFIX) and name.endswith(".urdf"):
+                        urdf_texts[name[len(URDF_PREFIX) : -len(".urdf")]] = bytes(record.data).decode("utf-8")
                 elif isinstance(record, (Message, Channel)):
                     break
     except (OSError, McapError, ZstdError, struct.error, ValueError):
         pass
-    return metadata
+    return metadata, urdf_texts
 
 
 def _add_channel(channel: Channel, channels, wanted, counted_only: dict[int, str]) -> None:
@@ -562,5 +574,6 @@ __all__ = [
     "LogWriter",
     "is_mcap",
     "read_log",
+    "read_log_head",
     "read_log_metadata",
 ]
