@@ -23,6 +23,10 @@ class FoxgloveLog:
             writer.extra_channel(ch.topic, ch.schema_name, ch.schema, {"schemas": schemas_version()})
         self._write(self.stream.start(start_ns, start_ns))
 
+    def wants(self, topic_name: str) -> bool:
+        """Whether :meth:`feed` would write anything for a message of this topic (FoxgloveStream.wants)."""
+        return self.stream.wants(topic_name)
+
     def feed(self, topic_name: str, arm: str | None, msg: BaseModel, log_time_ns: int) -> None:
         self._last_time = log_time_ns
         self._write(self.stream.feed(topic_name, arm, msg, log_time_ns))

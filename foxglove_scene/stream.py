@@ -27,6 +27,8 @@ from .frames import CellFrames, pose_transforms_json, se3_pose
 from .scene import scene_update
 
 Out = list[tuple[str, bytes, int]]
+# The registry topics the 3D channels are drawn from (feed's branches)
+DRAWN_TOPICS = frozenset({"payload_target", "command", "handle_target"})
 MAX_NAME_LISTS = 64  # joint-name orders remembered; a publisher inventing lists must not grow the cache
 
 
@@ -84,6 +86,11 @@ class FoxgloveStream:
         # stamped 0, the convention for transforms that hold at any time
         fixed = pose_transforms_json(static + self.frames.static_poses(), 0)
         return [(SCENE, scene, log_time_ns)] + self._emit(STATIC_TF, [(fixed, log_time_ns)])
+
+    def wants(self, topic_name: str) -> bool:
+        """Whether :meth:`feed` would do anything with a message of this topic: those it draws from, and any
+        message until the payload is posed (the first one poses it at home); a caller may skip the rest."""
+        return topic_name in DRAWN_TOPICS or not self._payload_posed
 
     def feed(self, topic_name: str, arm: str | None, msg: BaseModel, log_time_ns: int) -> Out:
         if topic_name == "payload_target" and isinstance(msg, PayloadTarget):

@@ -34,7 +34,7 @@ from foxglove_scene.log_sink import FoxgloveLog
 from foxglove_scene.stream import FoxgloveStream
 from kinematics.cell_model import CellModel
 from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
-from schemas.messages import Header, JointCommand
+from schemas.messages import Header, JointCommand, JointState
 from schemas.topics import topic
 from services.planner.replay import replay
 from services.runtime.bus import BusConfig, TypedPublisher, open_session
@@ -214,6 +214,22 @@ def test_untrusted_commands_are_skipped_and_a_lost_one_still_closes_its_step():
     }
     assert [t for t, _, _ in s.finish()] == [ROBOTS_TF]
     assert "nan" not in out[0][1].decode()
+
+
+def test_a_stream_wants_only_what_it_draws_from_once_the_payload_is_posed():
+    """The recorder skips feeding what ``wants`` refuses: those messages would have given nothing."""
+    cell = CellModel.load("ur5_trio")
+    s = FoxgloveStream(cell)
+    arm = cell.arms[0]
+    state = JointState(
+        header=Header(seq=0, stamp_ns=5), arm=arm.name, names=list(arm.joint_names), q=list(arm.rest_q),
+        dq=[0.0] * arm.nq,
+    )  # fmt: skip
+    assert s.wants("state")  # the first message of any topic poses the payload at home
+    assert [t for t, _, _ in s.feed("state", arm.name, state, 7)] == [TARGETS_TF]
+    assert not s.wants("state") and not s.wants("controller") and not s.wants("planner_diagnostics")
+    assert s.feed("state", arm.name, state, 8) == []
+    assert s.wants("command") and s.wants("handle_target") and s.wants("payload_target")
 
 
 def test_the_scene_draws_every_link_with_geometry_and_the_payload():

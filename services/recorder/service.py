@@ -322,7 +322,8 @@ class Recorder:
                 self.failed = str(e)
             return False
         s.written += 1
-        if self._fox is not None and self._fox_rate(t.name, arm, msg, t_ns):
+        fox = self._fox
+        if fox is not None and fox.wants(t.name) and self._fox_rate(t.name, arm, msg, t_ns):
             self._foxglove(t.name, arm, msg, t_ns)
         return True
 
