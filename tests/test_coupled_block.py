@@ -226,3 +226,49 @@ def test_the_rerun_view_poses_each_link_by_the_arm_whose_chain_holds_it(cell):
             assert support <= chain, (a.name, model.frames[f].name)
     right_links = [model.frames[f].name for f in moved_by["yumi_a_right"]]
     assert any("_r" in n for n in right_links) and not any("link_1_l" in n for n in right_links)
+
+
+@pytest.mark.parametrize("free", [False, True])
+def test_the_residual_curvature_makes_the_newton_hessian_the_objectives(free):
+    """On a block of two arms (the omni YuMi's) the Newton model is Gauss-Newton's plus curvature.py's term, and
+    the sum is the objective's Hessian: central differences of its gradient, near a solution (where the rest pose's
+    pull leaves ~3e-5 of residual and Gauss-Newton alone is off by up to 5x in the tasks' null space) and far from
+    one. The penalties are off (the free-angle bound's and the joint limits' are C1: no second derivative at
+    their edges)."""
+    from dataclasses import replace
+
+    cell = CellModel.load("yumi_pair_omni")
+    planner = Planner(cell, "B" if free else "A")
+    q0 = planner.start()
+    ik = planner.ik
+    ik.params = replace(ik.params, w_lim=0.0)
+    targets = cell.handle_targets(cell.home)
+    rot_T = np.array([t.rotation.T for t in targets])
+    pos_t = np.array([t.translation for t in targets])
+    rng = np.random.default_rng(3)
+
+    def grad(q):
+        ev = ik.evaluate(q, rot_T, pos_t)
+        ik.objective_reference(ev, cell.rest_q, free)
+        return ev
+
+    curved = ik._curved.copy()
+    for noise in (0.0, 0.1):
+        q = q0 + noise * rng.normal(size=cell.nq)
+        ev = grad(q)
+        with_term = ev.hess
+        ik._curved[:] = False
+        gauss_newton = grad(q).hess
+        ik._curved[:] = curved
+        term = ik.residual_curvature(ev, free).copy()  # the IK's own array, which the next evaluation overwrites
+        h = 1e-6
+        fd = np.empty_like(ev.hess)
+        for j in range(cell.nq):
+            dq = np.zeros(cell.nq)
+            dq[j] = h
+            fd[:, j] = (grad(q + dq).grad - grad(q - dq).grad) / (2 * h)
+        assert np.abs(fd - gauss_newton).max() > 1e-2  # the term matters here
+        # to the differences' truncation and rounding (measured 6e-7 near the solution)
+        np.testing.assert_allclose(gauss_newton + term, fd, rtol=1e-5, atol=1e-5)
+        if noise == 0.0:  # near the solution the sum is positive definite: the model is the objective's
+            np.testing.assert_array_equal(with_term, gauss_newton + term)

@@ -30,7 +30,7 @@ from kinematics.blocks import Blocks
 from kinematics.cell_model import CellModel
 from kinematics.tool_frames import ToolFrames
 
-from . import kernels, manip_gradient
+from . import curvature, kernels, manip_gradient
 
 # A Newton decrement below this (cost units: w_err * m^2, i.e. ~1e-9 m of pose) is no progress at all.
 DECREMENT_FLOOR = 1e-14
@@ -90,6 +90,7 @@ class Evaluation:
     cost: np.ndarray | None = None  # (B,)
     grad: np.ndarray | None = None  # (nq,)
     hess: np.ndarray | None = None  # (nq, nq)
+    rot: np.ndarray | None = None  # (A, 3, 3) the tools' rotations
 
 
 @dataclass
@@ -144,6 +145,16 @@ class CellIK:
         self._no_logm = np.zeros(self.A)
         self._no_grad = np.zeros(cell.nq)
         self._B = blocks.n
+        # Blocks of several arms (a YuMi on a mobile base) take the residuals' own curvature into their Newton
+        # model (curvature.py; ``_curv`` holds it for the evaluation at hand). Not where a base is held: the
+        # diff-drive YuMi loses the payload on carry (its heading), and where its arms then end up moves with any
+        # change to the solve (with the term: carry B / D p99 125 / 119 -> 153 / 153 mm, means 22.8 / 23.9 -> 19.0
+        # / 23.5 mm; square2m A p99 47 -> 36 mm): kept as it was until that cell tracks.
+        diff_blocks = np.zeros(blocks.n, dtype=bool)
+        diff_blocks[blocks.of[self.diff_q.ravel()]] = True
+        self._curved = (np.diff(blocks.arm_ptr) > 1) & ~diff_blocks
+        self._any_curved = bool(self._curved.any())
+        self._curv = np.zeros((cell.nq, cell.nq))
 
     def clip(self, q: np.ndarray) -> np.ndarray:
         """q within the joint limits (np.clip's dispatch costs more than the two ufuncs on vectors this small)."""
@@ -156,7 +167,7 @@ class CellIK:
         A = self.A
         err, jac = np.empty((A, 6)), np.empty((6 * A, self.model.nv))
         so3_kernels.pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac)
-        ev = Evaluation(q, err, jac, jac_local)
+        ev = Evaluation(q, err, jac, jac_local, rot=rot)
         if terms is not None and terms.w_m > 0.0 and terms.tangent is None:
             ev.logm, ev.grad_logm = manip_gradient.log_manipulability(
                 jac_local, self.arm_start, self.arm_stop, terms.m_floor
@@ -260,7 +271,35 @@ class CellIK:
             H[held, :] = 0.0
             H[:, held] = 0.0
             H[held, held] = 1.0
+        for b in np.flatnonzero(self._curved):
+            # the residuals' curvature where the sum stays positive definite (the kernel's test, pivot by pivot)
+            s, e = self.block_start[b], self.block_stop[b]
+            live = ~held[s:e]
+            Hs = H[s:e, s:e] + self.residual_curvature(ev, free)[s:e, s:e] * np.outer(live, live)
+            floor = np.where(live, 0.2 * self.w_reg[s:e], 0.5)
+            if kernels.cholesky_pd(Hs.copy(), floor):
+                H[s:e, s:e] = Hs
         ev.cost, ev.grad, ev.hess = cost, grad, H
+
+    def residual_curvature(self, ev: Evaluation, free: bool) -> np.ndarray:
+        """(nq, nq): w_err sum_i r_i Hessian(r_i) over every block of several arms (zero elsewhere), at ``ev``."""
+        if ev.rot is None:
+            raise RuntimeError("an evaluation without the tools' rotations")
+        curvature.residual_curvature(
+            ev.err,
+            ev.jac,
+            ev.jac_local,
+            ev.rot,
+            bool(free),
+            self.params.w_err,
+            self.block_start,
+            self.block_stop,
+            self.blocks.arm_ptr,
+            self.blocks.arms,
+            self._curved,
+            self._curv,
+        )
+        return self._curv
 
     def newton(
         self, ev: Evaluation, q_ref: np.ndarray, free: bool, terms: FreeAngleTerms | None = None
@@ -280,6 +319,7 @@ class CellIK:
             logm, grad_m, q_lin = ev.logm, ev.grad_logm, ev.q
         else:
             raise RuntimeError("an evaluation without log m for an objective with the m term")
+        curv = self.residual_curvature(ev, free) if self._any_curved else self._curv
         kernels.newton_system(
             ev.err,
             ev.jac,
@@ -303,6 +343,8 @@ class CellIK:
             logm,
             grad_m,
             q_lin,
+            curv,
+            self._curved,
             cost,
             gnorm,
             dec,

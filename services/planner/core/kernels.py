@@ -34,6 +34,27 @@ def _cholesky_solve(H, g, out):
 
 
 @nb.njit(cache=True)
+def cholesky_pd(H, floor):
+    """Factor H in place (its lower triangle becomes L, L L^T = H) and say whether every pivot exceeded
+    ``floor[j]`` (else H is not, or barely, positive definite, and its factor is not to be used)."""
+    n = H.shape[0]
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= H[j, k] * H[j, k]
+        if not s > floor[j]:
+            return False
+        d = np.sqrt(s)
+        H[j, j] = d
+        for i in range(j + 1, n):
+            t = H[i, j]
+            for k in range(j):
+                t -= H[i, k] * H[j, k]
+            H[i, j] = t / d
+    return True
+
+
+@nb.njit(cache=True)
 def _solve_factored(L, g, out):
     """Solve (L L^T) x = g with L the lower Cholesky factor left by ``_cholesky_solve`` (the same substitutions)."""
     n = L.shape[0]
@@ -73,6 +94,8 @@ def newton_system(
     logm,
     grad_m,
     q_lin,
+    curv,
+    curved,
     cost,
     grad_norm,
     decrement,
@@ -88,7 +111,11 @@ def newton_system(
     spring w_phi[a] (phi - phi_ref[a])^2 on the free angle, and -w_m (sum_a logm[a] + grad_m . (q - q_lin))
     over the block's joints: log m and its gradient (summed over the block's arms) evaluated by the caller at q
     (then q_lin = q), or log m's tangent at q_lin (then logm = 0). It adds no curvature: the regulariser's holds
-    the step."""
+    the step.
+
+    A block with ``curved[b]`` (one of several arms: curvature.py says why) adds ``curv``'s entries over its
+    joints, the residuals' own curvature, to its Hessian where the sum stays positive definite (every Cholesky
+    pivot above a tenth of the joint's 2 w_reg); else its Hessian is Gauss-Newton's, as on every other block."""
     B = block_start.shape[0]
     for b in range(B):
         s, e = block_start[b], block_stop[b]
@@ -166,6 +193,19 @@ def newton_system(
                     H[k, j] = 0.0
                 H[j, j] = 1.0
                 g[j] = 0.0
+        if curved[b]:
+            Hs = H.copy()
+            floor = np.empty(n)
+            for j in range(n):
+                floor[j] = 0.2 * w_reg[s + j]
+                if held[s + j]:
+                    floor[j] = 0.5  # its unit row and column
+                    continue
+                for k in range(n):
+                    if not held[s + k]:
+                        Hs[j, k] += curv[s + j, s + k]
+            if cholesky_pd(Hs.copy(), floor):
+                H = Hs
         gn = 0.0
         for j in range(n):
             gn += g[j] * g[j]
