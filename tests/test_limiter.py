@@ -39,6 +39,22 @@ def test_a_stream_within_the_limits_passes_through_exactly():
     assert lim.limited_steps == 0 and lim.max_lag == 0.0
 
 
+def test_a_stream_with_jerk_within_the_limits_passes_through_exactly():
+    # a swing with 44 rad/s^3 of jerk (of 100) that starts and ends at rest: the parabola's state would lag it by
+    # the jerk x dt and leave every next frame out of reach; the cubic's is exact to its snap
+    v, a, j = _limits()
+    t = np.arange(720) * DT
+    x = np.clip(t, 0.0, 1.0)
+    swing = 0.04 * np.sin(10.0 * t) * x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
+    targets = swing[:, None] * np.linspace(0.5, 1.0, 6)
+    assert np.abs(np.diff(targets, 3, axis=0)).max() / DT**3 > 40.0
+    lim = JointLimiter(v, a, j)
+    lim.reset(targets[0])
+    out = _run(lim, targets[1:])
+    np.testing.assert_array_equal(out, targets[1:])
+    assert lim.limited_steps == 0 and lim.cubic_passed > 0.9 * len(out)
+
+
 def test_a_jump_comes_out_within_every_limit_and_all_joints_arrive_together():
     v, a, j = _limits()
     start = np.zeros(6)

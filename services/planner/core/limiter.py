@@ -2,15 +2,19 @@
 targets, the limiter's output is what is commanded.
 
 Each frame, ruckig plans from the last command's state (position, velocity, acceleration: the state of one
-continuous trajectory, carried from frame to frame) to the new target, with the target's velocity and
-acceleration estimated from the last three targets (the derivatives of the parabola through them, exact for a
-target moving with constant acceleration), under per-joint velocity, acceleration and jerk limits, and with the
-frame's duration as the shortest duration allowed. Where the target can be reached within the frame, the command
-is the target itself and nothing changes. Where it cannot, a target at rest (every fitted derivative below
-``rest_tol`` of its limit: the fit of a held target leaves rounding) is approached by ruckig's own time-optimal
-move to it; a moving one by a velocity loop under the same limits: the target's velocity, now from the parabola
-fitted over the last ``window`` targets (7, 49 ms at 144 Hz: the three-point fit carries a tracker's jitter
-amplified by 1/dt and 1/dt^2) and clipped into the limits, plus the remaining gap over ``catch_up_s`` (0.5 s).
+continuous trajectory, carried from frame to frame) to the new target, under per-joint velocity, acceleration
+and jerk limits, with the frame's duration as the shortest duration allowed, and with the target's velocity and
+acceleration estimated from the last targets: for a moving target first those of the cubic through the last four
+(exact for a target moving with constant jerk), then those of the parabola through the last three (exact for
+constant acceleration). With the parabola alone, a target moving with constant jerk was out of reach from the
+state the frame before had left (the parabola's acceleration lags it by jerk x dt) once its jerk was over ~6 % of
+the limit: scenario D's jerk-limited free-angle motion on the UR5 was limited in 4120 of 4484 circle frames,
+0.56 mm behind. Where the target can be reached within the frame, the command is the target itself and nothing
+changes. Where it cannot, a target at rest (every fitted derivative of the parabola below ``rest_tol`` of its
+limit: the fit of a held target leaves rounding) is approached by ruckig's own time-optimal move to it; a moving
+one by a velocity loop under the same limits: the target's velocity, now from the parabola fitted over the last
+``window`` targets (7, 49 ms at 144 Hz: the three-point fit carries a tracker's jitter amplified by 1/dt and
+1/dt^2) and clipped into the limits, plus the remaining gap over ``catch_up_s`` (0.5 s).
 The command is where that trajectory is after the frame; the next frame plans on from there, and passes the
 target through again once it is in reach within a frame.
 
@@ -176,6 +180,9 @@ class JointLimiter:
             t = np.arange(-(k - 1), 1, dtype=float)
             V = np.stack([np.ones(k), t, 0.5 * t * t], axis=1)
             self._fit[k] = np.linalg.pinv(V)
+        # the cubic through the last four targets, q(t) = c0 + c1 t + c2 t^2 / 2 + c3 t^3 / 6 (module docstring)
+        t4 = np.arange(-3, 1, dtype=float)
+        self._cubic = np.linalg.inv(np.stack([np.ones(4), t4, 0.5 * t4 * t4, t4**3 / 6.0], axis=1))
         self._targets: list[np.ndarray] = []  # the last targets, newest last
         self.steps = 0
         self.limited_steps = 0
@@ -185,6 +192,7 @@ class JointLimiter:
         self.fast = fast
         self.plans_skipped = 0  # frames whose plan to the target state was proven out of reach (fast)
         self.brakes_skipped = 0  # frames whose stop was proven within the position limits (fast)
+        self.cubic_passed = 0  # frames passed through on the cubic's state
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at ``q``; counters are kept."""
@@ -206,6 +214,17 @@ class JointLimiter:
                 raise LimiterError(f"ruckig could not plan the step ({result.name})")
             return None
         return result
+
+    def _try_reach(
+        self, inp: InputParameter, q_target: np.ndarray, v_t: np.ndarray, a_t: np.ndarray, dt: float, moving: bool
+    ) -> tuple[bool, bool]:
+        """Plan to ``inp``'s target state, (planned, reached within the frame); unplanned where provably out of
+        the frame's reach (the fast path)."""
+        if self.fast and moving and self._out_of_reach(q_target, v_t, a_t, dt):
+            self.plans_skipped += 1
+            return False, False  # what ruckig's plan would say, longer than the frame: not planned
+        planned = self._plan(inp) is not None and self._within(self._traj)
+        return planned, planned and self._traj.duration <= dt * (1.0 + 1e-9)
 
     def _stopping_speed(self, distance: np.ndarray) -> np.ndarray:
         """The highest speed from which a joint, at zero acceleration, still stops within ``distance``: braking
@@ -287,6 +306,13 @@ class JointLimiter:
         X = np.asarray(hist)
         return W[1] @ X / dt, W[2] @ X / (dt * dt)
 
+    def _cubic_derivatives(self, q_target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Velocity and acceleration at the newest target of the cubic through the last four; None before four."""
+        if len(self._targets) < 3:
+            return None
+        X = np.asarray(self._targets[-3:] + [q_target])
+        return self._cubic[1] @ X / dt, self._cubic[2] @ X / (dt * dt)
+
     def _target_state(self, v_t: np.ndarray, a_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A fitted target velocity and acceleration as a state ruckig can be asked to reach."""
         if self.rest_tol > 0:
@@ -317,24 +343,24 @@ class JointLimiter:
         q_target = _clip(q_target, self.lower, self.upper)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        # first the parabola through the last three targets: exact for a target moving with constant
-        # acceleration, so a stream within the limits passes through untouched
+        # a target moves or rests by the parabola through the last three targets; a moving one is passed through
+        # on the cubic's state first (exact for a target moving with constant jerk), then on the parabola's (exact
+        # for constant acceleration), so a stream within the limits passes through untouched
         v_t, a_t = self._target_state(*self.target_derivatives(q_target, dt, 3))
+        moving = bool(v_t.any() or a_t.any())
         inp = self._inp
         inp.current_position = self.q.tolist()
         inp.current_velocity = self.v.tolist()
         inp.current_acceleration = self.a.tolist()
         inp.target_position = q_target.tolist()
-        inp.target_velocity = v_t.tolist()
-        inp.target_acceleration = a_t.tolist()
         inp.minimum_duration = dt
-        moving = bool(v_t.any() or a_t.any())
-        if self.fast and moving and self._out_of_reach(q_target, v_t, a_t, dt):
-            planned = reached = False  # what ruckig's plan would say, longer than the frame: not planned
-            self.plans_skipped += 1
-        else:
-            planned = self._plan(inp) is not None and self._within(self._traj)
-            reached = planned and self._traj.duration <= dt * (1.0 + 1e-9)
+        cubic = self._cubic_derivatives(q_target, dt) if moving else None
+        for v_try, a_try in ([self._target_state(*cubic)] if cubic is not None else []) + [(v_t, a_t)]:
+            inp.target_velocity, inp.target_acceleration = v_try.tolist(), a_try.tolist()
+            planned, reached = self._try_reach(inp, q_target, v_try, a_try, dt, bool(v_try.any() or a_try.any()))
+            if reached:
+                self.cubic_passed += int(v_try is not v_t)
+                break
         if planned and not reached and not moving:
             pass  # a target at rest: ruckig's own time-optimal, synchronised move to it, sampled at the frame
         elif not reached:
