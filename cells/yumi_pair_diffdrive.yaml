@@ -7,6 +7,11 @@
 # not enter (kept at ur5_trio_diffdrive's). Measured with the IK solving the bases instead (carry, scenario B;
 # largest base velocity over its bound; position error p99): weight 1: 22, 117 mm; 10: 21, 204 mm; 100: 12, 31 mm;
 # 1000: 5.1, 406 mm; 1e4: 6.4, 24 mm: no weight both tracks and keeps the bounds (docs/mobile_bases.md).
+# turn_tie: towards_handles: at square2m's corners a base facing across the payload's new direction turns a quarter
+# turn either way; the way back to its start heading is no nearer, and the one it took by rounding (clockwise for
+# both, so yumi_a drove backwards) made yumi_a's arc back off from its handles while the payload moved on, its right
+# arm out of reach for 0.7 s (42 mm, square2m B p99 9.1 mm). Turning the way whose arc drives towards the handles
+# (forwards here, the arc bending towards what a YuMi faces): B p99 0.18 mm (docs/mobile_bases.md).
 # Two ABB YuMi 1.2 m apart, facing each other across the payload (paper, Sec. IV-A): four arms.
 # yumi_body sits 0.1 m above the floor (the robot's foot, see robots/yumi). Each YuMi's two arms hold
 # handles 30 degrees either side of the line to the robot. The tool frame is the servo-gripper TCP
@@ -24,7 +29,8 @@ robots:
   - name: yumi_a
     kind: yumi
     base: {xyz: [-0.6, 0.0, 0.1], rpy_deg: [0, 0, 0]}
-    mobile_base: &diff {kind: diff_drive, velocity: [1.5, 2.0], acceleration: [1.5, 3.0], weight: 10000.0}
+    mobile_base: &diff {kind: diff_drive, velocity: [1.5, 2.0], acceleration: [1.5, 3.0], weight: 10000.0,
+                        turn_tie: towards_handles}
     arms:
       - &left
         name: yumi_a_left

@@ -18,6 +18,7 @@ from .ranges import CoordinateM
 from .validation import error_lines
 
 RobotKind = Literal["ur5", "yumi"]
+TurnTie = Literal["start_heading", "towards_handles"]
 
 
 class Strict(BaseModel):
@@ -83,6 +84,12 @@ class MobileBaseConfig(Strict):
     )
     travel: CoordinateM = Field(default=10.0, gt=0, description="x and y stay within this of the start [m]")
     turns: float = Field(default=2.0, gt=0, le=100, description="yaw stays within this many turns of the start")
+    turn_tie: TurnTie = Field(
+        default="start_heading",
+        description="diff_drive: of two turns near a quarter turn either way, the one back towards the start "
+        "heading (an arm with a pan joint keeps its pan near rest) or the one whose arc drives towards the base's "
+        "handles while it turns (a robot facing its handles with no pan, a YuMi)",
+    )
 
     @model_validator(mode="after")
     def _positive(self) -> MobileBaseConfig:
@@ -90,6 +97,8 @@ class MobileBaseConfig(Strict):
             values = getattr(self, name)
             if values is not None and not all(math.isfinite(v) and v > 0 for v in values):
                 raise ValueError(f"{name} must be finite and positive, got {list(values)}")
+        if self.kind != "diff_drive" and self.turn_tie != "start_heading":
+            raise ValueError("turn_tie is the heading planner's: diff_drive bases only")
         return self
 
     @property

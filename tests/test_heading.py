@@ -207,3 +207,41 @@ def test_a_base_under_two_arms_follows_the_mean_of_their_handles():
     np.testing.assert_allclose(pose[0, :2], [0.4, 0.0], atol=1e-3)  # arm 1's handle is not its
     with pytest.raises(ValueError, match="the arms of each"):
         HeadingPlanner(np.zeros((1, 2)), BOUNDS, carried=[()])
+
+
+def _corner(towards: bool) -> tuple[np.ndarray, int]:
+    """A base facing its handle 0.4 m ahead (+x) round square2m's first corner (along +x, then +y): the poses and
+    the corner's frame."""
+    hp = HeadingPlanner(np.array([[0.4, 0.0]]), BOUNDS, towards=np.array([towards]))
+    hp.reset(np.zeros((1, 3)))
+    refs = _square()
+    leg = (len(refs) - 288) // 4
+    return _drive(hp, refs[: 144 + 2 * leg]), 144 + leg
+
+
+def test_a_base_facing_its_handles_turns_the_way_its_arc_drives_towards_them():
+    """At the corner a quarter turn either way is as far from the start heading: by default the tie goes as rounding
+    has it (clockwise, to drive backwards: the arc backs off from the handle); ``towards`` turns counter-clockwise
+    to drive forwards, its arc towards the handle."""
+    ahead, corner = _corner(towards=True)
+    back, _ = _corner(towards=False)
+    assert ahead[-1, 0, 2] == pytest.approx(np.pi / 2, abs=0.05)
+    assert back[-1, 0, 2] == pytest.approx(-np.pi / 2, abs=0.05)
+    x_corner = ahead[corner, 0, 0]
+    assert ahead[corner:, 0, 0].min() >= x_corner - 0.01 and ahead[corner:, 0, 0].max() > x_corner + 0.05
+    assert back[corner:, 0, 0].min() < x_corner - 0.05  # backing off from the handle while it turns
+    for poses in (ahead, back):
+        assert (_sideways(poses) / DT).max() <= 1e-6
+        assert _use(poses, 1, LIMITS["velocity"]) <= 1.0
+    with pytest.raises(ValueError, match="towards must say"):
+        HeadingPlanner(np.zeros((1, 2)), BOUNDS, towards=np.array([True, False]))
+
+
+def test_turn_tie_is_a_differential_drive_option_read_from_the_cell_file():
+    from schemas.cell import MobileBaseConfig
+
+    with pytest.raises(ValueError, match="diff_drive bases only"):
+        MobileBaseConfig(kind="omni", velocity=(1, 1), acceleration=(1, 1), weight=1, turn_tie="towards_handles")
+    hp = HeadingPlanner.for_cell(CellModel.load("yumi_pair_diffdrive"))
+    assert hp._towards.tolist() == [True, True]
+    assert HeadingPlanner.for_cell(CellModel.load("ur5_trio_diffdrive"))._towards.tolist() == [False] * 3

@@ -16,8 +16,12 @@ handles the same way. Per frame and base:
   positions) plus the gap over ``catch_up_s``, no faster than the speed that can still stop within the gap;
 - the heading: towards ``u`` (or away from it: a differential drive drives backwards as well, so the nearer of
   the two, never more than a quarter turn), once ``u`` is faster than ``min_speed``; below it the heading is
-  held (a base at rest does not spin towards a millimetre of gap, the arm takes that). The turn rate is the one
-  that can still stop at the heading (time-optimal at the rate, acceleration and jerk bounds);
+  held (a base at rest does not spin towards a millimetre of gap, the arm takes that). Near a quarter turn either
+  way, the way back towards the start heading (an arm's pan stays near rest); for a base whose cell file says
+  ``turn_tie: towards_handles``, where both ways end as far from the start heading (square2m's corners), the
+  way whose arc drives towards its handles while it turns (a YuMi, facing its handles with no pan, backs off
+  from them on the other arc: square2m's p99 9.1 -> 0.18 mm in B). The turn rate is the one that can still stop
+  at the heading (time-optimal at the rate, acceleration and jerk bounds);
 - the forward speed: ``u`` along the heading, so a base that faces across its motion waits and one that has
   turned drives;
 - the rates reach their wanted values under the base's acceleration and jerk bounds, with the turn rate and
@@ -97,7 +101,17 @@ def _approach(x, x_d, rate, rate_max, jerk, dt):
 
 
 @nb.njit(cache=True)
-def _frame(state, bounds, offsets, home, ring, ring_dt, meta, handles, dt, push, ahead, params, out):
+def _drive_dot(psi, turn, ux, uy, hx, hy):
+    """How much a base at heading ``psi`` that turns by ``turn`` towards the wanted velocity ``u`` drives towards
+    ``h`` halfway through the turn: its drive direction there (forwards or backwards, as u along the end heading
+    says) dotted with ``h``."""
+    end, mid = psi + turn, psi + 0.5 * turn
+    sign = 1.0 if np.cos(end) * ux + np.sin(end) * uy >= 0.0 else -1.0
+    return sign * (np.cos(mid) * hx + np.sin(mid) * hy)
+
+
+@nb.njit(cache=True)
+def _frame(state, bounds, offsets, home, towards, ring, ring_dt, meta, handles, dt, push, ahead, params, out):
     """One frame of every base: ``state`` (k, 7: x, y, yaw, forward speed, turn rate, their accelerations) and
     the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
@@ -180,8 +194,17 @@ def _frame(state, bounds, offsets, home, ring, ring_dt, meta, handles, dt, push,
             other = dpsi - np.pi if dpsi > 0.0 else dpsi + np.pi
             # near a quarter turn either way: the way back towards the start heading (the arm's pan, which
             # turns the other way, stays near its rest)
-            if abs(other) - abs(dpsi) < tie and abs(psi + other - home[i]) < abs(psi + dpsi - home[i]):
-                dpsi = other
+            if abs(other) - abs(dpsi) < tie:
+                d_other, d_dpsi = abs(psi + other - home[i]), abs(psi + dpsi - home[i])
+                if towards[i] and abs(d_other - d_dpsi) < tie:
+                    # as far from the start heading either way (a base facing across the motion, square2m's
+                    # corners): the way whose arc, halfway, drives towards the handles; a base facing them with
+                    # no pan (a YuMi) that turns the other way backs off from them while it turns
+                    hx, hy = handles[i, 0] - x, handles[i, 1] - y
+                    if _drive_dot(psi, dpsi, ux, uy, hx, hy) < _drive_dot(psi, other, ux, uy, hx, hy):
+                        dpsi = other
+                elif d_other < d_dpsi:
+                    dpsi = other
             # never wound further than ``wind`` from the start heading: the other way round (a reference that
             # circles would turn the base with it for ever, and its arm's pan the other way, to its limit)
             if abs(psi + dpsi - home[i]) > wind:
@@ -242,7 +265,14 @@ class HeadingPlanner:
             jerk=np.array([j[0] if j is not None else b.jerk_bounds[0] for j, b in zip(jerk, mb)]),
             yaw_jerk=np.array([j[2] if j is not None else b.jerk_bounds[1] for j, b in zip(jerk, mb)]),
         )
-        return cls(offsets, bounds, arms=np.array([b.arms[0] for b in bases]), carried=[b.arms for b in bases], **kw)
+        return cls(
+            offsets,
+            bounds,
+            arms=np.array([b.arms[0] for b in bases]),
+            carried=[b.arms for b in bases],
+            towards=np.array([b.config.turn_tie == "towards_handles" for b in bases]),
+            **kw,
+        )
 
     def __init__(
         self,
@@ -253,10 +283,16 @@ class HeadingPlanner:
         catch_up_s: float = CATCH_UP_S,
         min_speed: float = MIN_SPEED,
         window: int = WINDOW,
+        towards: np.ndarray | None = None,
     ):
+        """``towards`` (k,) bool: the bases whose ties between a quarter turn either way (as far from the start
+        heading) go the way whose arc drives towards their handles (default: none)."""
         self.offsets = np.asarray(offsets, dtype=float).reshape(-1, 2)
         k = len(self.offsets)
         self.k = k
+        self._towards = np.zeros(k, dtype=np.bool_) if towards is None else np.asarray(towards, dtype=np.bool_)
+        if self._towards.shape != (k,):
+            raise ValueError(f"towards must say for each of the {k} bases")
         self.arms = np.arange(k) if arms is None else np.asarray(arms, dtype=int)
         if self.arms.shape != (k,):
             raise ValueError(f"arms must name one arm per base ({k})")
@@ -366,6 +402,7 @@ class HeadingPlanner:
             self._bounds,
             self.offsets,
             self.home_yaw,
+            self._towards,
             self._ring,
             self._ring_dt,
             self._meta,
