@@ -1,0 +1,185 @@
+"""How far a YuMi's arms take the payload's turn while its differential-drive base holds its heading (issue 12).
+
+On ``carry`` the payload turns +90 degrees about the vertical while it moves along x; a base that can only drive
+along x (its heading, the carry's direction) and turns no further leaves its YuMi (no pan joint) to take the whole
+turn in its arms. Measured on yumi_pair_diffdrive's yumi_a (yumi_b is the same robot half a turn round), its base
+held at bearing 0 from the payload's centre (on its rest line: neither turned nor moved sideways) at distance r,
+the payload at home turned by phi:
+
+- **pose by pose** (``grid``): the two arms' worst position error at each (r, phi), the best of the IK started at
+  the rest pose, the planner's start and the neighbouring grid points' solutions (two sweeps; whatever branch
+  reaches it: an upper bound on what some arm configuration achieves there);
+- **continued** (``continued``): phi from 0 in 0.5 degree steps with r = 0.6 m - approach sin^2(phi), each solve
+  started at the last one's solution, the first at the planner's settled start (the arms as a replay moves them,
+  on the branch they start on): the relative
+  yaw at which an arm first leaves its handle by more than 1 mm, and the joints then within the IK's limit margin.
+
+    python -m analysis.yumi_reach --out docs/results/mobile/reach [--scenarios A,B]
+
+Writes ``<out>/yumi_reach.json`` and ``<out>/yumi_reach.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import cast
+
+import numpy as np
+import pinocchio as pin
+
+from kinematics.cell_model import CellModel
+from schemas.options import Scenario
+from services.planner.core.ik import CellIK
+from services.planner.core.planner import Planner
+
+CELL = "yumi_pair_diffdrive"
+R_REST = 0.6  # m: the base's start to the payload's centre
+ROBOT = "yumi_a"
+R_GRID = np.round(np.arange(0.30, 0.701, 0.02), 3)
+PHI_GRID_DEG = np.arange(-90.0, 90.1, 5.0)
+APPROACHES = (0.0, 0.1, 0.18, 0.25)  # m nearer at a quarter turn
+LOST_MM = 1.0
+
+
+class Reach:
+    """yumi_a's two arms with its base held at distance r on its rest line to the payload turned by phi."""
+
+    def __init__(self, scenario: Scenario):
+        self.cell = CellModel.load(CELL)
+        self.ik = CellIK(self.cell)
+        self.free = scenario != "A"
+        self.rest = self.cell.rest_q.copy()
+        self.base = next(b for b in self.cell.bases if b.robot == ROBOT)
+        self.row = [tuple(r) for r in self.ik.diff_q.tolist()].index(tuple(self.base.q_idx.tolist()))
+        self.hold = self.rest[self.ik.diff_q].copy()
+        self.arm_q = np.concatenate([self.cell.arms[i].q_idx[3:] for i in self.base.arms])
+        # where a replay's arms start: the planner's settled start at home (its multi-start IK, then the scenario's)
+        self.start = Planner(self.cell, scenario).start()
+
+    def solve(self, r: float, phi: float, seeds: list[np.ndarray], iterations: int = 100) -> tuple[float, np.ndarray]:
+        """The worst of the two arms' position errors [m] and the solution, the best over ``seeds``."""
+        home = self.cell.home.translation
+        payload = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, phi), home.copy())
+        targets = self.cell.handle_targets(payload)
+        hold = self.hold.copy()
+        hold[self.row] = (home[0] - r, home[1], 0.0)
+        self.ik.hold = hold
+        best = (np.inf, self.rest)
+        for s in seeds:
+            res = self.ik.solve(targets, s, self.rest, self.free, max_iterations=iterations)
+            e = float(max(res.pos_err[i] for i in self.base.arms))
+            if e < best[0]:
+                best = (e, res.q.copy())
+        return best
+
+    def at_limits(self, q: np.ndarray) -> list[str]:
+        names = [n for i in self.base.arms for n in self.cell.arms[i].joint_names[3:]]
+        margin = self.ik.params.limit_margin
+        lo, hi = self.cell.lower[self.arm_q] + margin, self.cell.upper[self.arm_q] - margin
+        x = q[self.arm_q]
+        return [n for n, v, a, b in zip(names, x, lo, hi) if v <= a + 1e-3 or v >= b - 1e-3]
+
+
+def grid(reach: Reach) -> np.ndarray:
+    """(R, PHI) worst position error [mm], pose by pose; phi outwards from 0, each point seeded by the rest pose
+    and its solved neighbours."""
+    err = np.full((len(R_GRID), len(PHI_GRID_DEG)), np.nan)
+    sol: dict[tuple[int, int], np.ndarray] = {}
+    k0 = int(np.argmin(np.abs(PHI_GRID_DEG)))
+    order = [k0] + [k for d in range(1, len(PHI_GRID_DEG)) for k in (k0 + d, k0 - d) if 0 <= k < len(PHI_GRID_DEG)]
+    for k in order:
+        for i, r in enumerate(R_GRID):
+            seeds = [reach.rest, reach.start] + [sol[n] for n in ((i - 1, k), (i, k - 1), (i, k + 1)) if n in sol]
+            e, q = reach.solve(float(r), np.deg2rad(PHI_GRID_DEG[k]), seeds)
+            err[i, k], sol[(i, k)] = 1e3 * e, q
+    # a second sweep from all four neighbours: a point the first sweep's seeds left on a poor branch
+    for k in order:
+        for i, r in enumerate(R_GRID):
+            around = [(i - 1, k), (i + 1, k), (i, k - 1), (i, k + 1)]
+            seeds = [sol[n] for n in around if n in sol and err[n] < err[i, k]]
+            if seeds:
+                e, q = reach.solve(float(r), np.deg2rad(PHI_GRID_DEG[k]), seeds)
+                if 1e3 * e < err[i, k]:
+                    err[i, k], sol[(i, k)] = 1e3 * e, q
+    return err
+
+
+def continued(reach: Reach, approach: float, sign: float) -> dict:
+    """phi from 0 towards ``sign`` * 90 degrees, r = R_REST - approach sin^2 phi, each solve from the last: where an
+    arm first leaves its handle by more than LOST_MM, the joints then at their limits, and the error at 90."""
+    q, lost, joints, e = reach.start, None, [], 0.0
+    for deg in np.arange(0.0, 90.01, 0.5):
+        phi = np.deg2rad(sign * deg)
+        e, q = reach.solve(R_REST - approach * np.sin(phi) ** 2, phi, [q])
+        if lost is None and 1e3 * e > LOST_MM:
+            lost, joints = sign * deg, reach.at_limits(q)
+    return {
+        "approach_m": approach,
+        "direction": sign,
+        "lost_at_deg": lost,
+        "joints_at_limits": joints,
+        "err_at_90_mm": 1e3 * e,
+    }
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scen = list(results)
+    fig, axes = plt.subplots(1, len(scen), figsize=(6 * len(scen), 4.6), squeeze=False)
+    for ax, s in zip(axes[0], scen):
+        err = np.array(results[s]["grid_mm"])
+        im = ax.pcolormesh(PHI_GRID_DEG, R_GRID, np.log10(np.maximum(err, 1e-3)), vmin=-2, vmax=2.5, shading="nearest")
+        ax.contour(PHI_GRID_DEG, R_GRID, err, levels=[1.0, 5.0], colors=["w", "k"], linewidths=1)
+        for c in results[s]["continued"]:
+            if c["lost_at_deg"] is not None:
+                ax.axvline(c["lost_at_deg"], color="r", lw=0.8, ls="--")
+        ax.set(
+            title=f"{s}: pose by pose (contours 1, 5 mm); red: continued from rest lost",
+            xlabel="payload yaw relative to the base [deg]",
+            ylabel="base to payload centre [m]",
+        )
+        fig.colorbar(im, ax=ax, label="log10 worst position error [mm]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m analysis.yumi_reach", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="output directory")
+    ap.add_argument("--scenarios", default="A,B", help="comma-separated of A, B (B: free rotation about the bar)")
+    args = ap.parse_args(argv)
+    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if not scenarios or any(s not in ("A", "B") for s in scenarios):
+        ap.error(f"--scenarios: A and/or B, got {args.scenarios!r}")
+    results = {}
+    for s in scenarios:
+        reach = Reach(cast(Scenario, s))
+        err = grid(reach)
+        cont = [continued(reach, a, sign) for sign in (1.0, -1.0) for a in APPROACHES]
+        best = np.nanmin(err, axis=0)
+        results[s] = {
+            "grid_mm": err.round(4).tolist(),
+            "best_over_r_mm": dict(zip(PHI_GRID_DEG.tolist(), best.round(4).tolist())),
+            "continued": cont,
+        }
+        for c in cont:
+            print(s, c)
+        print(s, "pose by pose, best over r [mm]:", {int(p): round(float(b), 3) for p, b in zip(PHI_GRID_DEG, best)})
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta = {"cell": CELL, "robot": ROBOT, "r_m": R_GRID.tolist(), "phi_deg": PHI_GRID_DEG.tolist()}
+    (args.out / "yumi_reach.json").write_text(json.dumps(meta | {"scenarios": results}, indent=1) + "\n")
+    plot(results, args.out / "yumi_reach.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
