@@ -141,7 +141,7 @@ def plot(results: dict, path: Path) -> None:
             if c["lost_at_deg"] is not None:
                 ax.axvline(c["lost_at_deg"], color="r", lw=0.8, ls="--")
         ax.set(
-            title=f"{s}: pose by pose (contours 1, 5 mm); red: continued from rest lost",
+            title=f"{s}: pose by pose (contours 1, 5 mm); red: lost, continued from the start",
             xlabel="payload yaw relative to the base [deg]",
             ylabel="base to payload centre [m]",
         )
