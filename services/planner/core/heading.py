@@ -111,12 +111,13 @@ def _drive_dot(psi, turn, ux, uy, hx, hy):
 
 
 @nb.njit(cache=True)
-def _frame(state, bounds, offsets, home, towards, ring, ring_dt, meta, handles, dt, push, ahead, params, out):
+def _frame(state, bounds, offsets, home, towards, ring, ring_dt, meta, handles, dt, ref_dt, push, ahead, params, out):
     """One frame of every base: ``state`` (k, 7: x, y, yaw, forward speed, turn rate, their accelerations) and
     the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
     ``params``: catch_up, min_speed, heading tau, centripetal share, tie, wind. ``push``: ``handles`` are a new
-    reference; else the newest one, ``ahead`` seconds on along its fitted velocity, is followed."""
+    reference, ``ref_dt`` seconds after the one before (the fit's time between them; the bases drive ``dt``);
+    else the newest one, ``ahead`` seconds on along its fitted velocity, is followed."""
     catch_up, min_speed, tau_heading, centripetal, tie = params[0], params[1], params[2], params[3], params[4]
     wind = params[5]
     k = state.shape[0]
@@ -126,7 +127,7 @@ def _frame(state, bounds, offsets, home, towards, ring, ring_dt, meta, handles, 
         for i in range(k):
             ring[head, i, 0] = handles[i, 0] - offsets[i, 0]
             ring[head, i, 1] = handles[i, 1] - offsets[i, 1]
-        ring_dt[head] = dt
+        ring_dt[head] = ref_dt
         n = min(meta[0] + 1, W)
         meta[0], meta[1] = n, (head + 1) % W
     else:
@@ -354,6 +355,7 @@ class HeadingPlanner:
             self._home = poses[:, 2].copy()
         self._meta[:] = 0
         self._handles = None
+        self._ahead = 0.0
 
     def reference(self, handles_xy: np.ndarray) -> np.ndarray:
         """Where each base would hold its arm in its rest geometry: the handle minus its offset."""
@@ -392,10 +394,14 @@ class HeadingPlanner:
         if h.shape != (self.k, 2) or not np.all(np.isfinite(h)):
             raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
         self._handles = h.copy()
+        # The reference came the time the bases drove since the one before: this frame's and what ``advance``
+        # drove them meanwhile. (This frame's alone made the live fit see a target step's motion over the time
+        # since the last catch-up command, up to 5x the payload's speed: the bases hunted, docs/mobile_bases.md.)
+        ref_dt = self._ahead + dt
         self._ahead = 0.0
-        return self._run(h, dt, True)
+        return self._run(h, dt, True, ref_dt)
 
-    def _run(self, h: np.ndarray, dt: float, push: bool) -> np.ndarray:
+    def _run(self, h: np.ndarray, dt: float, push: bool, ref_dt: float = 0.0) -> np.ndarray:
         out = np.empty((self.k, 3))
         _frame(
             self._state,
@@ -408,6 +414,7 @@ class HeadingPlanner:
             self._meta,
             h,
             dt,
+            ref_dt,
             push,
             self._ahead,
             self._params,

@@ -172,6 +172,8 @@ class Planner:
         held = np.zeros(self.blocks.n, dtype=bool)
         held[self.ik.block_of[self.ik.diff_q.ravel()]] = True
         self._held_block = (held & (np.diff(self.blocks.arm_ptr) == 1))[self.ik.block_of]
+        # the last step's solve (targets, regularisation target, D's free-angle terms), for advance_bases
+        self._objective: tuple[list[pin.SE3], np.ndarray, FreeAngleTerms | None] | None = None
 
     # --- start -----------------------------------------------------------------------------------------
     def start(
@@ -357,6 +359,7 @@ class Planner:
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_ref)
+        self._objective = (targets, q_ref, None)
         jac_local = r.evaluation.jac_local
         if self.scenario == "C":
             s = self.manip(r.q, jac_local)
@@ -395,9 +398,15 @@ class Planner:
         return out
 
     def advance_bases(self, dt_s: float) -> None:
-        """The differential-drive bases driven on by ``dt_s`` towards the last frame's handles, the arms' solution
-        as it is (the live service between targets, so that the bases move with the commands' time, smoothly and
-        within what the velocity guard credits, rather than in one step at the next target)."""
+        """The differential-drive bases driven on by ``dt_s`` towards the last frame's handles, and the arms solved
+        again for the last frame's targets with the bases held there (the live service between targets, so that
+        the bases move with the commands' time, smoothly and within what the velocity guard credits, rather than
+        in one step at the next target). The re-solve minimises the last step's own objective (its targets,
+        regularisation and free-angle terms) from its solution, and changes nothing else of the planner's state:
+        no new reference for the heading planner, no manipulability step or steering, no warm start, no reseed
+        count. Without it the arms' solution stayed where the bases had been at the last target, and the tools
+        went where the bases took them (live, 0.3 m off their handles once the targets stopped, with the bases
+        still driving; docs/mobile_bases.md)."""
         if self.heading is None or self.q is None or self._starting:
             return
         pose = self.heading.advance(dt_s)
@@ -405,7 +414,13 @@ class Planner:
             return
         q = self.q.copy()
         q[self.ik.diff_q] = pose
-        self.q, self.ik.hold = q, pose
+        self.ik.hold = pose
+        if self._objective is not None and np.any(pose != self.q[self.ik.diff_q]):
+            targets, q_ref, terms = self._objective
+            r = self.ik.solve(targets, q, q_ref, self.free, terms=terms)
+            if np.all(np.isfinite(r.q)):
+                q = r.q
+        self.q = q
 
     def bases_at(self, q: np.ndarray) -> None:
         """The differential-drive bases stand at ``q``'s base entries (a restarted driver's measured state), not
@@ -501,6 +516,7 @@ class Planner:
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
+        self._objective = (targets, q_guess, terms)
         logm, grad = self._log_m(r)
         self._tangent = (r.q, grad)
         m = np.exp(logm)
