@@ -3,10 +3,12 @@ command, a visual payload sphere. No network; the service steps it in real time.
 
 A robot on a mobile base (kinematics/cell_model.py) is moved kinematically, not by wheels and contacts: each
 physics step its base pose goes towards the commanded x, y, yaw at most at the base's velocity bounds, along the
-straight line (omni) or along the arc of constant speeds (diff_drive: no sideways motion), and pybullet's fixed
-base is put there (resetBasePositionAndOrientation); the arm's joints stay motor-driven on top. A base is the
-robot's: a YuMi's two arms ride one, which goes towards the base part of the last command of either arm (the
-planner sends both the same base joints).
+straight line (omni) or, never sideways (diff_drive), along the arc from its heading through the commanded
+position and then on the spot to the commanded heading (kinematics/mobile_base.py's ``drive_towards``: a command on
+an arc from the one before, as the planner's are, is that arc), and pybullet's fixed base is put there
+(resetBasePositionAndOrientation); the arm's joints stay motor-driven on top. A base is the robot's: a YuMi's two
+arms ride one, which goes towards the base part of the last command of either arm (the planner sends both the
+same base joints).
 
 Joint order everywhere is the cell's (``CellModel.arms[i].joint_names``); pybullet's joint indices are looked up
 by name once, so a URDF that orders its joints differently still lines up.
@@ -24,6 +26,7 @@ import pinocchio as pin
 import pybullet
 
 from kinematics.cell_model import CellModel, placement_se3, se3_from_xyz_quat
+from kinematics.mobile_base import drive_towards
 from kinematics.robots import urdf_path
 from kinematics.rotations import matrix_to_quat_floats
 
@@ -307,13 +310,7 @@ class World:
                 self._base_dq[k] = np.zeros(3)
                 continue
             if b.kind == "diff_drive":
-                turn = delta[2]
-                mid = cur[2] + 0.5 * turn
-                forward = np.cos(mid) * delta[0] + np.sin(mid) * delta[1]
-                f = min(1.0, float(np.min(b.velocity * dt / np.maximum(np.abs([forward, forward, turn]), 1e-300))))
-                turn, forward = f * turn, f * forward
-                mid = cur[2] + 0.5 * turn
-                step = np.array([forward * np.cos(mid), forward * np.sin(mid), turn])
+                step = drive_towards(cur, goal, min(b.velocity[0], b.velocity[1]) * dt, b.velocity[2] * dt) - cur
             else:
                 f = min(1.0, float(np.min(b.velocity * dt / np.maximum(np.abs(delta), 1e-300))))
                 step = f * delta
