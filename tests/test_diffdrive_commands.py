@@ -9,6 +9,7 @@ from bench.common import payload_poses
 from kinematics.cell_model import CellModel
 from services.planner.core.heading import BaseBounds, HeadingPlanner
 from services.planner.core.limiter import JointLimiter
+from services.planner.core.planner import Planner
 from services.planner.service import PlannerService, PlannerServiceConfig
 
 DT = 1.0 / 144.0
@@ -99,3 +100,28 @@ def test_the_services_commands_keep_the_bases_on_arcs_and_within_the_limits(fact
         # and drive on along the second side, not beside it (a base cut short would: measured 4-5 cm offline)
         assert abs(b[-1, 0] - b[0, 0] - 2.0) < 0.01
     assert svc.limiter.limited_steps > 50
+
+
+@pytest.mark.parametrize("scenario", ["B", "C", "D"])
+def test_a_catch_up_command_solves_the_arms_where_the_bases_drove(scenario):
+    """Between targets the live service drives the bases on (``Planner.advance_bases``); the arms are solved again
+    for the last targets with the bases there, so the commanded tools stay on their handles. (Left as they were,
+    the tools went where the bases took them: live, 0.3 m off their handles once the targets stopped.)"""
+    cell = CellModel.load("ur5_trio_diffdrive")
+    planner = Planner(cell, scenario)
+    planner.start()
+    d = cell.diff_drive_q
+    moved, worst = 0.0, 0.0
+    for k, pose in enumerate(payload_poses(cell, "square2m", 900)):
+        out = planner.step(pose, DT, DT / 2)
+        if k % 2:
+            continue
+        assert planner.q is not None
+        before = planner.q.copy()
+        planner.advance_bases(DT / 2)  # a catch-up command halfway to the next target
+        moved = max(moved, float(np.abs(planner.q[d] - before[d]).max()))
+        tools = cell.tool_poses(planner.q)
+        err = max(np.linalg.norm(t.translation - h.translation) for t, h in zip(tools, out.targets))
+        worst = max(worst, err - float(out.pos_err.max()))
+    assert moved > 5e-4  # m (or rad) in one catch-up: the bases drive on
+    assert worst < 1e-4  # m beyond the step's own residual

@@ -73,6 +73,30 @@ def test_a_base_turns_towards_the_motion_drives_on_arcs_and_keeps_its_bounds():
         assert abs(abs(yaw[mid]) - (np.pi / 2 if corner % 2 else 0.0)) < 0.02
 
 
+@pytest.mark.parametrize("advances", [0, 1, 3])
+def test_advancing_between_references_leaves_the_path_as_without(advances):
+    """The live service's catch-up commands between targets: the bases driven on (``advance``) for part of each
+    frame. A reference's time is the time the bases drove since the one before, so the fit sees the handle's
+    speed and the path is the one stepped frame by frame. (Timed by the last part alone, the fit saw the frame's
+    motion over a fraction of it: the bases overshot and wove, live.)"""
+    refs = _square()[: 144 + int((2.0 / 0.3 + 1.5) * 144) + 300]  # the first side, the corner, the second side
+    plain = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
+    plain.reset(np.zeros((1, 3)))
+    expected = _drive(plain, refs)
+    hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
+    hp.reset(np.zeros((1, 3)))
+    every, part = [hp.pose.copy()], DT / (advances + 1)
+    for r in refs:
+        every.append(hp.step(r + hp.offsets, part))
+        every += [hp.advance(part) for _ in range(advances)]
+    assert _sideways(np.array(every)).max() < 1e-12
+    poses = np.array(every[:: advances + 1])  # where each frame ends
+    gap = np.linalg.norm(poses[:, :, :2] - expected[:, :, :2], axis=2)
+    # the same path but for where the bases stand within a frame (one frame at 0.3 m/s: 2.1 mm)
+    assert gap.max() < 0.005, gap.max()
+    assert np.abs(poses[:, 0, 2] - expected[:, 0, 2]).max() < 0.02
+
+
 def test_a_base_drives_backwards_rather_than_turn_round():
     hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
     hp.reset(np.zeros((1, 3)))

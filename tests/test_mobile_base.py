@@ -199,3 +199,21 @@ def test_on_arcs_drops_only_the_sideways_motion_and_keeps_within_its_bounds(rng)
     d = short - prev
     mid = prev[:, 2] + 0.5 * d[:, 2]
     np.testing.assert_allclose(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0], 0.0, atol=1e-15)
+
+
+def test_drive_towards_follows_a_commanded_arc_drives_backwards_and_turns_on_the_spot_when_far_off_axis():
+    from kinematics.mobile_base import drive_towards
+
+    pose = np.array([1.0, 2.0, 0.3])
+    for v, turn in ((0.002, 0.01), (-0.002, 0.01), (0.002, 0.0)):  # forwards, backwards, straight
+        mid = pose[2] + 0.5 * turn
+        goal = np.array([pose[0] + v * np.cos(mid), pose[1] + v * np.sin(mid), pose[2] + turn])
+        np.testing.assert_allclose(drive_towards(pose, goal, 1.0, 1.0), goal, atol=1e-12)
+        part = drive_towards(pose, goal, 1e-4, 1.0)  # shortened, still on the arc: reaches the goal from there
+        assert np.hypot(*(part[:2] - pose[:2])) == pytest.approx(1e-4, rel=1e-3)
+        np.testing.assert_allclose(drive_towards(part, goal, 1.0, 1.0), goal, atol=1e-12)
+    # a goal to the left: a turn on the spot towards it (forwards or backwards), by at most max_turn
+    beside = np.array([pose[0] - np.sin(pose[2] + 0.1), pose[1] + np.cos(pose[2] + 0.1), pose[2]])
+    np.testing.assert_allclose(drive_towards(pose, beside, 1.0, 0.1), pose + [0.0, 0.0, -0.1], atol=1e-15)
+    # at the goal's position: on the spot to its heading
+    np.testing.assert_allclose(drive_towards(pose, pose + [0.0, 0.0, 0.05], 1.0, 1.0), pose + [0.0, 0.0, 0.05])

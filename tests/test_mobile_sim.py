@@ -88,3 +88,31 @@ def test_the_rerun_view_and_the_report_follow_the_bases(tmp_path, name):
         for k in (0, len(sticks) - 1):
             start = np.array(sticks[k][0][0])
             np.testing.assert_allclose(start[:2], commands[a.name][k].q[:2], atol=1e-6)  # the stick rides the base
+
+
+def test_a_diff_drive_base_behind_its_commands_still_reaches_them_without_moving_sideways():
+    """A simulator that fell behind (its newest command several arcs on along a turning path) drives along the arc
+    through the commanded position and turns there; dropping the chord's sideways part instead left the base
+    beside its path for good (live, up to 0.11 m)."""
+    cell = CellModel.load("ur5_trio_diffdrive")
+    with World(cell, gravity=False) as world:
+        a = cell.arms[0]
+        q = cell.rest_q[a.q_idx].copy()
+        start = q[:3].copy()
+        # 0.3 s of a base at 0.3 m/s turning ever faster (up to 2 rad/s), commanded in one go
+        t = np.linspace(0, 0.3, 44)
+        yaw = start[2] + t**2 / 0.3
+        q[:3] = [start[0] + np.trapezoid(0.3 * np.cos(yaw), t), start[1] + np.trapezoid(0.3 * np.sin(yaw), t), yaw[-1]]
+        world.command(a.name, q)
+        path = [start]
+        for _ in range(1000):
+            world.step()
+            path.append(world.joint_state(a.name)[0][:3].copy())
+        path = np.array(path)
+        np.testing.assert_allclose(path[-1], q[:3], atol=1e-9)
+        d = np.diff(path, axis=0)
+        mid = path[:-1, 2] + 0.5 * d[:, 2]
+        assert np.abs(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0]).max() < 1e-12
+        v_lin, v_yaw = a.mobile_base.velocity
+        assert np.abs(d[:, :2]).max() <= v_lin * world.time_step * (1 + 1e-9)
+        assert np.abs(d[:, 2]).max() <= v_yaw * world.time_step * (1 + 1e-9)
