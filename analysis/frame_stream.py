@@ -4,9 +4,10 @@ The in-memory reading (:mod:`analysis.run_stream`) numbers every message's step 
 keeps, per step, the last command and handle target of each arm and the last diagnostics; a step with all of
 them is a frame. :class:`FrameStream` does the same on a sliding window: every ``flush_messages`` messages it
 settles the steps more than ``horizon`` steps behind the newest one it has seen and hands their frames, in step
-order, to ``on_block``; what it keeps is the window's messages. Logs written by the planner and the recorder
-are in step order to within a few steps, so the window changes nothing; a message that arrives later than the
-horizon behind its step's others is left out and counted (:attr:`late`), which the report notes.
+order, to ``on_block``; what it keeps is the window's messages, the last of each topic, step and arm (so at most
+``horizon`` steps' worth plus a flush's). Logs written by the planner and the recorder are in step order to within
+a few steps, so the window changes nothing; a message that arrives later than the horizon behind its step's
+others is left out and counted (:attr:`late`), which the report notes.
 """
 
 from __future__ import annotations
@@ -197,7 +198,7 @@ class FrameStream:
             self._frozen = max([self._frozen, *settled_inst])
             self._settle(keys, ok, cols, cmd_arm, q_rows)
         self._settled = max(self._settled, upto)
-        keep = {n: np.flatnonzero(~late[n] & (keys[n] > self._settled)) for n in keys}
+        keep = {n: _last_of_each(keys[n], cols[n]["arm"][:, 0], ~late[n] & (keys[n] > self._settled)) for n in keys}
         self._cmd.keep(cmd, keep["cmd"])
         self._tgt.keep(cols["tgt"], keep["tgt"])
         self._diag.keep(cols["diag"], keep["diag"])
@@ -278,6 +279,17 @@ class FrameStream:
                 first_scenario=self.scenarios[scen[cr[0, 0]]],
             )
         )
+
+
+def _last_of_each(keys: np.ndarray, arm: np.ndarray, pending: np.ndarray) -> np.ndarray:
+    """The rows still pending, less those a later one of the same (step, arm) supersedes (only the last counts):
+    what the window holds is then at most a message per topic, step and arm, even where steps stand still."""
+    rows = np.flatnonzero(pending)
+    if len(rows) == 0:
+        return rows
+    pair = np.stack([keys[rows], arm[rows]], axis=1)[::-1]
+    _, last_in_rev = np.unique(pair, axis=0, return_index=True)
+    return np.sort(rows[::-1][last_in_rev])
 
 
 def _last_wins(out: np.ndarray, keys: np.ndarray, values: np.ndarray) -> None:

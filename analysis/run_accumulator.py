@@ -228,12 +228,10 @@ class RunAccumulator:
         return float(self.m_vs_logged) if self.n else None
 
     def approximate(self) -> dict | None:
-        """Which statistics are past their sample cap (percentiles from the histogram), or None."""
-        label = {"dt0": "median_command_dt_s", "m_with_base": "manipulability_with_base"}
-        names = [
-            label.get(k, k) for k, v in self.stats.items() if not v.exact and (k != "m_with_base" or self.cell.mobile)
-        ]
-        names += [f"per_arm.{a.name}" for a, e, m in zip(self.cell.arms, self.arm_err, self.arm_m) if not e.exact]
+        """Which statistics with percentiles or a median are past their sample cap (those from the histogram), or
+        None. (per_arm's and manipulability_with_base are means, std and minima: streamed exactly past the cap.)"""
+        label = {"dt0": "median_command_dt_s"}
+        names = [label.get(k, k) for k, v in self.stats.items() if not v.exact and k != "m_with_base"]
         if not names:
             return None
         return {"statistics": names, "sample_cap": self.stats["pos_err_mm"].cap, "percentile_rel_err": REL_ERR}

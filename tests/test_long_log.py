@@ -155,3 +155,31 @@ def test_a_stream_out_of_step_order_duplicated_and_gappy_measures_what_the_in_me
     got = short.to_json()
     assert short.frames == in_memory.frames - 1
     assert any("1 message(s) came more than 8 steps after" in n for n in got["notes"])
+
+
+@pytest.mark.slow
+def test_steps_that_stand_still_keep_the_window_small_and_the_last_message_counts(long_log, tmp_path):
+    """A log whose step number advances once in 1000 planner steps (every message of those 1000 claims one step):
+    the window holds the last message of each topic, step and arm, not the 1000 steps' messages, and the
+    frames are those the in-memory reading makes (the last message of each)."""
+    from analysis.frame_stream import FrameStream
+    from services.runtime.mcap_log import LogWriter
+
+    path, _ = long_log
+    data = read_log(path, topics=("command", "handle_target", "planner_diagnostics"))
+    still = tmp_path / "still.mcap"
+    with LogWriter(still, data.cell_meta, data.run_meta, data.urdf_texts) as log:
+        for m in data.messages():
+            log.write(m.key, m.msg.model_copy(update={"step": m.msg.step // 1000}), m.log_time_ns)
+    want = analyze(read_log(still, topics=("command", "handle_target", "planner_diagnostics")), still).to_json()
+    got, _, _ = analyze_streamed(still, flush_messages=500, horizon=2)
+    assert json.dumps(got.to_json(), sort_keys=True) == json.dumps(want, sort_keys=True)
+    assert want["frames"] == 5
+    arms = want["arms"]
+    held = []
+    stream = FrameStream(arms, lambda block: None, flush_messages=500, horizon=2)
+    for i, m in enumerate(read_log(still, topics=("command", "handle_target", "planner_diagnostics")).messages()):
+        stream(m)
+        if i % 500 == 499:
+            held.append(len(stream._cmd.old["step"]) + len(stream._tgt.old["step"]) + len(stream._diag.old["step"]))
+    assert max(held) <= 3 * (2 * len(arms) + 1)  # the horizon's steps, one message per topic and arm each
