@@ -152,6 +152,17 @@ class RunAccumulator:
             return
         self._envelope.add(b.steps, np.concatenate([m, err], axis=1))
 
+    def max_kept_bytes(self) -> int:
+        """An upper bound of what this run's accumulators hold at any length of log: every Samples full to its cap
+        (twice, for the one folding), the whole series up to its cap, the envelope at its largest. The report's
+        memory past the caps is this, the window's messages and the reader's own: none grows with the log."""
+        every = [*self.stats.values(), *self.arm_err, *self.arm_m, *(p for _, p, _ in self.bases.values())]
+        samples = (len(every) + 1) * every[0].cap * 8
+        n_arms, widths = len(self.cell.arms), sum(len(a.q_idx) for a in self.cell.arms)
+        per_frame = 8 * (2 + 7 * n_arms + 3 * 3 * n_arms + widths)  # steps, frame time, t, m's, error, xyz, q
+        envelope = 2 * 2 * self._envelope.buckets * (2 + self._envelope.columns * 2) * 8
+        return samples + self.series_cap * per_frame + envelope
+
     # --- results ---------------------------------------------------------------------------------------------
 
     def series(self):

@@ -4,7 +4,8 @@ lengths (``bench/long_log.py``: the teleop trajectory back and forth with joint 
 Each report runs as its own process (``python -m analysis.report LOG --json --md``), timed by the wall clock
 and measured by its peak resident set (its VmHWM); the figures are those of the median of
 ``rounds`` runs per length. Time per logged minute at both lengths says whether the time grows linearly; the
-hour's figures are measured with ``--minutes 6 60`` and otherwise extrapolated from the longer log (say so).
+hour's figures are measured with ``--minutes 6 60`` and otherwise extrapolated from the longer log (say so): the time
+along the line through both lengths, the peak RSS as the longer log's plus all the report's caps allow.
 Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS, and its memory bounded by the cell, not the
 log: the longer log's peak RSS within ``RSS_BOUND`` times the shorter's (the report keeps at most a fixed number of
 samples per metric and of frames for the plots, analysis/quantiles.py and analysis/run_accumulator.py). Writes the
@@ -60,6 +61,14 @@ def _report(log: Path, tmp: Path) -> tuple[float, float, float]:
     return wall, (hwm[-1] / 1024.0 if hwm else float("nan")), (cpu[-1] if cpu else float("nan"))
 
 
+def _cap_room_mb() -> float:
+    """What the report's accumulators hold at most on the bench's cell, whatever the log's length [MB]."""
+    from analysis.run_accumulator import RunAccumulator
+    from kinematics.cell_model import CellModel
+
+    return RunAccumulator(CellModel.load("ur5_trio"), "").max_kept_bytes() / 2**20
+
+
 def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dict:
     out: dict[str, dict] = {}
     load_before = os.getloadavg()
@@ -96,13 +105,17 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
     rss_ratio = long_["peak_rss_mb"] / short["peak_rss_mb"]
     measured_hour = max(minutes) >= 60.0
     hour_s = long_["report_s"] if measured_hour else fixed + 60.0 * per_min
-    hour_rss = long_["peak_rss_mb"] if measured_hour else short["peak_rss_mb"] + rss_per_min * (60.0 - short["minutes"])
+    # the report's memory does not grow with the log past its caps: the hour's peak is at most the longer log's
+    # plus everything the caps allow (an upper bound: what the longer log already holds is counted twice)
+    cap_room = _cap_room_mb()
+    hour_rss = long_["peak_rss_mb"] if measured_hour else long_["peak_rss_mb"] + cap_room
     return {
         "config": {"minutes": list(minutes), "rounds": rounds, "cell": "ur5_trio", "joint_state_hz": 250.0},
         "load_avg_before": list(load_before),
         "load_avg_after": list(os.getloadavg()),
         "logs": out,
         "fit": {"fixed_s": fixed, "s_per_min": per_min, "rss_mb_per_min": rss_per_min},
+        "cap_room_mb": cap_room,
         "rss_long_over_short": rss_ratio,
         "hour": {"report_s": hour_s, "peak_rss_mb": hour_rss, "measured": measured_hour},
         "targets": TARGETS,
