@@ -105,6 +105,11 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
     rss_ratio = long_["peak_rss_mb"] / short["peak_rss_mb"]
     measured_hour = max(minutes) >= 60.0
     hour_s = long_["report_s"] if measured_hour else fixed + 60.0 * per_min
+    # CPU time, along the same line: on a shared machine the wall clock is the other work's load as much as ours
+    cpu_per_min = (long_["report_cpu_s"] - short["report_cpu_s"]) / (long_["minutes"] - short["minutes"])
+    hour_cpu = (
+        long_["report_cpu_s"] if measured_hour else short["report_cpu_s"] + cpu_per_min * (60.0 - short["minutes"])
+    )
     # the report's memory does not grow with the log past its caps: the hour's peak is at most the longer log's
     # plus everything the caps allow (an upper bound: what the longer log already holds is counted twice)
     cap_room = _cap_room_mb()
@@ -117,7 +122,7 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
         "fit": {"fixed_s": fixed, "s_per_min": per_min, "rss_mb_per_min": rss_per_min},
         "cap_room_mb": cap_room,
         "rss_long_over_short": rss_ratio,
-        "hour": {"report_s": hour_s, "peak_rss_mb": hour_rss, "measured": measured_hour},
+        "hour": {"report_s": hour_s, "report_cpu_s": hour_cpu, "peak_rss_mb": hour_rss, "measured": measured_hour},
         "targets": TARGETS,
         "meets_targets": {
             "hour_s": bool(hour_s <= TARGETS["hour_s"]),
@@ -142,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     h = r["hour"]
     print(
         f"report: {r['fit']['s_per_min']:.2f} s a logged minute + {r['fit']['fixed_s']:.1f} s; one hour "
-        f"{'measured' if h['measured'] else 'extrapolated'}: {h['report_s']:.0f} s, {h['peak_rss_mb']:.0f} MB peak; "
+        f"{'measured' if h['measured'] else 'extrapolated'}: {h['report_s']:.0f} s ({h['report_cpu_s']:.0f} s CPU), "
+        f"{h['peak_rss_mb']:.0f} MB peak; "
         f"peak RSS {r['rss_long_over_short']:.2f}x from {args.minutes[0]:g} to {args.minutes[1]:g} min; "
         f"meets targets: {r['meets_targets']}; wrote {args.out}"
     )
