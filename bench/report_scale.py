@@ -46,6 +46,13 @@ _CHILD = (
 )
 
 
+def _extrapolate(long_s: float, long_min: float, fixed_s: float, per_min: float) -> float:
+    """An hour's time from the line through two lengths; where the line does not rise, the longer log's time in
+    proportion to its length. Never below what the longer log took."""
+    line = fixed_s + 60.0 * per_min if per_min > 0 else long_s * 60.0 / long_min
+    return max(line, long_s)
+
+
 def _report(log: Path, tmp: Path) -> tuple[float, float, float]:
     """(wall seconds, peak RSS in MB, CPU seconds) of one teleop-report process. CPU time is what to compare
     across runs on a shared machine: the wall clock carries the other work's load."""
@@ -104,11 +111,16 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
     rss_per_min = (long_["peak_rss_mb"] - short["peak_rss_mb"]) / (long_["minutes"] - short["minutes"])
     rss_ratio = long_["peak_rss_mb"] / short["peak_rss_mb"]
     measured_hour = max(minutes) >= 60.0
-    hour_s = long_["report_s"] if measured_hour else fixed + 60.0 * per_min
+    # a time that did not grow between the lengths (the load changed between them) says nothing about the hour:
+    # then the longer log's time scaled in proportion, never less than it (a negative slope met the target before)
+    hour_s = long_["report_s"] if measured_hour else _extrapolate(long_["report_s"], long_["minutes"], fixed, per_min)
     # CPU time, along the same line: on a shared machine the wall clock is the other work's load as much as ours
     cpu_per_min = (long_["report_cpu_s"] - short["report_cpu_s"]) / (long_["minutes"] - short["minutes"])
+    cpu_fixed = short["report_cpu_s"] - cpu_per_min * short["minutes"]
     hour_cpu = (
-        long_["report_cpu_s"] if measured_hour else short["report_cpu_s"] + cpu_per_min * (60.0 - short["minutes"])
+        long_["report_cpu_s"]
+        if measured_hour
+        else _extrapolate(long_["report_cpu_s"], long_["minutes"], cpu_fixed, cpu_per_min)
     )
     # the report's memory does not grow with the log past its caps: the hour's peak is at most the longer log's
     # plus everything the caps allow (an upper bound: what the longer log already holds is counted twice)

@@ -112,3 +112,12 @@ def test_pink_omni_peer_tracks_targets():
     assert r["base_velocity_use_max"] <= 1.0 + 1e-9
     assert r["m_mean"] > r["m_arm_mean"] > 0
     assert np.isfinite([r["p50"], r["p99"], r["jerk_p99"]]).all()
+
+
+def test_an_hour_extrapolated_from_two_lengths_never_takes_less_than_the_longer_log():
+    from bench.report_scale import _extrapolate
+
+    assert _extrapolate(12.0, 12.0, 0.5, 0.96) == pytest.approx(0.5 + 60 * 0.96)  # the line through the two
+    # a slower shorter log (the load changed between them): the line falls, and once said the hour met its target
+    assert _extrapolate(12.0, 12.0, 30.0, -1.5) == pytest.approx(60.0)
+    assert _extrapolate(50.0, 12.0, -40.0, 1.0) == 50.0
