@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from kinematics.cell_model import CellModel
-from services.simulator.world import World
+from services.simulator.world import LOST_TIME_SHARE, World
 
 
 @pytest.mark.parametrize("name", ["ur5_trio_omni", "ur5_trio_diffdrive"])
@@ -116,3 +116,28 @@ def test_a_diff_drive_base_behind_its_commands_still_reaches_them_without_moving
         v_lin, v_yaw = a.mobile_base.velocity
         assert np.abs(d[:, :2]).max() <= v_lin * world.time_step * (1 + 1e-9)
         assert np.abs(d[:, 2]).max() <= v_yaw * world.time_step * (1 + 1e-9)
+
+
+def test_a_base_makes_up_the_time_its_stalled_loop_dropped_and_no_more():
+    """The service tells the world the real time an overrun dropped (World.lost): the bases drive it on top of the
+    next steps, at most LOST_TIME_SHARE more a step, so a base behind its command catches up that much sooner."""
+    cell = CellModel.load("ur5_trio_diffdrive")
+    a = cell.arms[0]
+    goal = cell.rest_q[a.q_idx].copy()
+    goal[0] += 0.3  # straight ahead: 0.2 s at its 1.5 m/s
+    arrived = {}
+    for lost in (0.0, 0.1):
+        with World(cell, gravity=False) as world:
+            world.command(a.name, goal)
+            world.lost(lost)
+            xs = [cell.rest_q[a.q_idx][0]]
+            for _ in range(400):
+                world.step()
+                xs.append(world.joint_state(a.name)[0][0])
+            xs = np.array(xs)
+            v_lin = a.mobile_base.velocity[0]
+            assert np.diff(xs).max() <= (1 + LOST_TIME_SHARE) * v_lin * world.time_step * (1 + 1e-9)
+            assert xs[-1] == pytest.approx(goal[0], abs=1e-12)
+            arrived[lost] = int(np.argmax(xs >= goal[0] - 1e-12))
+    # 0.1 s made up at 1.5 m/s: 0.1 s sooner
+    assert arrived[0.0] - arrived[0.1] == pytest.approx(0.1 / world.time_step, abs=2)

@@ -261,6 +261,7 @@ class Simulator:
             elif -slack > cfg.max_lag_s:
                 stats.overruns += 1
                 t0 -= slack  # re-anchor: simulated time slips behind the wall clock rather than racing to catch up
+                world.lost(-slack)  # ... but the mobile bases make it up
         return stats
 
     def publish_states(self) -> None:

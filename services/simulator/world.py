@@ -2,11 +2,12 @@
 command, a visual payload sphere. No network; the service steps it in real time.
 
 A robot on a mobile base (kinematics/cell_model.py) is moved kinematically, not by wheels and contacts: each
-physics step its base pose goes towards the commanded x, y, yaw at most at the base's velocity bounds, along the
-straight line (omni) or, never sideways (diff_drive), along the arc from its heading through the commanded
-position and then on the spot to the commanded heading (kinematics/mobile_base.py's ``drive_towards``: a command on
-an arc from the one before, as the planner's are, is that arc), and pybullet's fixed base is put there
-(resetBasePositionAndOrientation); the arm's joints stay motor-driven on top. A base is the robot's: a YuMi's two
+physics step its base pose goes towards the commanded x, y, yaw at most at the base's velocity bounds (in real
+time: what a stalled stepping loop dropped, the bases make up, ``World.lost``), along the straight line (omni) or,
+never sideways (diff_drive), along the arc from its heading through the commanded position and then on the spot
+to the commanded heading (kinematics/mobile_base.py's ``drive_towards``: a command on an arc from the one before,
+as the planner's are, is that arc), and pybullet's fixed base is put there (resetBasePositionAndOrientation); the
+arm's joints stay motor-driven on top. A base is the robot's: a YuMi's two
 arms ride one, which goes towards the base part of the last command of either arm (the planner sends both the
 same base joints).
 
@@ -29,6 +30,11 @@ from kinematics.cell_model import CellModel, placement_se3, se3_from_xyz_quat
 from kinematics.mobile_base import drive_towards
 from kinematics.robots import urdf_path
 from kinematics.rotations import matrix_to_quat_floats
+
+# The real time a stalled stepping loop dropped, which the kinematic bases drive on top of their physics steps
+# (World.lost): up to this many physics steps' worth more a step, and at most this much kept.
+LOST_TIME_SHARE = 3.0
+MAX_LOST_S = 2.0
 
 
 class WorldError(ValueError):
@@ -101,6 +107,7 @@ class World:
         self.time_step = time_step
         self.gains = gains
         self.steps = 0
+        self._lost_s = 0.0  # real time the stepping loop dropped, which the mobile bases still drive (``lost``)
         self.gui = gui
         self._tmp = tempfile.TemporaryDirectory(prefix="simulator-urdf-")
         self.client = pybullet.connect(pybullet.GUI if gui else pybullet.DIRECT)
@@ -300,9 +307,21 @@ class World:
             b.body, pose.translation.tolist(), matrix_to_quat_floats(pose.rotation), physicsClientId=self.client
         )
 
+    def lost(self, seconds: float) -> None:
+        """The stepping loop dropped ``seconds`` of real time (an overrun: it fell too far behind). A robot's base
+        does not stand still while its simulator stalls, and at the bounds its commands ask for (the planner
+        drives them at 0.95 of them) it could never make up that time: live, at load 10-16, a simulated base
+        fell up to 1.1 m behind its commands for seconds. So the bases drive it on top of the next physics steps,
+        up to ``LOST_TIME_SHARE`` more a step (their bounds in real time, not in simulated time), until it is
+        made up or not needed (a base at its command lets it go); at most ``MAX_LOST_S`` is kept."""
+        if np.isfinite(seconds) and seconds > 0:
+            self._lost_s = min(self._lost_s + float(seconds), MAX_LOST_S)
+
     def _move_bases(self) -> None:
         """One physics step of every mobile base towards its command (see the module's docstring)."""
-        dt = self.time_step
+        extra = min(self._lost_s, LOST_TIME_SHARE * self.time_step)
+        self._lost_s -= extra
+        dt = self.time_step + extra
         for k, b in enumerate(self.bases):
             cur, goal = self._base_q[k], self._base_goal[k]
             delta = goal - cur
@@ -315,7 +334,7 @@ class World:
                 f = min(1.0, float(np.min(b.velocity * dt / np.maximum(np.abs(delta), 1e-300))))
                 step = f * delta
             self._base_q[k] = cur + step
-            self._base_dq[k] = step / dt
+            self._base_dq[k] = step / self.time_step
             self._place_base(k)
 
     def step(self, n: int = 1) -> None:
