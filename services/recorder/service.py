@@ -64,6 +64,8 @@ CHANNEL_CAPACITY = 65536
 FOXGLOVE_PERIOD_NS = 5_000_000
 # The writer lets samples gather this long after the oldest waiting one's receive before it takes them all.
 GATHER_S = 0.004
+# Messages of a gathered batch whose receive-to-write lag is taken with one write time (the slice's end).
+LAG_SLICE = 64
 # Receive-to-write lag histogram: 0.1 ms bins up to 10 s (one more for anything later).
 LAG_BIN_NS = 100_000
 LAG_BINS = 100_000
@@ -278,13 +280,16 @@ class Recorder:
 
     def _record_batch(self, writer: LogWriter, batch: list[tuple[int, zenoh.Sample]]) -> bool:
         wrote = False
-        for t_ns, sample in batch:
-            payload = sample.payload
-            # a payload no topic could carry is not even copied out of zenoh
-            data = payload.to_bytes() if len(payload) <= MAX_PAYLOAD_BYTES else None
-            wrote |= self._record(writer, t_ns, str(sample.key_expr), sample.kind, data)
-        done = time.time_ns()
-        self.stats.lag.add(done - np.fromiter((t for t, _ in batch), dtype=np.int64, count=len(batch)))
+        # the lag is taken per slice: a gathered backlog's first message is written long before its last
+        for start in range(0, len(batch), LAG_SLICE):
+            part = batch[start : start + LAG_SLICE]
+            for t_ns, sample in part:
+                payload = sample.payload
+                # a payload no topic could carry is not even copied out of zenoh
+                data = payload.to_bytes() if len(payload) <= MAX_PAYLOAD_BYTES else None
+                wrote |= self._record(writer, t_ns, str(sample.key_expr), sample.kind, data)
+            done = time.time_ns()
+            self.stats.lag.add(done - np.fromiter((t for t, _ in part), dtype=np.int64, count=len(part)))
         return wrote
 
     def _record(self, writer: LogWriter, t_ns: int, key: str, kind: zenoh.SampleKind, payload: bytes | None) -> bool:
