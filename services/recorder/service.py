@@ -4,9 +4,8 @@
 
 One wildcard subscriber takes ``teleop/<cell>/**`` into a zenoh FIFO channel (in zenoh, no Python per sample):
 a receive thread wakes when samples are there, stamps each with the receive time and hands them over in one
-batch, however many came (so the GIL changes hands once a batch, not once a message); one writer thread lets
-batches gather for ``GATHER_S`` after the oldest one's receive, takes all of them at once, checks each sample
-against the topic registry's model and writes the bytes as received (log time = receive time). Keys outside
+batch, however many came (so the GIL changes hands once a batch, not once a message); one writer thread checks
+each against the topic registry's model and writes the bytes as received (log time = receive time). Keys outside
 the registry and payloads that do not decode into their model are counted and skipped. Chunks are flushed at
 least every ``flush_period_s``, so a killed recorder leaves a file whose flushed chunks ``read_log`` recovers;
 SIGINT/SIGTERM closes the file properly, with the recorder's counts and its lag (receive to write) as a
@@ -62,9 +61,7 @@ MAX_PAYLOAD_BYTES = max(t.max_bytes for t in TOPICS.values())
 CHANNEL_CAPACITY = 65536
 # The 3D channels draw at most one planner step and one payload target in this much of their stamps' time.
 FOXGLOVE_PERIOD_NS = 5_000_000
-# The writer lets samples gather this long after the oldest waiting one's receive before it takes them all.
-GATHER_S = 0.004
-# Messages of a gathered batch whose receive-to-write lag is taken with one write time (the slice's end).
+# Messages of a batch whose receive-to-write lag is taken with one write time (the slice's end).
 LAG_SLICE = 64
 # Receive-to-write lag histogram: 0.1 ms bins up to 10 s (one more for anything later).
 LAG_BIN_NS = 100_000
@@ -239,12 +236,8 @@ class Recorder:
                 item = None
             if item is _STOP:
                 break
-            stop = False
             if item is not None:
-                batch, stop = self._gather(item)
-                dirty |= self._record_batch(writer, batch)
-            if stop:
-                break
+                dirty |= self._record_batch(writer, item)
             now = time.monotonic()
             if now >= next_flush:
                 self.stats.max_queue = max(self.stats.max_queue, self._taken - self.stats.received)
@@ -260,27 +253,9 @@ class Recorder:
             if item is not _STOP:
                 self._record_batch(writer, item)
 
-    def _gather(self, first: list[tuple[int, zenoh.Sample]]) -> tuple[list[tuple[int, zenoh.Sample]], bool]:
-        """``first`` and every batch queued behind it, after letting samples gather until the oldest is
-        ``GATHER_S`` old: (the samples, whether the stop came among them). Woken per batch, the writer handled
-        one to three messages a time at 1 kHz input, and each such pass costs several times a message's work
-        in a long one (the thread's wake-up, the GIL changing hands, a cold cache on a loaded machine)."""
-        wait_s = GATHER_S - (time.time_ns() - first[0][0]) / 1e9
-        if wait_s > 0:
-            time.sleep(wait_s)
-        batch = first
-        while True:
-            try:
-                more = self._queue.get_nowait()
-            except queue.Empty:
-                return batch, False
-            if more is _STOP:
-                return batch, True
-            batch.extend(more)
-
     def _record_batch(self, writer: LogWriter, batch: list[tuple[int, zenoh.Sample]]) -> bool:
         wrote = False
-        # the lag is taken per slice: a gathered backlog's first message is written long before its last
+        # the lag is taken per slice: a long batch's first message is written well before its last
         for start in range(0, len(batch), LAG_SLICE):
             part = batch[start : start + LAG_SLICE]
             for t_ns, sample in part:
