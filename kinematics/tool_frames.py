@@ -9,6 +9,10 @@ it. Each arm here is a serial chain over its own joints in q (``columns``: by de
 ``arm_start:arm_stop``; an arm sharing a mobile base with another has the base's joints and its own, within the
 block the two share); the constructor checks that against the model's supports, and the tests hold the result
 equal to pinocchio's. The other columns of the block stay zero.
+
+Where every joint of the model is one ``joint_kernels`` compiles (all the cells' are), the pinocchio pass is that
+compiled copy of it, bit for bit, and ``tool_kinematics`` is the whole of ``compute`` in one native call, which
+the IK's compiled loop (services/planner/core/ik_loop.py) calls without Python in between.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 import pinocchio as pin
+
+from .joint_kernels import JointTables, joint_jacobians
 
 
 @nb.njit(cache=True)
@@ -55,6 +61,38 @@ def tool_frames(
                 jac_local[a, 3 + i, c] = R[0, i] * wx + R[1, i] * wy + R[2, i] * wz
 
 
+@nb.njit(cache=True)
+def tool_kinematics(
+    q: np.ndarray,
+    parent: np.ndarray,
+    kind: np.ndarray,
+    idx_q: np.ndarray,
+    P_rot: np.ndarray,
+    P_trans: np.ndarray,
+    o_rot: np.ndarray,
+    o_trans: np.ndarray,
+    Jw: np.ndarray,
+    tool_joint: np.ndarray,
+    oMi: np.ndarray,
+    iMf: np.ndarray,
+    col_ptr: np.ndarray,
+    cols: np.ndarray,
+    rot: np.ndarray,
+    pos: np.ndarray,
+    jac_local: np.ndarray,
+) -> None:
+    """``ToolFrames.compute`` compiled: the joints' pass (joint_kernels) into the work arrays o_rot, o_trans, Jw,
+    each tool's parent joint's placement (``tool_joint``) into ``oMi``, then ``tool_frames``."""
+    joint_jacobians(q, parent, kind, idx_q, P_rot, P_trans, o_rot, o_trans, Jw)
+    for a in range(tool_joint.shape[0]):
+        j = tool_joint[a]
+        for i in range(3):
+            for k in range(3):
+                oMi[a, i, k] = o_rot[j, i, k]
+            oMi[a, i, 3] = o_trans[j, i]
+    tool_frames(oMi, iMf, Jw, col_ptr, cols, rot, pos, jac_local)
+
+
 class ToolFrames:
     """``compute(q)`` -> (rot, pos, jac_local) of every arm's tool frame, with a pinocchio data of its own."""
 
@@ -89,14 +127,63 @@ class ToolFrames:
         self.iMf = np.array([model.frames[f].placement.homogeneous for f in frames])
         A = len(frames)
         self._oMi = np.empty((A, 4, 4))
+        self._oMi[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        self.tool_joint = np.array(self.parents, dtype=np.int64)
+        # the compiled pass (None: some joint is not one joint_kernels compiles; pinocchio's then)
+        self.joints = JointTables.of(model)
+        nj = model.njoints
+        self._o_rot, self._o_trans, self._Jw = np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((6, model.nv))
+
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """``tool_kinematics``' arguments after q and before its outputs (requires ``joints``)."""
+        t = self.joints
+        if t is None:
+            raise RuntimeError("the model has joints the compiled pass does not cover")
+        return (
+            t.parent,
+            t.kind,
+            t.idx_q,
+            t.rot,
+            t.trans,
+            self._o_rot,
+            self._o_trans,
+            self._Jw,
+            self.tool_joint,
+            self._oMi,
+            self.iMf,
+            self.col_ptr,
+            self.cols,
+        )
 
     def compute(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        A = len(self.parents)
+        rot, pos, jac_local = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, self.model.nv))
+        if self.joints is not None:
+            t = self.joints
+            tool_kinematics(
+                np.asarray(q, dtype=float),
+                t.parent,
+                t.kind,
+                t.idx_q,
+                t.rot,
+                t.trans,
+                self._o_rot,
+                self._o_trans,
+                self._Jw,
+                self.tool_joint,
+                self._oMi,
+                self.iMf,
+                self.col_ptr,
+                self.cols,
+                rot,
+                pos,
+                jac_local,
+            )
+            return rot, pos, jac_local
         data = self.data
         pin.computeJointJacobians(self.model, data, q)
         oMi = self._oMi
         for a, j in enumerate(self.parents):
             oMi[a] = data.oMi[j].homogeneous
-        A = len(self.parents)
-        rot, pos, jac_local = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, self.model.nv))
         tool_frames(oMi, self.iMf, data.J, self.col_ptr, self.cols, rot, pos, jac_local)
         return rot, pos, jac_local

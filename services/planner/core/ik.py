@@ -30,7 +30,7 @@ from kinematics.blocks import Blocks
 from kinematics.cell_model import CellModel
 from kinematics.tool_frames import ToolFrames
 
-from . import curvature, kernels, manip_gradient
+from . import curvature, ik_loop, kernels, manip_gradient
 
 # A Newton decrement below this (cost units: w_err * m^2, i.e. ~1e-9 m of pose) is no progress at all.
 DECREMENT_FLOOR = 1e-14
@@ -107,7 +107,9 @@ class IKResult:
 
 
 class CellIK:
-    def __init__(self, cell: CellModel, params: IKParams | None = None):
+    def __init__(self, cell: CellModel, params: IKParams | None = None, compiled: bool = True):
+        """``compiled``: solve with ik_loop's compiled loop wherever it covers the model and the objective (the
+        same results to the bit); False: always the Python reference loop (the tests compare the two)."""
         self.cell = cell
         self.params = params or IKParams.from_cell(cell)
         self.model = cell.model
@@ -155,6 +157,9 @@ class CellIK:
         self._curved = (np.diff(blocks.arm_ptr) > 1) & ~diff_blocks
         self._any_curved = bool(self._curved.any())
         self._curv = np.zeros((cell.nq, cell.nq))
+        self._coupled = blocks.coupled
+        self._tool_args = self.tools.kernel_args() if self.tools.joints is not None else ()
+        self.compiled = compiled and self.tools.joints is not None
 
     def clip(self, q: np.ndarray) -> np.ndarray:
         """q within the joint limits (np.clip's dispatch costs more than the two ufuncs on vectors this small)."""
@@ -380,6 +385,99 @@ class CellIK:
         if self.hold is not None:
             q_init = q_init.copy()
             q_init[self.diff_q] = self.hold
+        if self.compiled and (terms is None or terms.w_m <= 0.0 or terms.tangent is not None):
+            ev, cost, iterations, converged = self._solve_compiled(q_init, rot_T, pos_t, q_ref, free, max_it, terms)
+        else:
+            ev, cost, iterations, converged = self._solve_reference(q_init, rot_T, pos_t, q_ref, free, max_it, terms)
+        ev.cost = cost
+        e = ev.err
+        sq = e * e
+        rot_err = np.sqrt(sq[:, 4:].sum(axis=1) if free else sq[:, 3:].sum(axis=1))
+        arm_block = self.blocks.arm_block
+        return IKResult(
+            ev.q,
+            iterations[arm_block] if self._coupled else iterations,
+            converged[arm_block] if self._coupled else converged,
+            np.sqrt(sq[:, :3].sum(axis=1)),
+            rot_err,
+            e[:, 3].copy(),
+            ev,
+            time.perf_counter() - t0,
+            cost,
+        )
+
+    def _solve_compiled(
+        self,
+        q_init: np.ndarray,
+        rot_T: np.ndarray,
+        pos_t: np.ndarray,
+        q_ref: np.ndarray,
+        free: bool,
+        max_it: int,
+        terms: FreeAngleTerms | None,
+    ) -> tuple[Evaluation, np.ndarray, np.ndarray, np.ndarray]:
+        """``_solve_reference`` in one compiled call (ik_loop.py), to the bit."""
+        p = self.params
+        t = self._no_terms if terms is None else terms
+        tangent = t.w_m > 0.0 and t.tangent is not None
+        q_lin, grad_m = t.tangent if tangent and t.tangent is not None else (q_init, self._no_grad)
+        ns = (
+            np.asarray(q_ref, dtype=float),
+            self.block_start,
+            self.block_stop,
+            self.blocks.arm_ptr,
+            self.blocks.arms,
+            self.lo_m,
+            self.hi_m,
+            float(p.w_err),
+            self.w_reg,
+            float(p.w_lim),
+            self.held,
+            float(p.free_bound),
+            np.asarray(t.w_phi, dtype=float),
+            np.asarray(t.phi_ref, dtype=float),
+            float(t.w_m) if tangent else 0.0,
+            self._no_logm,
+            np.asarray(grad_m, dtype=float),
+            DECREMENT_FLOOR,
+            self._curved,
+            self._any_curved,
+        )
+        A, nq, B = self.A, self.cell.nq, self._B
+        rot, pos = np.empty((A, 3, 3)), np.empty((A, 3))
+        ev = Evaluation(np.empty(nq), np.empty((A, 6)), np.empty((6 * A, nq)), np.empty((A, 6, nq)), rot=rot)
+        cost, iterations, converged = np.empty(B), np.empty(B, dtype=np.int64), np.empty(B, dtype=np.bool_)
+        ik_loop.solve_loop(
+            q_init,
+            rot_T,
+            pos_t,
+            self._tool_args,
+            ns,
+            free,
+            tangent,
+            np.asarray(q_lin, dtype=float),
+            self.block_of,
+            self.lo,
+            self.hi,
+            float(p.residual),
+            int(max_it),
+            (ev.q, rot, pos, ev.jac_local, ev.err, ev.jac, cost, iterations, converged),
+        )
+        return ev, cost, iterations, converged
+
+    def _solve_reference(
+        self,
+        q_init: np.ndarray,
+        rot_T: np.ndarray,
+        pos_t: np.ndarray,
+        q_ref: np.ndarray,
+        free: bool,
+        max_it: int,
+        terms: FreeAngleTerms | None,
+    ) -> tuple[Evaluation, np.ndarray, np.ndarray, np.ndarray]:
+        """Newton's method with the backtracking line search, in Python: what ik_loop compiles, statement for
+        statement; the evaluation, cost per block, iterations and convergence per block at the solution."""
+        p = self.params
         ev = self.evaluate(q_init, rot_T, pos_t, terms)
         cost, gnorm, step = self.newton(ev, q_ref, free, terms)
         iterations = np.zeros(self._B, dtype=int)
@@ -389,11 +487,11 @@ class CellIK:
                 break
             active = ~converged
             alpha = active.astype(float)
-            for _ls in range(8):
+            for _ls in range(ik_loop.HALVINGS):
                 q_new = self.clip(ev.q + alpha[self.block_of] * step)
                 ev_new = self.evaluate(q_new, rot_T, pos_t, terms)
                 cost_new, gnorm_new, step_new = self.newton(ev_new, q_ref, free, terms)
-                worse = (cost_new > cost * (1 + 1e-12) + 1e-18) & active
+                worse = (cost_new > cost * ik_loop.ARMIJO_REL + ik_loop.ARMIJO_ABS) & active
                 if not worse.any():
                     break
                 alpha[worse] *= 0.5
@@ -407,19 +505,4 @@ class CellIK:
             iterations[active] += 1
             ev, cost, gnorm, step = ev_new, cost_new, gnorm_new, step_new
             converged = converged | (gnorm < p.residual)
-        ev.cost = cost
-        e = ev.err
-        sq = e * e
-        rot_err = np.sqrt(sq[:, 4:].sum(axis=1) if free else sq[:, 3:].sum(axis=1))
-        arm_block = self.blocks.arm_block
-        return IKResult(
-            ev.q,
-            iterations[arm_block] if self.blocks.coupled else iterations,
-            converged[arm_block] if self.blocks.coupled else converged,
-            np.sqrt(sq[:, :3].sum(axis=1)),
-            rot_err,
-            e[:, 3].copy(),
-            ev,
-            time.perf_counter() - t0,
-            cost,
-        )
+        return ev, cost, iterations, converged
