@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Ruckig, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from kinematics.blocks import Blocks
 from schemas.cell import FreeAngleConfig
@@ -160,6 +160,16 @@ class FreeAngleController:
         self._inp.max_velocity = [params.max_rate]
         self._inp.max_acceleration = [params.max_accel]
         self._inp.max_jerk = [params.max_jerk]
+        # every arm's rate loop as one ruckig problem, each joint on its own (``_profile_all``)
+        self._otg_all = Ruckig(n_arms)
+        self._inp_all = InputParameter(n_arms)
+        self._traj_all = Trajectory(n_arms)
+        self._inp_all.max_velocity = [params.max_rate] * n_arms
+        self._inp_all.max_acceleration = [params.max_accel] * n_arms
+        self._inp_all.max_jerk = [params.max_jerk] * n_arms
+        self._inp_all.synchronization = Synchronization.No
+        self._inp_all.control_interface = ControlInterface.Velocity
+        self._inp_all.target_acceleration = [0.0] * n_arms
 
     def reset(self) -> None:
         self.omega[:] = 0.0
@@ -233,6 +243,28 @@ class FreeAngleController:
         self._otg.calculate(inp, self._traj)
         _, v, acc = self._traj.at_time(min(dt, self._traj.duration))
         self.omega[a], self.accel[a] = v[0], acc[0]
+
+    def _profile_all(self, phi: list[float], velocity: list[float], dt: float) -> bool:
+        """``_profile`` to the rate ``velocity[a]`` for every arm at once: one unsynchronised ruckig problem, each
+        arm's profile its own time-optimal one, read at dt (or, where it ends sooner, at its own end, as the
+        single-arm call reads it), so the same doubles as the per-arm calls (measured on 300000 random states).
+        False, with nothing changed, if ruckig refuses the problem."""
+        inp = self._inp_all
+        r, acc = self.p.max_rate, self.p.max_accel
+        inp.current_position = phi
+        inp.current_velocity = [min(max(w, -r), r) for w in self.omega.tolist()]
+        inp.current_acceleration = [min(max(x, -acc), acc) for x in self.accel.tolist()]
+        inp.target_velocity = velocity
+        if self._otg_all.calculate(inp, self._traj_all) not in (Result.Working, Result.Finished):
+            return False
+        traj = self._traj_all
+        _, v, a = traj.at_time(dt)
+        for k, d in enumerate(traj.independent_min_durations):
+            if d < dt:
+                _, v_end, a_end = traj.at_time(d)
+                v[k], a[k] = v_end[k], a_end[k]
+        self.omega[:], self.accel[:] = v, a
+        return True
 
     def _plan(self, a: int, phi: float, rate: float, accel: float, target: float | None) -> Trajectory:
         """A jerk-limited trajectory for arm ``a``'s reference, planned once: from (phi, rate, accel), clipped
@@ -312,20 +344,27 @@ class FreeAngleController:
             return np.where(idle, phi, self.ref)
         # plain floats: numpy's scalar calls cost more than the arithmetic here (a third of D's frame, measured)
         rate_max, acc_max, jerk_max, taper, bound = p.max_rate, p.max_accel, p.max_jerk, p.taper, p.bound
+        phis, omegas, slopes = phi.tolist(), self.omega.tolist(), slope.tolist()
+        rates: list[float] = []
         for a in range(self.n):
-            phi_a = float(phi[a])
-            if self.switching[a]:
-                self._profile(a, phi_a, dt, float(self.target[a]))
-                if abs(self.target[a] - phi_a) < p.arrive and abs(self.omega[a]) < 0.05 * rate_max:
-                    self.switching[a] = False
-                continue
-            want = rate_max * math.tanh(p.gain * float(slope[a]) / rate_max)
+            phi_a = phis[a]
+            want = rate_max * math.tanh(p.gain * slopes[a] / rate_max)
             room = bound - phi_a if want > 0 else bound + phi_a
             x = min(max(room / taper, 0.0), 1.0)
             want *= x * x * (3.0 - 2.0 * x)
             # no faster than can still stop before the bound (braking at max_accel, after the jerk ramp)
-            stop = math.sqrt(2.0 * acc_max * max(room - abs(float(self.omega[a])) * acc_max / jerk_max, 0.0))
-            self._profile(a, phi_a, dt, None, min(max(want, -stop), stop))
+            stop = math.sqrt(2.0 * acc_max * max(room - abs(omegas[a]) * acc_max / jerk_max, 0.0))
+            rates.append(min(max(want, -stop), stop))
+        # no arm switching (nearly every frame): the arms' rate loops in one ruckig call
+        if self.switching.any() or not self._profile_all(phis, rates, dt):
+            for a in range(self.n):
+                phi_a = phis[a]
+                if self.switching[a]:
+                    self._profile(a, phi_a, dt, float(self.target[a]))
+                    if abs(self.target[a] - phi_a) < p.arrive and abs(self.omega[a]) < 0.05 * rate_max:
+                        self.switching[a] = False
+                    continue
+                self._profile(a, phi_a, dt, None, rates[a])
         # never further out than the bound or than the angle already reached (the IK's own bound may hold it
         # a little past the reference's: clipping it back in would be a jump)
         reach = np.maximum(p.bound, np.abs(phi))
