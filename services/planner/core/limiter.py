@@ -55,7 +55,8 @@ rest, within the limits) on and no command leaves [lower, upper], within the vel
 limits still. Those frames are counted in ``braked``; a last clip to the limits (``position_clipped``) is there
 for rounding only.
 
-Two of a frame's three ruckig calls are skipped where their outcome is proven without them (``fast=True``, the
+Two of a frame's three ruckig calls are skipped where their outcome is proven without them, and the arithmetic
+between the calls runs compiled (limiter_kernels.py: the same expressions, the same doubles) (``fast=True``, the
 default; the commands are the same bit for bit, tests/test_limiter_fast.py on the committed trajectories):
 
 - the plan to the target state within the frame, when no jerk within the limits could reach it in ``dt``: the
@@ -80,16 +81,15 @@ from typing import Literal
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
-# Target derivatives are kept this far inside the limits: ruckig refuses a target state it could not hold.
-TARGET_SLACK = 0.98
+from . import limiter_kernels as kern
+from .limiter_kernels import TARGET_SLACK, UNREACHABLE_MARGIN
+
 # The target-derivative fit's length (frames, 49 ms at 144 Hz), the velocity loop's time to close a gap, and the
 # share of a limit below which a fitted derivative is rounding (a target at rest): measured against each other
 # on the teleoperation runs (docs/results.md, "The acceleration- and jerk-limiter"; analysis/limiter_candidates.py).
 WINDOW = 7
 CATCH_UP_S = 0.5
 REST_TOL = 1e-9
-# A gap is out of a frame's reach (the fast path above) when it is this many times what the jerk limit can close.
-UNREACHABLE_MARGIN = 2.0
 # A target derivative beyond the limits: clipped to them ("clip"), or the target aimed at at rest ("rest", before)
 OverLimit = Literal["clip", "rest"]
 
@@ -153,6 +153,7 @@ class JointLimiter:
         self._two_j = 2.0 * self.j_max
         self._a_2j = self.a_max / (2.0 * self.j_max)
         self._a_2j_sq = self._a_2j**2
+        self._rest_v, self._rest_a = self.rest_tol * self.v_max, self.rest_tol * self.a_max
         self._otg = Ruckig(n)
         self._inp = InputParameter(n)
         self._inp.max_velocity = self.v_max.tolist()
@@ -258,6 +259,8 @@ class JointLimiter:
         """True if some joint cannot reach its target state within ``dt`` under its jerk limit (module docstring)."""
         if self.q is None:
             return False
+        if self.fast:
+            return bool(kern.out_of_reach(q_target, self.q, self.v, self.a, v_t, a_t, self.j_max, dt))
         jdt = UNREACHABLE_MARGIN * self.j_max * dt
         gap_a = a_t - self.a
         gap_v = v_t - self.v - self.a * dt
@@ -271,6 +274,8 @@ class JointLimiter:
     def _stops_within(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> bool:
         """True if the stop from (p, v, a) provably stays within the position limits (module docstring)."""
         a_max, j_max = self.a_max, self.j_max
+        if self.fast:
+            return bool(kern.stops_within(p, v, a, self.v_max, a_max, j_max, self._two_j, self.lower, self.upper))
         abs_v, abs_a = np.abs(v), np.abs(a)
         if (abs_v > self.v_max).any() or (abs_a > a_max).any():
             return False  # ruckig brakes into its limits first: not the stop bounded here
@@ -315,6 +320,22 @@ class JointLimiter:
 
     def _target_state(self, v_t: np.ndarray, a_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A fitted target velocity and acceleration as a state ruckig can be asked to reach."""
+        if self.fast and self.over_limit == "clip":  # the lines below, compiled (limiter_kernels.py)
+            v, a = np.empty(self.n), np.empty(self.n)
+            kern.target_state(
+                v_t,
+                a_t,
+                self._rest_v,
+                self._rest_a,
+                self._v_in,
+                self._a_in,
+                self.v_max,
+                self._two_j,
+                self.rest_tol > 0,
+                v,
+                a,
+            )
+            return v, a
         if self.rest_tol > 0:
             # the fit of a target at rest leaves rounding (1e-14 rad/s); taken as motion, it would send a target
             # at rest to the velocity loop, which circles it (measured: 0.1 rad of a 0.6 rad jump left after 1 s)
@@ -373,15 +394,36 @@ class JointLimiter:
             # exact target state from behind makes ruckig back off for a run-up, and with every joint
             # synchronised to the slowest one the whole cell falls behind a moving target (measured: 66 mrad).
             inp.control_interface = ControlInterface.Velocity
-            v_loop = v_t + (q_target - self.q) / self.catch_up_s
-            v_loop = _clip(v_loop, -self._v_in, self._v_in)
-            v_loop = _clip(
-                v_loop, -self._stopping_speed(self.q - self.lower), self._stopping_speed(self.upper - self.q)
-            )
-            room = np.maximum(self.v_max - np.abs(v_loop), 0.0)
-            outward = np.sqrt(self._two_j * room) * TARGET_SLACK
+            if self.fast and self._finite:  # the lines below, compiled (limiter_kernels.py)
+                v_loop, a_loop = np.empty(self.n), np.empty(self.n)
+                kern.velocity_loop(
+                    v_t,
+                    a_t,
+                    q_target,
+                    self.q,
+                    self.catch_up_s,
+                    self._v_in,
+                    self.lower,
+                    self.upper,
+                    self.a_max,
+                    self._a_2j,
+                    self._a_2j_sq,
+                    self.v_max,
+                    self._two_j,
+                    v_loop,
+                    a_loop,
+                )
+            else:
+                v_loop = v_t + (q_target - self.q) / self.catch_up_s
+                v_loop = _clip(v_loop, -self._v_in, self._v_in)
+                v_loop = _clip(
+                    v_loop, -self._stopping_speed(self.q - self.lower), self._stopping_speed(self.upper - self.q)
+                )
+                room = np.maximum(self.v_max - np.abs(v_loop), 0.0)
+                outward = np.sqrt(self._two_j * room) * TARGET_SLACK
+                a_loop = np.where(v_loop * a_t > 0, _clip(a_t, -outward, outward), a_t)
             inp.target_velocity = v_loop.tolist()
-            inp.target_acceleration = np.where(v_loop * a_t > 0, _clip(a_t, -outward, outward), a_t).tolist()
+            inp.target_acceleration = a_loop.tolist()
             inp.minimum_duration = None
             self._plan(inp, raise_errors=True)
             inp.control_interface = ControlInterface.Position
