@@ -11,8 +11,10 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-TARGET_SLACK = 0.98  # limiter.TARGET_SLACK (limiter.py imports it from here)
-UNREACHABLE_MARGIN = 2.0  # limiter.UNREACHABLE_MARGIN
+# Target derivatives are kept this far inside the limits: ruckig refuses a target state it could not hold.
+TARGET_SLACK = 0.98
+# A gap is out of a frame's reach (limiter.py's fast path) when it is this many times what the jerk limit can close.
+UNREACHABLE_MARGIN = 2.0
 
 
 @nb.njit(cache=True, inline="always")
