@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
@@ -98,9 +99,23 @@ def test_an_unreachable_stretch_warns_with_its_frames_and_fails_with_strict(shor
 
 
 def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path):
+    # teleop looped (15 min at 144 Hz): the replay must still be stepping when the signal arrives, and the
+    # compiled planner got through teleop's 90 s alone before it on the loaded machine
+    t = load_trajectory("teleop")
+    loops = 10
+    period = t.t[-1] - t.t[0] + (t.t[1] - t.t[0])
+    long = Trajectory(
+        "long",
+        np.concatenate([t.t + k * period for k in range(loops)]),
+        np.tile(t.position, (loops, 1)),
+        np.tile(t.quat_xyzw, (loops, 1)),
+    )
+    src = save_trajectory(long, tmp_path / "input" / "long.csv")
+    tmp_path = tmp_path / "run"
+    tmp_path.mkdir()
     out = tmp_path / "long.mcap"
     proc = subprocess.Popen(
-        _cli() + ["teleop", "--cell", CELL, "--scenario", "C", "--out", str(out), "--no-progress"],
+        _cli() + [str(src), "--cell", CELL, "--scenario", "C", "--out", str(out), "--no-progress"],
         stderr=subprocess.PIPE,
         text=True,
         cwd=REPO,
