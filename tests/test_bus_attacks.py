@@ -32,6 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 CELL = "ur5_trio"
 FORGED_STEP = 777_777  # marks the attacker's joint command, should it ever reach anyone
 SHOULDER_JUMP_RAD = 1.5
+WALK_STATES = 750  # states at rest that end the start walk: 1 s of the 3 arms' at 250 Hz
 STILL_RAD = 0.01  # the arms, holding the start pose, move less than this (measured: < 1e-4 rad)
 
 ATTACKER = textwrap.dedent(
@@ -96,9 +97,14 @@ def test_the_issues_attacks_fail_against_a_running_pipeline(tmp_path):
         observer = pipeline.open_session("recorder")
         try:
             with TypedSubscriber(observer, "state", CELL, states.append, arm="*"):
-                # at rest first: the launcher takes 0.3 s without commands for the end of the start walk, which a
-                # planner stalled on a busy machine can fake (measured once: "an arm moved 0.70 rad" of walk)
-                assert until(lambda: len(states) > 30 and _at_rest(states[-60:]), timeout=60)
+                # the start walk over first: once the planner has started (its log says so; before, the arms stand
+                # still too: measured once, the D start's 3.08 rad walk began after a rest check), a second of
+                # states at rest. The launcher takes 0.3 s without commands for the walk's end, which a planner
+                # stalled on a busy machine can fake (measured once: "an arm moved 0.70 rad" of walk)
+                planner_log = tmp_path / "planner.log"
+                assert until(lambda: "started from the measured state" in planner_log.read_text(), timeout=60)
+                walk_from = len(states)
+                assert until(lambda: len(states) > walk_from + WALK_STATES and _at_rest(states[-WALK_STATES:]), 90)
                 before = {s.arm: np.array(s.q) for s in states[-10:]}
                 first = len(states)
 
@@ -118,7 +124,6 @@ def test_the_issues_attacks_fail_against_a_running_pipeline(tmp_path):
                     timeout=120,
                 )
                 assert r.returncode == 0, r.stderr
-                planner_log = tmp_path / "planner.log"
                 assert until(lambda: "scenario D -> B" in planner_log.read_text())  # D: the default
                 assert until(lambda: len(states) > first + 60)
                 after = states[first:]
