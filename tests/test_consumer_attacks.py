@@ -208,23 +208,27 @@ def test_the_planner_refuses_nan_and_out_of_limit_states_at_start_and_after(tmp_
         with HealthWatch(session, CELL) as health:
             assert health.wait_for(lambda alive: "planner" in alive, timeout=60), planner.err()
 
-        def bad_states() -> None:
+        def bad_states(k: int) -> None:
+            # the planner takes the newest state only (latest wins), so each kind is the last of its burst in turn
             for a in cell.arms:
                 rest = [repr(v) for v in a.rest_q]
                 key = topic("state").key(CELL, a.name)
-                session.put(key, _state_json(a, ["NaN", *rest[1:]]))
-                session.put(key, _state_json(a, [*rest[:-1], "1e400"]))
                 past = a.rest_q.copy()
                 past[2] = a.upper[2] + 0.5
                 pub = pubs[a.name]
-                pub.put(
-                    JointState(
-                        header=pub.next_header(), arm=a.name, names=list(a.joint_names), q=list(past), dq=[0.0] * a.nq
-                    )
-                )
+                for kind in [(k + i) % 3 for i in range(1, 4)]:
+                    if kind == 0:
+                        session.put(key, _state_json(a, ["NaN", *rest[1:]]))
+                    elif kind == 1:
+                        session.put(key, _state_json(a, [*rest[:-1], "1e400"]))
+                    else:
+                        names = list(a.joint_names)
+                        pub.put(
+                            JointState(header=pub.next_header(), arm=a.name, names=names, q=list(past), dq=[0.0] * a.nq)
+                        )
 
-        for _ in range(100):  # 2 s of nothing but bad states while the planner waits to start
-            bad_states()
+        for k in range(100):  # 2 s of nothing but bad states while the planner waits to start
+            bad_states(k)
             time.sleep(0.02)
         assert planner.poll() is None, planner.err()
         assert not obs.commands  # it has not started from any of them
@@ -248,8 +252,8 @@ def test_the_planner_refuses_nan_and_out_of_limit_states_at_start_and_after(tmp_
             first = min((c for c in obs.commands if c.arm == a.name), key=lambda c: c.header.seq)
             assert first.header.seq == 0
             assert np.all(np.abs(np.subtract(first.q, a.rest_q)) <= a.velocity * GUARD_MAX_DT_S + 1e-9)
-        for _ in range(50):  # and after the start
-            bad_states()
+        for k in range(50):  # and after the start
+            bad_states(k)
             time.sleep(0.02)
         assert planner.poll() is None
         # and it still follows targets
