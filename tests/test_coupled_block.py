@@ -128,16 +128,19 @@ def test_the_blocks_free_rotation_turns_one_tool_and_holds_the_other(cell, rng):
 
 
 def test_the_manipulability_step_never_lowers_a_blocks_m(cell, rng):
-    for theta in (0.0, 1e-3):
+    """Judged by the arms' own m (their 7 joints' columns), summed over the block (whose gains here, 0.1 rad off
+    the start, are ~1e-4: below the cell's theta_m, so smaller ones are tried)."""
+    for theta in (0.0, 5e-5):
         planner = Planner(cell, "C", theta_m=theta)
         step, blocks = planner.manip, planner.blocks
         q0 = planner.start()
         fired = 0
         for _ in range(5):
             q = np.clip(q0 + rng.normal(0, 0.1, cell.nq), cell.lower, cell.upper)
-            res = step(q, planner.ik.tools.compute(q)[2])
-            m_next = blocks.sum(step.m_at(res.q_next))
-            m_now = blocks.sum(res.m)
+            jac = planner.ik.tools.compute(q)[2]
+            res = step(q, jac)
+            m_next = blocks.sum(step.m_own(planner.ik.tools.compute(res.q_next)[2]))
+            m_now = blocks.sum(step.m_own(jac))
             for b in range(blocks.n):
                 arms = blocks.arms[blocks.arm_ptr[b] : blocks.arm_ptr[b + 1]]
                 if not res.choice[arms].any():
@@ -147,6 +150,31 @@ def test_the_manipulability_step_never_lowers_a_blocks_m(cell, rng):
                 # each chosen step gained over theta alone; added, they still raise the block's m
                 assert m_next[b] > m_now[b]
         assert fired > 0
+
+
+def test_the_step_is_judged_by_the_arms_own_m_not_with_the_base(cell):
+    """At the settled start on yumi_pair_omni's circle the right arms rest on their -45 degree free-angle bound;
+    their step off it raises m over arm + base by more than theta_m while the arm's own m falls: it is not taken
+    (it was, on every frame, and the rest-regularised solve took it back)."""
+    planner = Planner(cell, "C")
+    q = planner.start()
+    step, b = planner.manip, planner.blocks
+    jac = planner.ik.tools.compute(q)[2]
+    res = step(q, jac)
+    m_base, dq = step.steps(jac, step.dt)
+    own = step.m_own(jac)
+    assert np.all(own < 0.1) and np.all(m_base > 0.5)  # the base's columns dominate m over arm + base
+    raised_with_base = False
+    for a in range(len(cell.arms)):
+        for sign in (1.0, -1.0):
+            q_s = np.clip(q + sign * dq[a], cell.lower, cell.upper)
+            jac_s = planner.ik.tools.compute(q_s)[2]
+            gain_base = b.sum(step.m_of(jac_s))[b.arm_block[a]] - b.sum(m_base)[b.arm_block[a]]
+            gain_own = b.sum(step.m_own(jac_s))[b.arm_block[a]] - b.sum(own)[b.arm_block[a]]
+            raised_with_base |= gain_base > step.theta_m and gain_own < step.theta_m
+            if res.choice[a] == sign:
+                assert gain_own > step.theta_m
+    assert raised_with_base or cell.config.name != "yumi_pair_omni"
 
 
 def test_log_m_gradient_of_a_shared_base_is_both_arms(cell, rng):
@@ -172,6 +200,28 @@ def test_a_non_finite_block_stays_put_and_the_other_converges(cell, rng):
     block = np.arange(ik.block_start[0], ik.block_stop[0])
     np.testing.assert_array_equal(r.q[block], ik.clip(q0)[block])
     assert r.pos_err[2:].max() < 1e-4
+
+
+def test_c_on_the_omni_yumi_takes_no_step_it_would_undo_on_the_circle():
+    """yumi_pair_omni's C on circle (its approach and the first part of the loop) takes B's solutions at B's
+    Newton iterations: no step the rest-regularised solve would take back (it took 4.1 iterations a frame
+    for them, against B's 0.95, with C's solutions B's to 4e-6 rad)."""
+    from bench.common import DT, payload_poses
+
+    cell = CellModel.load("yumi_pair_omni")
+    poses = payload_poses(cell, "circle", 700)
+    runs = {}
+    for scenario in ("B", "C"):
+        planner = Planner(cell, scenario)
+        planner.start()
+        outs = [planner.step(pose, DT) for pose in poses]
+        runs[scenario] = outs
+    assert not any(o.manip_choice.any() for o in runs["C"])
+    q_b, q_c = (np.array([o.q for o in runs[s]]) for s in "BC")
+    assert np.abs(q_c - q_b).max() < 1e-5
+    it_b, it_c = (np.mean([o.iterations.max() for o in runs[s]]) for s in "BC")
+    assert it_c <= it_b + 0.05 and it_c < 1.5
+    assert max(o.pos_err.max() for o in runs["C"]) < 1e-4
 
 
 def _carry(cell, scenario, length=1.2, yaw_deg=0.0, n=600):

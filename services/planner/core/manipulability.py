@@ -32,7 +32,9 @@ def free_rotation_step(jac_local: np.ndarray, damping: float) -> np.ndarray:
 class StepResult:
     q_next: np.ndarray  # the next initial guess
     m: np.ndarray  # (A,) m at the solution
-    m_plus: np.ndarray  # (A,) m at the arm's + step (its block's summed m, where the block has more arms)
+    # (A,) the m the step is judged by at the arm's + step: its block's summed m of the arms' own joints (the arm's
+    # m on a fixed base; see ManipulabilityStep)
+    m_plus: np.ndarray
     m_minus: np.ndarray
     choice: np.ndarray  # (A,) 0 none, +1 plus, -1 minus
 
@@ -44,7 +46,19 @@ class ManipulabilityStep:
     tool about its bar while holding the block's other tools (the block's stacked Jacobian,
     ``kernels.free_rotation_step``), and moves the base and the other arms' joints as well: it is judged by the
     block's m (the sum over its arms) at that arm's step alone, so the cell takes one pass a sign per arm of the
-    largest block; the chosen steps are added. With one arm a block this is the paper's step, two passes."""
+    largest block; the chosen steps are added. With one arm a block this is the paper's step, two passes.
+
+    On a mobile base the step moves the base's joints like the arm's (J+ over all of them), but it is judged by
+    the arms' own m (each arm's 6 or 7 columns, ``own_start``: the m of the tables and of a fixed cell), not by m
+    over arm + base. θ_m is the paper's, an absolute gain on an arm's m (0.01-0.04 on a YuMi arm); over arm + base
+    a YuMi arm's m is 0.87-0.96, dominated by the base's columns, and moves by other steps than the arm's: on
+    yumi_pair_omni's right arms (free angle on its -45 degree bound) the step off the bound raised m over arm +
+    base by 0.0018 where the arm's own fell by 4e-5, was taken on every frame, and the rest-regularised solve
+    took it back (C's solution B's to 4e-6 rad), at 4.1 Newton iterations a frame against B's 0.95. Judged by the
+    arm's own m it is never taken there, as on the fixed yumi_pair. Nor on the UR5s' bases (circle, carry): the
+    base's yaw takes part of the rotation, and the arm's own m gains 2e-5 against θ_m = 1e-4 (over arm + base the
+    step was taken on every frame and, at the bound, taken back). Without a base ``own_start`` is the block's
+    start and nothing changes (the fixed cells' C, bit for bit)."""
 
     def __init__(
         self,
@@ -57,7 +71,10 @@ class ManipulabilityStep:
         lower: np.ndarray,
         upper: np.ndarray,
         tools: ToolFrames | None = None,
+        own_start: np.ndarray | None = None,
     ):
+        """``own_start`` (A,): each arm's first own joint in q (past its mobile base's joints); default the
+        block's start (a cell without bases)."""
         self.model = model
         self.frames, self.blocks = frames, blocks
         self.arm_start, self.arm_stop = blocks.arm_start, blocks.arm_stop
@@ -65,6 +82,8 @@ class ManipulabilityStep:
         self.tools = tools or ToolFrames(model, frames, self.arm_start, self.arm_stop, list(blocks.columns))
         self.dt, self.theta_m, self.damping = dt, theta_m, damping
         self.lower, self.upper = lower, upper
+        self.own_start = self.arm_start if own_start is None else np.asarray(own_start, dtype=np.int64)
+        self._own_differs = bool(np.any(self.own_start != self.arm_start))
 
     def m_at(self, q: np.ndarray) -> np.ndarray:
         return self.m_of(self.tools.compute(q)[2])
@@ -72,6 +91,14 @@ class ManipulabilityStep:
     def m_of(self, jac_local: np.ndarray) -> np.ndarray:
         out = np.empty(len(self.frames))
         kernels.manipulability(jac_local, self.arm_start, self.arm_stop, out)
+        return out
+
+    def m_own(self, jac_local: np.ndarray) -> np.ndarray:
+        """(A,) m of each arm's own joints (``m_of`` where no arm is on a base)."""
+        if not self._own_differs:
+            return self.m_of(jac_local)
+        out = np.empty(len(self.frames))
+        kernels.manipulability(jac_local, self.own_start, self.arm_stop, out)
         return out
 
     def steps(self, jac_local: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -86,14 +113,15 @@ class ManipulabilityStep:
     def __call__(self, q: np.ndarray, jac_local: np.ndarray) -> StepResult:
         b = self.blocks
         m, dq = self.steps(jac_local, self.dt)
-        block_m = b.sum(m)[b.arm_block]  # m itself where every block is one arm
+        judged = self.m_own(jac_local) if self._own_differs else m
+        block_m = b.sum(judged)[b.arm_block]  # m itself where every block is one arm
         m_plus, m_minus = np.empty_like(m), np.empty_like(m)
         for slot in range(b.max_arms):
             moved = b.slot == slot
             d = dq[moved].sum(axis=0)
             for sign, out in ((1.0, m_plus), (-1.0, m_minus)):
                 q_s = np.minimum(np.maximum(q + d if sign > 0 else q - d, self.lower), self.upper)
-                out[moved] = b.sum(self.m_at(q_s))[b.arm_block][moved]
+                out[moved] = b.sum(self.m_own(self.tools.compute(q_s)[2]))[b.arm_block][moved]
         best = np.where(m_plus >= m_minus, 1, -1)
         gain = np.maximum(m_plus, m_minus) - block_m
         choice = np.where(gain > self.theta_m, best, 0)

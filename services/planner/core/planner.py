@@ -130,6 +130,7 @@ class Planner:
             cell.lower,
             cell.upper,
             tools=self.ik.tools,
+            own_start=self.ik.arm_start + np.array([a.n_base for a in cell.arms], dtype=np.int64),
         )
         self.free = scenario in ("B", "C", "D")
         self.fa = FreeAngleParams.from_config(
