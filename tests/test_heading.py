@@ -233,6 +233,43 @@ def test_a_base_under_two_arms_follows_the_mean_of_their_handles():
         HeadingPlanner(np.zeros((1, 2)), BOUNDS, carried=[()])
 
 
+def test_the_handle_positions_drive_the_bases_as_the_targets_do():
+    """``step_positions`` (the planner's: the targets' positions it solves for) takes the bases where
+    ``step_targets`` does, to the bit, one-arm bases and a base under two arms alike; a non-finite or short
+    positions array is refused with nothing changed."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(3)
+    for arms, carried in ((np.array([0, 1]), None), (np.array([0]), [(0, 2)])):
+        k = len(arms)
+        a, b = (
+            HeadingPlanner(
+                np.zeros((k, 2)),
+                BaseBounds(*(np.full(k, x) for x in (1.5, 2.0, 1.5, 3.0, 30.0, 60.0))),
+                arms=arms,
+                carried=carried,
+            )
+            for _ in range(2)
+        )
+        for hp in (a, b):
+            hp.reset(np.zeros((k, 3)))
+        for step in range(300):
+            pos = np.array([[0.3, 0.1, 0.3], [0.2, -0.2, 0.3], [0.5, 0.4, 0.2]]) * (1 + 0.002 * step)
+            pos += rng.normal(0, 1e-4, pos.shape)
+            targets = [pin.SE3(np.eye(3), p) for p in pos]
+            np.testing.assert_array_equal(a.step_targets(targets, DT), b.step_positions(pos, DT))
+        before = b.pose
+        bad = pos.copy()
+        bad[0, 1] = np.nan
+        with pytest.raises(ValueError, match="finite"):
+            b.step_positions(bad, DT)
+        with pytest.raises(ValueError, match="handle positions"):
+            b.step_positions(pos[:1], DT)
+        with pytest.raises(ValueError, match="dt must be"):
+            b.step_positions(pos, float("nan"))
+        np.testing.assert_array_equal(b.pose, before)
+
+
 def _corner(towards: bool) -> tuple[np.ndarray, int]:
     """A base facing its handle 0.4 m ahead (+x) round square2m's first corner (along +x, then +y): the poses and
     the corner's frame."""

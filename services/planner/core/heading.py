@@ -37,6 +37,7 @@ Pure: numpy and a compiled per-frame kernel, no I/O; ``HeadingPlanner.step`` is 
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import numba as nb
@@ -108,6 +109,23 @@ def _drive_dot(psi, turn, ux, uy, hx, hy):
     end, mid = psi + turn, psi + 0.5 * turn
     sign = 1.0 if np.cos(end) * ux + np.sin(end) * uy >= 0.0 else -1.0
     return sign * (np.cos(mid) * hx + np.sin(mid) * hy)
+
+
+@nb.njit(cache=True)
+def _gather(positions, carried, counts, out):
+    """Each base's handle (x, y) into ``out`` (k, 2): the mean over its ``counts[i]`` arms ``carried[i, :]`` of
+    ``positions`` (A, 3), summed in np.mean's order; False if one is not finite."""
+    for i in range(out.shape[0]):
+        n = counts[i]
+        for c in range(2):
+            t = positions[carried[i, 0], c]
+            for m in range(1, n):
+                t += positions[carried[i, m], c]
+            t = t / n
+            if not np.isfinite(t):
+                return False
+            out[i, c] = t
+    return True
 
 
 @nb.njit(cache=True)
@@ -302,6 +320,10 @@ class HeadingPlanner:
         if len(self.carried) != k or any(not c for c in self.carried):
             raise ValueError(f"carried must name the arms of each of the {k} bases")
         self._one_arm_each = all(len(c) == 1 for c in self.carried)
+        width = max(len(c) for c in self.carried)
+        self._carried = np.array([list(c) + [c[0]] * (width - len(c)) for c in self.carried], dtype=np.int64)
+        self._counts = np.array([len(c) for c in self.carried], dtype=np.int64)
+        self._n_arms = 1 + max(max(c) for c in self.carried)
         b = bounds
         for name in ("speed", "yaw_rate", "accel", "yaw_accel", "jerk", "yaw_jerk"):
             x = np.asarray(getattr(b, name), dtype=float)
@@ -386,14 +408,31 @@ class HeadingPlanner:
         xy = [np.mean([targets[i].translation[:2] for i in c], axis=0) for c in self.carried]
         return self.step(np.array(xy), dt)
 
+    def step_positions(self, positions: np.ndarray, dt: float) -> np.ndarray:
+        """``step_targets`` from the handle targets' positions (A, 3), the array the IK solves for (the planner
+        builds it once for both: from the SE3s it cost as much as the heading planner's own frame)."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        pos = np.asarray(positions, dtype=float)
+        if pos.ndim != 2 or pos.shape[0] < self._n_arms or pos.shape[1] != 3:
+            raise ValueError(f"the handle positions must be (at least {self._n_arms}, 3) numbers")
+        h = np.empty((self.k, 2))
+        if not _gather(pos, self._carried, self._counts, h):
+            raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
+        return self._push(h, dt)
+
     def step(self, handles_xy: np.ndarray, dt: float) -> np.ndarray:
         """The bases' poses (k, 3) after a frame of ``dt`` seconds towards the handles at ``handles_xy``."""
-        if not (np.isfinite(dt) and dt > 0):
+        if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         h = np.asarray(handles_xy, dtype=float)
-        if h.shape != (self.k, 2) or not np.all(np.isfinite(h)):
+        if h.shape != (self.k, 2) or not np.isfinite(h).all():
             raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
-        self._handles = h.copy()
+        return self._push(h.copy(), dt)
+
+    def _push(self, h: np.ndarray, dt: float) -> np.ndarray:
+        """A frame towards the handles ``h`` (k, 2, checked, the planner's own from here on)."""
+        self._handles = h
         # The reference came the time the bases drove since the one before: this frame's and what ``advance``
         # drove them meanwhile. (This frame's alone made the live fit see a target step's motion over the time
         # since the last catch-up command, up to 5x the payload's speed: the bases hunted, docs/mobile_bases.md.)

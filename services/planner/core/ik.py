@@ -374,16 +374,17 @@ class CellIK:
         free: bool,
         max_iterations: int | None = None,
         terms: FreeAngleTerms | None = None,
+        positions: np.ndarray | None = None,
     ) -> IKResult:
+        """``positions`` (A, 3): the targets' translations where the caller has them already."""
         t0 = time.perf_counter()
         p = self.params
         max_it = p.max_iterations if max_iterations is None else max_iterations
         q_ref = self.regularization_target(q_ref)
         rot_T = np.array([t.rotation.T for t in targets])
-        pos_t = np.array([t.translation for t in targets])
-        q_init = self.clip(q_init)
+        pos_t = np.array([t.translation for t in targets]) if positions is None else positions
+        q_init = self.clip(q_init)  # a new array
         if self.hold is not None:
-            q_init = q_init.copy()
             q_init[self.diff_q] = self.hold
         if self.compiled and (terms is None or terms.w_m <= 0.0 or terms.tangent is not None):
             ev, cost, iterations, converged = self._solve_compiled(q_init, rot_T, pos_t, q_ref, free, max_it, terms)

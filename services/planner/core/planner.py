@@ -173,6 +173,7 @@ class Planner:
         held = np.zeros(self.blocks.n, dtype=bool)
         held[self.ik.block_of[self.ik.diff_q.ravel()]] = True
         self._held_block = (held & (np.diff(self.blocks.arm_ptr) == 1))[self.ik.block_of]
+        self._any_held_block, self._all_held_block = bool(self._held_block.any()), bool(self._held_block.all())
         # the last step's solve (targets, regularisation target, D's free-angle terms), for advance_bases
         self._objective: tuple[list[pin.SE3], np.ndarray, FreeAngleTerms | None] | None = None
 
@@ -349,14 +350,16 @@ class Planner:
         t0 = time.perf_counter()
         targets = self.cell.handle_targets(payload)
         dt = NOMINAL_FRAME_S if dt_s is None else dt_s
+        positions = None  # the targets' positions, built once where the heading planner needs them too
         if self.heading is not None and not self._starting:
-            self.ik.hold = self.heading.step_targets(targets, dt if base_dt_s is None else base_dt_s)
+            positions = np.array([t.translation for t in targets])
+            self.ik.hold = self.heading.step_positions(positions, dt if base_dt_s is None else base_dt_s)
         if self.scenario == "D":
-            return self._step_d(targets, dt, t0)
+            return self._step_d(targets, dt, t0, positions)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
         if self.mobile:
             self.ik.base_ref = self.q
-        r: IKResult = self.ik.solve(targets, self._start_point(), q_ref, self.free)
+        r: IKResult = self.ik.solve(targets, self._start_point(), q_ref, self.free, positions=positions)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_ref)
@@ -498,7 +501,7 @@ class Planner:
     def _log_m(self, r: IKResult) -> tuple[np.ndarray, np.ndarray]:
         return manip_gradient.log_manipulability(r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop)
 
-    def _step_d(self, targets: list[pin.SE3], dt: float, t0: float) -> StepOutput:
+    def _step_d(self, targets: list[pin.SE3], dt: float, t0: float, positions: np.ndarray | None = None) -> StepOutput:
         q_guess = self.q_guess
         if q_guess is None:
             raise RuntimeError("call start() before step()")
@@ -513,7 +516,7 @@ class Planner:
             np.minimum.at(per_block, self.blocks.arm_block, scale)
             tangent = (tangent[0], tangent[1] * per_block[self.ik.block_of])
         terms = self._terms(self.phi_ref, self.steer.w_phi(), tangent)
-        r = self.ik.solve(targets, start, q_guess, True, terms=terms)
+        r = self.ik.solve(targets, start, q_guess, True, terms=terms, positions=positions)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
@@ -583,13 +586,14 @@ class Planner:
         if self.warm_start != "extrapolate" or self.q is None or self.q_before is None:
             return q_guess
         motion = self.q - self.q_before
-        if self._q_before2 is not None and self._held_block.any():
+        if self._q_before2 is not None and self._any_held_block:
             # an arm on a base the heading planner drives answers the base's motion, which accelerates and turns
             # (jerk-bounded): its last motion's change is carried on as well (ur5_trio_diffdrive's Newton
             # iterations on circle 1.41 -> 0.98 a frame, ur5_trio's 0.93; errors as before to 1e-4 mm). Not on a
             # YuMi's coupled block, whose solves stop short of convergence: there the second difference carries
             # the solver's slack, and carried on it took carry C's p99 from 140 to 537 mm (square2m A's 47 to 57 mm)
-            motion += np.where(self._held_block, motion - (self.q_before - self._q_before2), 0.0)
+            change = motion - (self.q_before - self._q_before2)
+            motion += change if self._all_held_block else np.where(self._held_block, change, 0.0)
         jumped = np.maximum.reduceat(np.abs(motion), self.ik.block_start) > MAX_PREDICTED_STEP
         motion[jumped[self.ik.block_of]] = 0.0
         return self.ik.clip(q_guess + motion)
