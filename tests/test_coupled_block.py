@@ -26,7 +26,10 @@ from tests.test_manip_gradient import (  # noqa: F401
     test_gradient_matches_central_differences,
     test_log_m_is_the_log_of_m,
 )
-from tests.test_manipulability import test_manipulability_matches_numpy_and_compiled  # noqa: F401
+from tests.test_manipulability import (  # noqa: F401
+    test_manipulability_matches_numpy_and_compiled,
+    test_the_compiled_step_is_the_numpy_statement_to_the_bit,
+)
 from tests.test_scenario_d import (  # noqa: F401
     test_kernel_with_d_terms_matches_the_numpy_reference,
     test_no_terms_and_zero_terms_give_the_same_bits,

@@ -75,3 +75,22 @@ def test_scenario_c_raises_m_at_rest_where_the_step_fires(cell):
     m_b = b.step(cell.home).manipulability
     m_c = c.step(cell.home).manipulability
     assert np.all(m_c >= m_b - 1e-9)
+
+
+def test_the_compiled_step_is_the_numpy_statement_to_the_bit(cell, rng, random_q):
+    """``ManipulabilityStep.__call__`` (one compiled call) and ``reference`` (numpy): the same next guess, m, m at
+    both candidates and choice, at random configurations, with thresholds that let none, some and all fire."""
+    planner = Planner(cell, "C")
+    step = planner.manip
+    assert step.compiled
+    fired = 0
+    for _ in range(20):
+        q = random_q(cell, rng)
+        jac = planner.ik.tools.compute(q)[2]
+        for theta in (0.0, 1e-4, 1e-3):
+            step.theta_m = theta
+            a, b = step(q, jac), step.reference(q, jac)
+            for field in ("q_next", "m", "m_plus", "m_minus", "choice"):
+                np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+            fired += int(np.count_nonzero(a.choice))
+    assert fired > 0

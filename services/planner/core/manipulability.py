@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 import pinocchio as pin
 
 from kinematics.blocks import Blocks
-from kinematics.tool_frames import ToolFrames
+from kinematics.tool_frames import ToolFrames, tool_kinematics
 
 from . import kernels
 
@@ -26,6 +27,74 @@ def free_rotation_step(jac_local: np.ndarray, damping: float) -> np.ndarray:
     jjt = jjt + (damping**2) * np.eye(6)
     y = np.linalg.solve(jjt, np.broadcast_to(E_ROT_X, jjt.shape[:-1])[..., None])[..., 0]
     return np.einsum("aij,ai->aj", jac_local, y)
+
+
+@nb.njit(cache=True)
+def _own_m_sums(jac_local, own_start, arm_stop, arm_block, n_blocks, m, sums):
+    """m of each arm's own joints into ``m`` (A,) and their sums per block into ``sums`` (B,), in the arms' order
+    (np.bincount's)."""
+    for b in range(n_blocks):
+        sums[b] = 0.0
+    for a in range(m.shape[0]):
+        d = kernels._det(kernels._jjt(jac_local, a, own_start[a], arm_stop[a]))
+        m[a] = np.sqrt(d) if d > 0.0 else 0.0
+        sums[arm_block[a]] += m[a]
+
+
+@nb.njit(cache=True)
+def _step_kernel(
+    q, jac_local, tk, arm_start, arm_stop, own_start, arm_ptr, block_arms, arm_block, slot, max_arms, damping, dt,
+    theta_m, lower, upper, m, m_plus, m_minus, choice, q_next
+):  # fmt: skip
+    """``ManipulabilityStep.__call__``'s arithmetic in one compiled call, in its order (the same doubles): the
+    free-rotation steps, each slot's two candidates through the tool kinematics (``tk``: ToolFrames.kernel_args),
+    the arms' own m summed per block, the choice and the next guess."""
+    A, nq = m.shape[0], q.shape[0]
+    n_blocks = arm_ptr.shape[0] - 1
+    dq = np.zeros((A, jac_local.shape[2]))
+    kernels.free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, dt, m, dq)
+    own, sums = np.empty(A), np.empty(n_blocks)
+    _own_m_sums(jac_local, own_start, arm_stop, arm_block, n_blocks, own, sums)
+    block_m = np.empty(A)
+    for a in range(A):
+        block_m[a] = sums[arm_block[a]]
+    (parent, kind, idx_q, P_rot, P_trans, o_rot, o_trans, Jw, tool_joint, oMi, iMf, col_ptr, cols) = tk
+    rot, pos, jl = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, jac_local.shape[2]))
+    d, q_s = np.zeros(nq), np.empty(nq)
+    for sl in range(max_arms):
+        d[:] = 0.0
+        for a in range(A):
+            if slot[a] == sl:
+                for j in range(nq):
+                    d[j] += dq[a, j]
+        for sign in (1.0, -1.0):
+            for j in range(nq):
+                v = q[j] + d[j] if sign > 0 else q[j] - d[j]
+                v = max(v, lower[j])
+                q_s[j] = min(v, upper[j])
+            tool_kinematics(
+                q_s, parent, kind, idx_q, P_rot, P_trans, o_rot, o_trans, Jw, tool_joint, oMi, iMf, col_ptr, cols,
+                rot, pos, jl,
+            )  # fmt: skip
+            _own_m_sums(jl, own_start, arm_stop, arm_block, n_blocks, own, sums)
+            for a in range(A):
+                if slot[a] == sl:
+                    if sign > 0:
+                        m_plus[a] = sums[arm_block[a]]
+                    else:
+                        m_minus[a] = sums[arm_block[a]]
+    for j in range(nq):
+        d[j] = 0.0
+    for a in range(A):
+        best = 1 if m_plus[a] >= m_minus[a] else -1
+        gain = max(m_plus[a], m_minus[a]) - block_m[a]
+        choice[a] = best if gain > theta_m else 0
+        if choice[a] != 0:
+            for j in range(nq):
+                d[j] += choice[a] * dq[a, j]
+    for j in range(nq):
+        v = max(q[j] + d[j], lower[j])
+        q_next[j] = min(v, upper[j])
 
 
 @dataclass
@@ -84,6 +153,8 @@ class ManipulabilityStep:
         self.lower, self.upper = lower, upper
         self.own_start = self.arm_start if own_start is None else np.asarray(own_start, dtype=np.int64)
         self._own_differs = bool(np.any(self.own_start != self.arm_start))
+        self._tk = self.tools.kernel_args() if self.tools.joints is not None else None
+        self.compiled = self._tk is not None  # False: the numpy statement below (the tests compare the two)
 
     def m_at(self, q: np.ndarray) -> np.ndarray:
         return self.m_of(self.tools.compute(q)[2])
@@ -111,6 +182,20 @@ class ManipulabilityStep:
         return m, dq
 
     def __call__(self, q: np.ndarray, jac_local: np.ndarray) -> StepResult:
+        if self.compiled and self._tk is not None:
+            b, A = self.blocks, len(self.frames)
+            m, m_plus, m_minus = np.empty(A), np.empty(A), np.empty(A)
+            choice, q_next = np.empty(A, dtype=np.int64), np.empty(len(q))
+            _step_kernel(
+                np.asarray(q, dtype=float), jac_local, self._tk, self.arm_start, self.arm_stop, self.own_start,
+                b.arm_ptr, b.arms, b.arm_block, b.slot, b.max_arms, float(self.damping), float(self.dt),
+                float(self.theta_m), self.lower, self.upper, m, m_plus, m_minus, choice, q_next,
+            )  # fmt: skip
+            return StepResult(q_next, m, m_plus, m_minus, choice)
+        return self.reference(q, jac_local)
+
+    def reference(self, q: np.ndarray, jac_local: np.ndarray) -> StepResult:
+        """The step in numpy, statement by statement what ``_step_kernel`` compiles."""
         b = self.blocks
         m, dq = self.steps(jac_local, self.dt)
         judged = self.m_own(jac_local) if self._own_differs else m
