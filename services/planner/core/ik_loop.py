@@ -10,6 +10,11 @@ iterates and results are the reference loop's to the bit (tests/test_ik_loop.py 
 trajectories, every scenario). The reference stays the readable statement and serves what this does not compile:
 a model with joints joint_kernels does not cover, and the m term evaluated at every trial point (D's
 ``linearize: false`` candidate).
+
+numba's on-disk cache keys a function by its own file only: the loop compiled here keeps the callees it was
+compiled with (kernels.newton_system, curvature, the tool kinematics) until this file changes or __pycache__ is
+cleared. A change to a callee's arithmetic therefore comes with a change here (this paragraph came with
+newton_system's sparse accumulation over a shared block's arms), or a checkout runs the old callee.
 """
 
 from __future__ import annotations

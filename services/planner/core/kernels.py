@@ -123,19 +123,44 @@ def newton_system(
         H = np.zeros((n, n))
         g = np.zeros(n)
         c = 0.0
+        several = arm_ptr[b + 1] - arm_ptr[b] > 1
+        live = np.empty(n, dtype=np.int64)
         for ia in range(arm_ptr[b], arm_ptr[b + 1]):
             a = block_arms[ia]
             r0 = 6 * a
-            for row in range(6):
-                if free and row == 3:
-                    continue
-                r = err[a, row]
-                c += w_err * r * r
+            if several:
+                # an arm of a shared block: its Jacobian is zero on the other arms' joints, whose products add
+                # nothing; only its own columns are summed (in the same order)
+                nl = 0
                 for j in range(n):
-                    jj = jac[r0 + row, s + j]
-                    g[j] += 2.0 * w_err * jj * r
-                    for k in range(j + 1):
-                        H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
+                    for row in range(6):
+                        if jac[r0 + row, s + j] != 0.0:
+                            live[nl] = j
+                            nl += 1
+                            break
+                for row in range(6):
+                    if free and row == 3:
+                        continue
+                    r = err[a, row]
+                    c += w_err * r * r
+                    for jl in range(nl):
+                        j = live[jl]
+                        jj = jac[r0 + row, s + j]
+                        g[j] += 2.0 * w_err * jj * r
+                        for kl in range(jl + 1):
+                            k = live[kl]
+                            H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
+            else:
+                for row in range(6):
+                    if free and row == 3:
+                        continue
+                    r = err[a, row]
+                    c += w_err * r * r
+                    for j in range(n):
+                        jj = jac[r0 + row, s + j]
+                        g[j] += 2.0 * w_err * jj * r
+                        for k in range(j + 1):
+                            H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
             if free and w_phi[a] > 0.0:
                 dp = err[a, 3] - phi_ref[a]
                 c += w_phi[a] * dp * dp
@@ -193,6 +218,8 @@ def newton_system(
                     H[k, j] = 0.0
                 H[j, j] = 1.0
                 g[j] = 0.0
+        factored = False  # Lf holds H's Cholesky factor already (the curved blocks' test made it)
+        Lf = H
         if curved[b]:
             Hs = H.copy()
             floor = np.empty(n)
@@ -204,8 +231,10 @@ def newton_system(
                 for k in range(n):
                     if not held[s + k]:
                         Hs[j, k] += curv[s + j, s + k]
-            if cholesky_pd(Hs.copy(), floor):
+            Lf = Hs.copy()
+            if cholesky_pd(Lf, floor):
                 H = Hs
+                factored = True  # every pivot above its floor: _cholesky_solve's factor, to the bit
         gn = 0.0
         for j in range(n):
             gn += g[j] * g[j]
@@ -213,8 +242,11 @@ def newton_system(
         cost[b] = c
         grad_norm[b] = np.sqrt(gn)
         x = np.zeros(n)
-        Hc = H.copy()
-        _cholesky_solve(Hc, g, x)
+        if factored:
+            _solve_factored(Lf, g, x)
+        else:
+            Hc = H.copy()
+            _cholesky_solve(Hc, g, x)
         # A zone the step would enter but whose penalty is not active here is invisible to this model, so the
         # step leaps far past its edge. Solve once more with the penalty of every zone the step enters, as if
         # active (its Gauss-Newton model): the step then stops near the edge.
