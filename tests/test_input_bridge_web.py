@@ -19,6 +19,8 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from bench.bridge_process import BridgeProcess
+from schemas.messages import Header, JointState
+from schemas.topics import TOPICS
 from services.input_bridge.pairing import derive_key
 from services.input_bridge.session import session_key, ws_hello_proof
 from services.input_bridge.site import STATIC_DIR, canonical_path
@@ -336,3 +338,42 @@ def test_without_pairing_the_page_pairs_with_a_bare_hello(tmp_path):
         assert asyncio.run(attempt(bridge.ws_url, '{"type": "hello", "client": "webxr-page"}')) == (1000, "welcome")
         assert asyncio.run(attempt(bridge.ws_url, "[" * 4000))[0] == 1009  # the hello is bounded all the same
         assert bridge.diagnostics(lambda d: d.counts["ws_paired"] == 1).counts["hello_oversized"] == 1
+
+
+async def _page_sees_a_state(url: str, pub, state: str) -> dict:
+    """A paired page: the relay's subscriber appears, a joint state put on the bus reaches the page."""
+    async with connect(url, open_timeout=30) as ws:
+        await ws.recv()  # the challenge
+        await ws.send('{"type": "hello", "client": "webxr-page"}')
+        assert json.loads(await asyncio.wait_for(ws.recv(), 30))["type"] == "welcome"
+        deadline = time.monotonic() + 20
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        assert pub.matching_status.matching, "no relay subscriber while a page is paired"
+        while time.monotonic() < deadline:
+            pub.put(state)
+            try:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
+            except TimeoutError:
+                continue
+            if msg["type"] == "state":
+                return msg
+        raise AssertionError("the paired page got no joint state")
+
+
+def test_the_bus_is_relayed_only_while_a_page_is_paired(tmp_path):
+    """No page, no subscriber on the relayed keys: a joint state costs the bridge nothing (before: a Python
+    callback, with its GIL hand-over, for each of the simulator's 750 a second). A paired page gets them; once it
+    closes the subscriber is gone again."""
+    state = JointState(header=Header(seq=0, stamp_ns=1), arm="ur5_0", names=["j"], q=[0.5], dq=[0.0])
+    with BridgeProcess(tmp_path, code=None) as bridge:
+        bridge.diagnostics()  # our session is on the bridge's bus
+        session = bridge._session
+        assert session is not None
+        pub = session.declare_publisher(TOPICS["state"].key(bridge.cell, "ur5_0"))
+        time.sleep(1.0)  # time for a subscriber's declaration to reach us, were there one
+        assert not pub.matching_status.matching
+        msg = asyncio.run(_page_sees_a_state(bridge.ws_url, pub, state.model_dump_json()))
+        assert msg["msg"]["q"] == [0.5]
+        assert _until(lambda: not pub.matching_status.matching), "the relay subscriber outlived the page"
+        pub.undeclare()

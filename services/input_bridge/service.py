@@ -9,9 +9,9 @@ datagram through the filters and the clutch, and publishes the newest target of 
 superseded are counted in the diagnostics' ``targets_superseded``), and ``input/diagnostics`` about once a
 second and at exit. Holds the liveliness token ``health/input_bridge``. Serves the WebXR page over
 HTTPS (port 8443) and, on localhost, plain HTTP (8080), and relays joint states, planner diagnostics and payload
-targets to it. Pairing is on unless ``--no-pairing``: the page must prove the code printed at start (an HMAC of
-the bridge's challenge), and UDP packets must carry an HMAC under this run's session key, which a sender with the
-code gets by a session hello (docs/udp_protocol.md).
+targets to it (subscribed to only while a page is paired). Pairing is on unless ``--no-pairing``: the page must
+prove the code printed at start (an HMAC of the bridge's challenge), and UDP packets must carry an HMAC under this
+run's session key, which a sender with the code gets by a session hello (docs/udp_protocol.md).
 """
 
 from __future__ import annotations
@@ -101,7 +101,8 @@ class InputBridge:
         self.udp: ControllerSocket | None = None
         self.web: WebServer | None = None  # when config.web is set
         self.certificate: Certificate | None = None
-        self._relays: list[zenoh.Subscriber] = []
+        self._relays: list[zenoh.Subscriber] = []  # declared while a page is paired (_on_web_open)
+        self._relay_lock = threading.Lock()
         # UDP loop and WebSocket handler share the core (filters, clutch, counters): one packet at a time
         self._core_lock = threading.Lock()
         self.last_diagnostics: BridgeDiagnostics | None = None
@@ -130,7 +131,7 @@ class InputBridge:
             if self.pairing is not None and cfg.state_dir is not None:
                 self.pairing.write(cfg.state_dir)
             if cfg.web is not None:
-                self._start_web(session, cfg.web)
+                self._start_web(cfg.web)
             self.token = declare_health(session, cfg.cell, SERVICE_NAME)
         except BaseException:
             self._close()
@@ -138,7 +139,7 @@ class InputBridge:
         log.info("listening on udp %s:%d, publishing under teleop/%s/", *self.address, cfg.cell)
         return self
 
-    def _start_web(self, session: zenoh.Session, web: WebConfig) -> None:
+    def _start_web(self, web: WebConfig) -> None:
         cfg = self.config
         try:
             description, urdfs, packages = cell_description(cfg, self.pairing is not None)
@@ -162,11 +163,26 @@ class InputBridge:
             http,
             on_close=self._on_web_close,
             limits=web.limits,
+            on_open=self._on_web_open,
         )
         server.start()
-        for kind, name in RELAYED.items():
-            key = topic(name).wildcard(cfg.cell)
-            self._relays.append(session.declare_subscriber(key, self._relay(server, kind)))
+
+    def _on_web_open(self, source: tuple) -> None:
+        """A page paired: the bus is relayed to it. Only while one is open: a subscriber with a Python callback
+        costs this process a GIL hand-over per joint state (750 a second), which the UDP loop would wait on."""
+        with self._relay_lock:
+            web, session = self.web, self.session
+            if self._relays or web is None or session is None:
+                return
+            for kind, name in RELAYED.items():
+                key = topic(name).wildcard(self.config.cell)
+                self._relays.append(session.declare_subscriber(key, self._relay(web, kind)))
+
+    def _undeclare_relays(self) -> None:
+        with self._relay_lock:
+            for relay in self._relays:
+                relay.undeclare()
+            self._relays.clear()
 
     @staticmethod
     def _relay(web: WebServer, kind: str) -> Callable[[zenoh.Sample], None]:
@@ -190,6 +206,8 @@ class InputBridge:
     def _on_web_close(self, source: tuple) -> None:
         with self._core_lock:
             self.core.release(("ws", *source))
+        if self.web is not None and not self.web.has_clients:  # the last page went: nobody to relay to
+            self._undeclare_relays()
 
     def __exit__(self, *exc) -> None:
         try:
@@ -208,11 +226,9 @@ class InputBridge:
             self._close()
 
     def _close(self) -> None:
-        for relay in self._relays:
-            relay.undeclare()
-        self._relays.clear()
         if self.web is not None:
             self.web.stop()
+        self._undeclare_relays()
         if self.udp is not None:
             self.udp.close()
         if self._own_session and self.session is not None:

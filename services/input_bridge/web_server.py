@@ -172,10 +172,12 @@ class WebServer:
         http: tuple[str, int] | None,
         on_close: Callable[[tuple], None] = lambda peer: None,
         limits: WebLimits | None = None,
+        on_open: Callable[[tuple], None] = lambda peer: None,
     ):
         self.site = site
         self.on_packet = on_packet
         self.on_close = on_close
+        self.on_open = on_open
         self.pairing = pairing
         self.welcome = welcome
         self._https = https
@@ -329,6 +331,7 @@ class WebServer:
         self._clients.add(client)
         writer = asyncio.create_task(self._writer(client))
         try:
+            self.on_open(peer)  # a paired page: the bridge relays the bus to it from now on
             await ws.send(json.dumps({"type": "welcome", **self.welcome()}))
             async for message in ws:
                 if isinstance(message, bytes):
