@@ -80,6 +80,7 @@ from services.runtime.bus import (
 )
 from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
 
+from .catch_up import catch_up_in
 from .core.limiter import JointLimiter, LimiterError
 from .core.planner import NOMINAL_FRAME_S, RESEED_AFTER, SEED_TOLERANCE, Planner, PlannerStepError, StepOutput
 from .core.targets import TargetCheck, TargetRefused
@@ -221,6 +222,7 @@ class PlannerService:
             self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper)
         self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
         self._target_last_ns: int | None = None  # when the last target was stepped
+        self._command_last_ns: int | None = None  # when the last command was made (monotonic; catch_up.py)
         self._lag: float | None = None
         self.step_index = 0  # 0: the start solution; then one per payload target
         self.behind = True  # the last command was limited: the arms still lag the planner's solution
@@ -398,7 +400,7 @@ class PlannerService:
         self.guard.reset(measured[self._guard_idx], time.time_ns() if stamp_ns is None else stamp_ns)
         if self.limiter is not None:
             self.limiter.reset(measured[self._limited_q])
-        self._stamp_last = self._target_last_ns = None
+        self._stamp_last = self._target_last_ns = self._command_last_ns = None
         self.q_command = measured
         self.behind = True
         return settled
@@ -425,7 +427,7 @@ class PlannerService:
         self.guard.reset(measured[self._guard_idx], time.time_ns())
         if self.limiter is not None:
             self.limiter.reset(measured[self._limited_q])
-        self._stamp_last = None
+        self._stamp_last = self._command_last_ns = None
         self.q_command = measured
         self.behind = True
         self.driver_resyncs += 1
@@ -451,14 +453,16 @@ class PlannerService:
                     if self.resync(life) is None:
                         return
                     self._go_on()
-                taken = self.targets_taken
-                self._stepped.wait(catch_up_period if self.behind else IDLE_POLL_S)
+                wait = IDLE_POLL_S
+                if self.behind:
+                    wait = min(max(self._catch_up_in(catch_up_period), 0.0), IDLE_POLL_S)
+                self._stepped.wait(wait)
                 self._stepped.clear()
                 with self._step_lock:
                     self._raise_failure()
                     self.poll_control()
-                    if self.targets_taken == taken and self.behind and not self.driver_back.is_set():
-                        # no target for a frame: catch up (the diff-drive bases drive on meanwhile)
+                    if self.behind and not self.driver_back.is_set() and self._catch_up_in(catch_up_period) <= 0:
+                        # no target for a while: catch up (the diff-drive bases drive on meanwhile)
                         stamp = time.time_ns()
                         self.planner.advance_bases(self._base_dt(stamp))
                         self.publish_commands(stamp)
@@ -466,6 +470,9 @@ class PlannerService:
         finally:
             with self._step_lock:
                 self._stepping = False
+
+    def _catch_up_in(self, period_s: float) -> float:
+        return catch_up_in(time.monotonic_ns(), self._command_last_ns, self._target_last_ns, period_s)
 
     def _on_target_message(self, target: PayloadTarget) -> None:
         """The target subscriber's thread, for every target it takes (the newest; it keeps no other)."""
@@ -599,6 +606,7 @@ class PlannerService:
             wanted[self._limited_q] = step.q  # the differential-drive bases as the heading planner drove them
             limited, self._lag = step.limited, step.lag
         self._stamp_last = stamp_ns
+        self._command_last_ns = time.monotonic_ns()
         g = self.guard(wanted[self._guard_idx], stamp_ns)
         q = last.copy()
         q[self._guard_idx] = g.q
