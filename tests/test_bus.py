@@ -221,6 +221,46 @@ def test_latest_subscriber_on_its_own_thread_gets_the_newest_after_a_slow_messag
         LatestSubscriber(b, "payload_target", CELL, wake=False, on_message=slow)
 
 
+def test_latest_subscriber_hands_its_own_thread_the_newest_after_a_wait(pair):
+    # the planner's step-rate bound: on_message waits, then asks for what came meanwhile (newest), and the ring
+    # does not hand that one over again afterwards
+    a, b = pair
+    seen: list[PayloadTarget] = []
+    stepped: list[int] = []
+    waiting, release = threading.Event(), threading.Event()
+    holder: dict = {}
+
+    def wait_then_newest(msg: PayloadTarget) -> None:
+        if msg.header.seq == 1000:
+            waiting.set()
+            release.wait(10)
+            msg = holder["sub"].newest(msg)
+        stepped.append(msg.header.seq)
+
+    with (
+        LatestSubscriber(b, "payload_target", CELL, on_message=wait_then_newest) as latest,
+        TypedSubscriber(b, "payload_target", CELL, seen.append),
+        TypedPublisher(a, "payload_target", CELL) as pub,
+    ):
+        holder["sub"] = latest
+        warm_up(pub, seen)
+        assert until(lambda: bool(stepped))
+        n = len(stepped)
+        pub._seq = 1000
+        pub.put(target(pub))
+        assert waiting.wait(10)
+        for _ in range(20):
+            pub.put(target(pub))
+        last_seq = pub._seq - 1
+        assert until(lambda: seen[-1].header.seq == last_seq)
+        release.set()
+        assert until(lambda: stepped[n:] == [last_seq])
+        assert latest.latest is not None and latest.latest.header.seq == last_seq
+        time.sleep(0.2)
+        assert stepped[n:] == [last_seq]  # not handed over a second time
+        assert latest.newest(target(pub, x=0.3)).pose.position.x == 0.3  # nothing newer: the message itself
+
+
 def test_latest_subscriber_takes_one_key_only(pair):
     with pytest.raises(ValueError, match="per arm"):
         LatestSubscriber(pair[1], "state", CELL, arm="*")

@@ -615,6 +615,45 @@ def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(
             driver.close()
 
 
+def test_targets_faster_than_the_step_rate_are_stepped_at_that_rate_on_the_newest(ur5):
+    """max_step_rate_hz: a 1 kHz stream to a planner allowed 20 steps a second is stepped at most that often (a
+    loaded machine steps less, never more), each step on a newer target than the last, and the stream's last
+    target is stepped once it has waited out the rest of its interval."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint), max_step_rate_hz=20)
+    with open_session(BusConfig(rendezvous=endpoint)) as session:
+        obs = Observer(session, ur5)
+        targets = TypedPublisher(session, "payload_target", CELL)
+        driver = FakeDriver(session, ur5)
+        driver.start()
+        planner = RunningPlanner(config, ur5)
+        try:
+            svc = planner.svc
+            assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+            steps, taken = svc.step_index, svc.targets_taken
+            t0 = time.monotonic()
+            stream(targets, ur5, 0.0, 1.0, rate=1000.0)
+            last = targets._seq - 1
+            assert until(lambda: svc.target_seq == last, timeout=10)
+            elapsed = time.monotonic() - t0
+            stepped = svc.step_index - steps
+            assert 2 <= stepped <= 20 * elapsed + 1, (stepped, elapsed)
+            assert svc.targets_taken - taken == stepped
+            assert until(lambda: any(c.target_seq == last for c in obs.commands), timeout=10)
+            followed = {}
+            for c in obs.commands:
+                if c.step > steps and c.target_seq is not None:
+                    followed.setdefault(c.step, c.target_seq)
+            seqs = [followed[k] for k in sorted(followed)]
+            assert seqs == sorted(set(seqs)) and seqs[-1] == last  # newer each step, none twice
+        finally:
+            planner.stop()
+            driver.close()
+    with pytest.raises(ValueError):
+        PlannerServiceConfig(cell=CELL, max_step_rate_hz=0)
+    assert PlannerServiceConfig(cell=CELL, max_step_rate_hz=None).max_step_rate_hz is None
+
+
 def test_a_busy_planner_steps_the_newest_target_only_and_stops_cleanly(ur5):
     """Targets are stepped on the subscriber's thread as they arrive; while a step is under way (held here by
     taking its lock) the newer ones replace each other, and the next step is the newest's. Once the stream stops

@@ -102,6 +102,13 @@ def control_key(cell: str) -> str:
     return topic("planner_control").key(cell)
 
 
+# At 1 kHz input the planner stepped 500-1000 times a second, each step seven messages for the simulator, the
+# recorder and whoever listens, on a 2-core machine the pipeline then saturated; stepped at most this often on
+# the newest target, the command that follows a target is as fresh (the newest is at most one input period old
+# when the step starts) for half the work. A 144 Hz stream (6.9 ms apart) never waits.
+MAX_STEP_RATE_HZ = 250.0
+
+
 class PlannerServiceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -119,6 +126,11 @@ class PlannerServiceConfig(BaseModel):
     limit_commands: bool = Field(True, description="acceleration- and jerk-limit every command (the cell's limits)")
     catch_up_rate_hz: RateHz = Field(
         144.0, description="command rate while the arms lag the planner and no target comes"
+    )
+    max_step_rate_hz: RateHz | None = Field(
+        MAX_STEP_RATE_HZ,
+        description="a target that comes sooner than 1/rate after the last step began waits out the rest, and the "
+        "newest one then is stepped; None: step every target taken",
     )
     start_payload: Pose | None = Field(
         None, description="the payload pose to settle at (a restart: the last target); None: the cell's home"
@@ -251,6 +263,9 @@ class PlannerService:
         self._failure: BaseException | None = None  # what a step raised, for the serving loop to raise
         self._stepped = threading.Event()
         self.targets_taken = 0
+        rate = config.max_step_rate_hz
+        self._min_step_s = 0.0 if rate is None else 1.0 / rate
+        self._step_due = 0.0  # monotonic time before which a target waits (max_step_rate_hz)
 
     # --- setup --------------------------------------------------------------------------------------------
     def __enter__(self) -> PlannerService:
@@ -475,11 +490,18 @@ class PlannerService:
         return catch_up_in(time.monotonic_ns(), self._command_last_ns, self._target_last_ns, period_s)
 
     def _on_target_message(self, target: PayloadTarget) -> None:
-        """The target subscriber's thread, for every target it takes (the newest; it keeps no other)."""
+        """The target subscriber's thread, for every target it takes (the newest; it keeps no other). Sooner than
+        ``max_step_rate_hz`` allows after the last step began, it waits out the rest and steps the newest target
+        then (the ring keeps it meanwhile)."""
+        wait_s = self._step_due - time.monotonic()
+        if wait_s > 0:
+            time.sleep(wait_s)
+            target = self.sub_target.newest(target)
         with self._step_lock:
             if not self._stepping or self._failure is not None or self.driver_back.is_set():
                 self._pending = target  # stepped after the resync, from the arms' measured state
             else:
+                self._step_due = time.monotonic() + self._min_step_s
                 self._step(target)
         self._stepped.set()
 

@@ -384,6 +384,17 @@ class LatestSubscriber(Generic[M]):
         except zenoh.ZError:  # undeclared: the ring is closed
             return
 
+    def newest(self, msg: M) -> M:
+        """On the subscriber's own thread (from ``on_message``): the message the ring took since ``msg`` came,
+        decoded and checked, if one did, else ``msg``. For a reader that waits before it acts on ``msg``."""
+        while (sample := self._ring.try_recv()) is not None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                continue
+            newer = cast(M | None, decode_payload(self.topic, sample.key_expr, sample.payload, self.stats))
+            if newer is not None:
+                msg = self.latest = newer
+        return msg
+
     def _next_sample(self) -> zenoh.Sample | None:
         if self._pump is not None:
             sample, self._slot = self._slot, None
