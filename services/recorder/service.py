@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -83,23 +84,36 @@ class RecorderConfig(BaseModel):
 
 
 class LagHistogram:
-    """Receive-to-write lag of every message recorded, in fixed bins: bounded memory however long the run."""
+    """Receive-to-write lag of every message recorded, in fixed bins: bounded memory however long the run. Plain
+    Python per message (0.3 us): most batches are a few messages long, where numpy's ``add.at`` and the array it
+    needs cost 6 us a batch, a fifth of recording the message itself."""
 
     def __init__(self) -> None:
-        self.counts = np.zeros(LAG_BINS + 1, dtype=np.int64)
+        self.counts = [0] * (LAG_BINS + 1)
         self.max_ns = 0
 
-    def add(self, lags_ns: np.ndarray) -> None:
-        if len(lags_ns):
-            np.add.at(self.counts, np.minimum(lags_ns // LAG_BIN_NS, LAG_BINS), 1)
-            self.max_ns = max(self.max_ns, int(lags_ns.max()))
+    def add(self, done_ns: int, received_ns: Iterable[int]) -> None:
+        """The messages received at ``received_ns`` [ns], written by ``done_ns``."""
+        counts, top = self.counts, self.max_ns
+        for t in received_ns:
+            lag = done_ns - t
+            i = lag // LAG_BIN_NS
+            if i >= LAG_BINS:
+                i = LAG_BINS
+            elif i < 0:  # the wall clock stepped back
+                i = 0
+            counts[i] += 1
+            if lag > top:
+                top = lag
+        self.max_ns = top
 
     def percentiles_ms(self) -> dict[str, float]:
         """p50, p99 (upper bin edges) and max [ms]; empty before the first message."""
-        n = int(self.counts.sum())
+        counts = np.array(self.counts, dtype=np.int64)
+        n = int(counts.sum())
         if n == 0:
             return {}
-        cum = np.cumsum(self.counts)
+        cum = np.cumsum(counts)
         edge = {k: (int(np.searchsorted(cum, q * n)) + 1) * LAG_BIN_NS / 1e6 for k, q in (("p50", 0.5), ("p99", 0.99))}
         return {**{k: min(v, self.max_ns / 1e6) for k, v in edge.items()}, "max": self.max_ns / 1e6}
 
@@ -263,8 +277,7 @@ class Recorder:
                 # a payload no topic could carry is not even copied out of zenoh
                 data = payload.to_bytes() if len(payload) <= MAX_PAYLOAD_BYTES else None
                 wrote |= self._record(writer, t_ns, str(sample.key_expr), sample.kind, data)
-            done = time.time_ns()
-            self.stats.lag.add(done - np.fromiter((t for t, _ in part), dtype=np.int64, count=len(part)))
+            self.stats.lag.add(time.time_ns(), (t for t, _ in part))
         return wrote
 
     def _record(self, writer: LogWriter, t_ns: int, key: str, kind: zenoh.SampleKind, payload: bytes | None) -> bool:
