@@ -254,10 +254,12 @@ def test_latest_subscriber_hands_its_own_thread_the_newest_after_a_wait(pair):
         last_seq = pub._seq - 1
         assert until(lambda: seen[-1].header.seq == last_seq)
         release.set()
-        assert until(lambda: stepped[n:] == [last_seq])
+        # warm-up targets still in flight may be stepped after n was taken (seen under load): they number < 1000
+        assert until(lambda: last_seq in stepped)
+        assert [s for s in stepped[n:] if s >= 1000] == [last_seq]
         assert latest.latest is not None and latest.latest.header.seq == last_seq
         time.sleep(0.2)
-        assert stepped[n:] == [last_seq]  # not handed over a second time
+        assert [s for s in stepped[n:] if s >= 1000] == [last_seq]  # not handed over a second time
         assert latest.newest(target(pub, x=0.3)).pose.position.x == 0.3  # nothing newer: the message itself
 
 
