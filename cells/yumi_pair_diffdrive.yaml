@@ -12,11 +12,30 @@
 # both, so yumi_a drove backwards) made yumi_a's arc back off from its handles while the payload moved on, its right
 # arm out of reach for 0.7 s (42 mm, square2m B p99 9.1 mm). Turning the way whose arc drives towards the handles
 # (forwards here, the arc bending towards what a YuMi faces): B p99 0.18 mm (docs/mobile_bases.md).
+# wind_deg: 113, not the heading planner's 135 (a UR5's pan takes the difference): on the bench's circle (0.2 m
+# radius about home) the bases follow their references round, and turned to 135 degrees from their start headings
+# the YuMis, which have no pan, lost the handles (B pooled: 1.46 mm mean, 33 mm p99; yumi_*_left at 94-131 deg of
+# relative yaw); at 113, a quarter turn and square2m's overshoot at its corners (110 degrees, which carry and
+# square2m never reach past), they turn back sooner: worst handle B 0.100 / 0.64 mm mean / p99, D 0.0011 / 0.0097 mm
+# (docs/mobile_bases.md).
 # Two ABB YuMi 1.2 m apart, facing each other across the payload (paper, Sec. IV-A): four arms.
 # yumi_body sits 0.1 m above the floor (the robot's foot, see robots/yumi). Each YuMi's two arms hold
-# handles 30 degrees either side of the line to the robot. The tool frame is the servo-gripper TCP
-# (0.1142 m past gripper_*_base) turned 90 degrees about z, so its x (the free axis) runs along the
-# handle bar, across the finger travel. Rest pose: the MoveIt "home" posture (shared/robots/yumi, sec. 7).
+# handles 30 degrees either side of the line to the robot. The tool frame is the servo-gripper TCP (0.1142 m past
+# gripper_*_base) turned 90 degrees about z, so its x (the free axis) runs along the handle bar, across the finger
+# travel. Rest pose: the MoveIt "home" posture (robots/yumi/yumi_kinematics.md, sec. 7: S9's SRDF "home"), except the
+# right arms' axis 6 (yumi_joint_6_r) at 0 instead of -180 degrees, the gripper half a turn about its approach axis, and
+# their tool frame turned -90 degrees about z (not +90) so that it is where home's was (to 7e-6 rad: home's -3.1416):
+# the same handle targets, a grasp with the gripper the other way round (its two fingers are one part placed half a turn
+# apart about that axis: sec. 4, gripper_*_joint at y -0.0065 m and its mimic gripper_*_joint_m at +0.0065 m turned pi
+# about z). Axis 6 at 0 is the left arm's home, and the calibration posture's for both arms (sec. 7, S9 "calc", S4's
+# HOME states); a mirror negates axis 6 modulo 180 degrees (sec. 6.3), so 0 mirrors the left arm as well as -180. Why:
+# axis 6 turns +-229 degrees, and at -180 the right wrist had 49 degrees to its limit (46 within the IK's 0.05 rad
+# margin), which B's free angle at home (on its -45 degree bound) and the payload's turn relative to a base that cannot
+# turn with it (carry's +90) used up: followed from the start the arms lost a handle at +31.5 degrees of relative yaw
+# with yumi_joint_6_r on its -4.0 limit (analysis/yumi_reach.py), carry B p99 135 mm. At 0 the wrist has 229 degrees
+# either way: carry B-D and square2m B-D track every handle (docs/mobile_bases.md, "A differential-drive YuMi"). The
+# same joint at +180 (home's pose exactly, 409 degrees of room the way carry turns, 49 the other) tracked carry B-D too,
+# but not square2m D (yumi_*_right p99 23 mm).
 # Command limiter bounds (the velocity bound is the URDF's: 180 deg/s on axes 1, 2, 7, 3 and 400 deg/s on 4, 5, 6,
 # ABB's IRB 14000 figures, robots/yumi/yumi_kinematics.yaml). ABB publishes no joint acceleration or jerk
 # limits for the IRB 14000 (its controller derives them from its dynamic model), and neither do the YuMi ROS
@@ -30,7 +49,7 @@ robots:
     kind: yumi
     base: {xyz: [-0.6, 0.0, 0.1], rpy_deg: [0, 0, 0]}
     mobile_base: &diff {kind: diff_drive, velocity: [1.5, 2.0], acceleration: [1.5, 3.0], weight: 10000.0,
-                        turn_tie: towards_handles}
+                        turn_tie: towards_handles, wind_deg: 113.0}
     arms:
       - &left
         name: yumi_a_left
@@ -47,10 +66,10 @@ robots:
       - &right
         name: yumi_a_right
         tool_parent: gripper_r_base
-        tool_offset: {xyz: [0.0, 0.0, 0.1142], rpy_deg: [0, 0, 90]}
+        tool_offset: {xyz: [0.0, 0.0, 0.1142], rpy_deg: [0, 0, -90]}
         handle_azimuth_deg: 210
         rest_q: {yumi_joint_1_r: 1.2217, yumi_joint_2_r: -1.3963, yumi_joint_7_r: -1.7453, yumi_joint_3_r: 0.4363,
-                 yumi_joint_4_r: -0.5236, yumi_joint_5_r: 0.6981, yumi_joint_6_r: -3.1416}
+                 yumi_joint_4_r: -0.5236, yumi_joint_5_r: 0.6981, yumi_joint_6_r: 0.0}
         limits:
           acceleration: {yumi_joint_1_r: 5.0, yumi_joint_2_r: 5.0, yumi_joint_7_r: 5.0, yumi_joint_3_r: 5.0,
                          yumi_joint_4_r: 11.1, yumi_joint_5_r: 11.1, yumi_joint_6_r: 11.1}

@@ -90,6 +90,13 @@ class MobileBaseConfig(Strict):
         "heading (an arm with a pan joint keeps its pan near rest) or the one whose arc drives towards the base's "
         "handles while it turns (a robot facing its handles with no pan, a YuMi)",
     )
+    wind_deg: float | None = Field(
+        default=None,
+        gt=90,
+        le=180,
+        description="diff_drive: the farthest the heading planner turns the base from its start heading [deg]; past "
+        "it the base turns the other way round and drives backwards (default: the planner's, 135)",
+    )
 
     @model_validator(mode="after")
     def _positive(self) -> MobileBaseConfig:
@@ -99,6 +106,8 @@ class MobileBaseConfig(Strict):
                 raise ValueError(f"{name} must be finite and positive, got {list(values)}")
         if self.kind != "diff_drive" and self.turn_tie != "start_heading":
             raise ValueError("turn_tie is the heading planner's: diff_drive bases only")
+        if self.kind != "diff_drive" and self.wind_deg is not None:
+            raise ValueError("wind_deg is the heading planner's: diff_drive bases only")
         return self
 
     @property

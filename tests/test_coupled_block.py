@@ -266,6 +266,21 @@ def test_a_differential_drive_yumi_never_moves_sideways(scenario):
         assert np.abs(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0]).max() < 1e-12
 
 
+@pytest.mark.parametrize("scenario", ["B", "D"])
+def test_a_differential_drive_yumi_holds_both_handles_through_a_quarter_turn(scenario):
+    """The payload carried 1.2 m with a quarter turn its bases, heading along the carry, do not make: the arms
+    take the whole +90 degrees of relative yaw. With the right arms' axis 6 at rest at -180 degrees (the cell file
+    before) the right wrist started on its -229 degree limit and the arms lost the handles (B: 134 mm, D: 99 mm
+    at worst); at rest at 0 it turns as far as it needs with room to spare."""
+    cell = CellModel.load("yumi_pair_diffdrive")
+    _, qs, errs = _carry(cell, scenario, yaw_deg=90.0)
+    assert errs.max() < 1e-3  # every handle, every frame
+    for b in cell.bases:
+        right = cell.arms[b.arms[1]]
+        j = right.q_idx[right.joint_names.index("yumi_joint_6_r")]
+        assert np.all(np.minimum(qs[:, j] - cell.lower[j], cell.upper[j] - qs[:, j]) > 1.0)
+
+
 def test_the_rerun_view_poses_each_link_by_the_arm_whose_chain_holds_it(cell):
     from analysis.view import _links_moved_by
     from kinematics.cell_model import joint_chain

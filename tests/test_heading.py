@@ -108,16 +108,18 @@ def test_a_base_drives_backwards_rather_than_turn_round():
     assert np.diff(poses[-100:, 0, 0]).max() < 0
 
 
-def test_a_base_following_a_circle_turns_back_rather_than_wind_past_its_bound():
+@pytest.mark.parametrize("wind", [WIND_RAD, np.deg2rad(113.0)])
+def test_a_base_following_a_circle_turns_back_rather_than_wind_past_its_bound(wind):
     """A reference circling its start (the bench's circle: 0.2 m radius at 0.1 m/s, three laps) would turn the base
-    with it for ever; past WIND_RAD from its start heading it turns the other way round and drives backwards."""
-    hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
+    with it for ever; past its bound from its start heading (WIND_RAD, or a cell file's ``wind_deg``: a YuMi's)
+    it turns the other way round and drives backwards."""
+    hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS, winds=np.array([wind]))
     hp.reset(np.zeros((1, 3)))
     t = np.arange(int(3 * 2 * np.pi * 0.2 / 0.1 * 144)) * DT
     refs = 0.2 * np.column_stack([np.cos(0.5 * t) - 1.0, np.sin(0.5 * t)])[:, None, :]
     poses = _drive(hp, refs)
     yaw = poses[:, 0, 2]
-    assert np.abs(yaw).max() <= WIND_RAD + 0.05  # where it turned back (unbounded: 17.3 rad after the three laps)
+    assert np.abs(yaw).max() <= wind + 0.05  # where it turned back (unbounded: 17.3 rad after the three laps)
     assert yaw.max() - yaw.min() > np.pi  # it did follow the circle round, both ways
     assert _sideways(poses).max() < 1e-12
     assert _use(poses, 1, LIMITS["velocity"]) <= 1.0 and _use(poses, 2, LIMITS["acceleration"]) <= 1.0
@@ -306,3 +308,16 @@ def test_turn_tie_is_a_differential_drive_option_read_from_the_cell_file():
     hp = HeadingPlanner.for_cell(CellModel.load("yumi_pair_diffdrive"))
     assert hp._towards.tolist() == [True, True]
     assert HeadingPlanner.for_cell(CellModel.load("ur5_trio_diffdrive"))._towards.tolist() == [False] * 3
+
+
+def test_wind_deg_is_a_differential_drive_option_read_from_the_cell_file():
+    from schemas.cell import MobileBaseConfig
+
+    with pytest.raises(ValueError, match="diff_drive bases only"):
+        MobileBaseConfig(kind="omni", velocity=(1, 1), acceleration=(1, 1), weight=1, wind_deg=113)
+    with pytest.raises(ValueError):  # at a quarter turn or less, the other way round may be past it too
+        MobileBaseConfig(kind="diff_drive", velocity=(1, 1), acceleration=(1, 1), weight=1, wind_deg=90)
+    with pytest.raises(ValueError, match="winds must be"):
+        HeadingPlanner(np.zeros((1, 2)), BOUNDS, winds=np.array([0.5 * np.pi]))
+    np.testing.assert_allclose(HeadingPlanner.for_cell(CellModel.load("yumi_pair_diffdrive"))._winds, np.deg2rad(113))
+    np.testing.assert_array_equal(HeadingPlanner.for_cell(CellModel.load("ur5_trio_diffdrive"))._winds, WIND_RAD)

@@ -63,6 +63,7 @@ TIE_RAD = 0.2  # rad: two headings whose turns differ by less are a tie, broken 
 # bases with it, 2.1 turns over its 31 s, while each UR5's pan turned the other way until its +-2 pi limit, where
 # the arms lost the payload (145 mm mean, 690 mm at worst). Beyond a quarter turn and its overshoot (square2m's
 # corners: 1.92 rad), so the quarter-turn rule's paths never meet it; within what a UR5's pan takes from its rest.
+# The default: a cell file's ``wind_deg`` sets it per base (a YuMi, with no pan, takes less: yumi_pair_diffdrive).
 WIND_RAD = 0.75 * np.pi
 HEADING_TAU_S = 0.05  # s: the turn rate for a heading error below the time-optimal profile's linear region
 
@@ -129,15 +130,17 @@ def _gather(positions, carried, counts, out):
 
 
 @nb.njit(cache=True)
-def _frame(state, bounds, offsets, home, towards, ring, ring_dt, meta, handles, dt, ref_dt, push, ahead, params, out):
+def _frame(
+    state, bounds, offsets, home, towards, winds, ring, ring_dt, meta, handles, dt, ref_dt, push, ahead, params, out
+):
     """One frame of every base: ``state`` (k, 7: x, y, yaw, forward speed, turn rate, their accelerations) and
     the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
-    ``params``: catch_up, min_speed, heading tau, centripetal share, tie, wind. ``push``: ``handles`` are a new
-    reference, ``ref_dt`` seconds after the one before (the fit's time between them; the bases drive ``dt``);
-    else the newest one, ``ahead`` seconds on along its fitted velocity, is followed."""
+    ``winds`` (k,): how far each heading may turn from its start [rad]; ``params``: catch_up, min_speed, heading
+    tau, centripetal share, tie. ``push``: ``handles`` are a new reference, ``ref_dt`` seconds after the one before
+    (the fit's time between them; the bases drive ``dt``); else the newest one, ``ahead`` seconds on along its
+    fitted velocity, is followed."""
     catch_up, min_speed, tau_heading, centripetal, tie = params[0], params[1], params[2], params[3], params[4]
-    wind = params[5]
     k = state.shape[0]
     W = ring.shape[0]
     if push:
@@ -226,7 +229,7 @@ def _frame(state, bounds, offsets, home, towards, ring, ring_dt, meta, handles, 
                     dpsi = other
             # never wound further than ``wind`` from the start heading: the other way round (a reference that
             # circles would turn the base with it for ever, and its arm's pan the other way, to its limit)
-            if abs(psi + dpsi - home[i]) > wind:
+            if abs(psi + dpsi - home[i]) > winds[i]:
                 dpsi = other
         # turn rate wanted: time-optimal at the acceleration bound, linear near the heading
         w_cap = yaw_rate
@@ -290,6 +293,7 @@ class HeadingPlanner:
             arms=np.array([b.arms[0] for b in bases]),
             carried=[b.arms for b in bases],
             towards=np.array([b.config.turn_tie == "towards_handles" for b in bases]),
+            winds=np.array([WIND_RAD if b.config.wind_deg is None else np.deg2rad(b.config.wind_deg) for b in bases]),
             **kw,
         )
 
@@ -303,15 +307,20 @@ class HeadingPlanner:
         min_speed: float = MIN_SPEED,
         window: int = WINDOW,
         towards: np.ndarray | None = None,
+        winds: np.ndarray | None = None,
     ):
         """``towards`` (k,) bool: the bases whose ties between a quarter turn either way (as far from the start
-        heading) go the way whose arc drives towards their handles (default: none)."""
+        heading) go the way whose arc drives towards their handles (default: none). ``winds`` (k,): how far each
+        base's heading may turn from its start [rad], in (pi/2, pi] (default ``WIND_RAD``)."""
         self.offsets = np.asarray(offsets, dtype=float).reshape(-1, 2)
         k = len(self.offsets)
         self.k = k
         self._towards = np.zeros(k, dtype=np.bool_) if towards is None else np.asarray(towards, dtype=np.bool_)
         if self._towards.shape != (k,):
             raise ValueError(f"towards must say for each of the {k} bases")
+        self._winds = np.full(k, WIND_RAD) if winds is None else np.asarray(winds, dtype=float)
+        if self._winds.shape != (k,) or not np.all((self._winds > 0.5 * np.pi) & (self._winds <= np.pi)):
+            raise ValueError(f"winds must be {k} angles in (pi/2, pi]: past a quarter turn, the other way may be too")
         self.arms = np.arange(k) if arms is None else np.asarray(arms, dtype=int)
         if self.arms.shape != (k,):
             raise ValueError(f"arms must name one arm per base ({k})")
@@ -340,7 +349,7 @@ class HeadingPlanner:
         if window < 2:
             raise ValueError("the velocity estimate needs at least 2 frames")
         self.catch_up_s, self.min_speed, self.window = catch_up_s, min_speed, window
-        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD, WIND_RAD])
+        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD])
         self._state = np.zeros((k, 7))  # x, y, yaw, forward speed, turn rate, their accelerations
         self._ring = np.zeros((window, k, 2))  # the last references, newest at _meta[1] - 1
         self._ring_dt = np.zeros(window)
@@ -448,6 +457,7 @@ class HeadingPlanner:
             self.offsets,
             self.home_yaw,
             self._towards,
+            self._winds,
             self._ring,
             self._ring_dt,
             self._meta,

@@ -148,13 +148,14 @@ class CellIK:
         self._no_grad = np.zeros(cell.nq)
         self._B = blocks.n
         # Blocks of several arms (a YuMi on a mobile base) take the residuals' own curvature into their Newton
-        # model (curvature.py; ``_curv`` holds it for the evaluation at hand). Not where a base is held: the
-        # diff-drive YuMi loses the payload on carry (its heading), and where its arms then end up moves with any
-        # change to the solve (with the term: carry B / D p99 125 / 119 -> 153 / 153 mm, means 22.8 / 23.9 -> 19.0
-        # / 23.5 mm; square2m A p99 47 -> 36 mm): kept as it was until that cell tracks.
-        diff_blocks = np.zeros(blocks.n, dtype=bool)
-        diff_blocks[blocks.of[self.diff_q.ravel()]] = True
-        self._curved = (np.diff(blocks.arm_ptr) > 1) & ~diff_blocks
+        # model (curvature.py; ``_curv`` holds it for the evaluation at hand), a held base's too (the diff-drive
+        # YuMi: its held joints get no step either way). Measured there once it tracked (its right wrists' rest
+        # moved, the cell file): Newton iterations a frame on circle A / B / C / D 4.09 / 5.73 / 8.24 / 1.67 ->
+        # 2.31 / 2.99 / 4.91 / 1.97, carry B 3.42 -> 2.32, every handle's mean, p99 and max error within 0.02 mm
+        # of before on circle, carry and square2m (A-D); joint jerk p99 moved both ways (docs/mobile_bases.md).
+        # Left out before, while its arms lost the payload on carry, where they ended up moved with any change to
+        # the solve (carry B p99 125 -> 153 mm).
+        self._curved = np.diff(blocks.arm_ptr) > 1
         self._any_curved = bool(self._curved.any())
         self._curv = np.zeros((cell.nq, cell.nq))
         self._coupled = blocks.coupled
