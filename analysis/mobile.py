@@ -7,7 +7,8 @@
 Writes ``<out>/logs/*.mcap``, ``<out>/mobile.md``, ``<out>/mobile.json`` and ``<out>/plots/base_paths_*.png``
 (each base's path in the plane beside the handle targets', scenario B). m in the table is each arm's own joints'
 (as in the main report); m over arm + base is the JSON's ``manipulability_with_base``. The targets (issue 12):
-a mobile cell tracks every handle at mean <= 1 mm and p99 <= 5 mm where the fixed cell's p99 is > 100 mm; a
+a mobile cell tracks every handle at mean <= 1 mm and p99 <= 5 mm (each handle's own: the worst handle column;
+the JSON's ``per_handle_pos_err_mm``) where the fixed cell's p99 (pooled) is > 100 mm; a
 differential-drive base never moves sideways (<= 1e-6 m/s) and keeps its velocity and acceleration bounds (the
 heading planner drives it, services/planner/core/heading.py; accelerations: second differences of the commands over
 their own times). Scenario ``pink`` on
@@ -80,11 +81,27 @@ def base_accel_checks(run: RunResult) -> dict:
     return out
 
 
+def per_handle(run: RunResult) -> dict:
+    """Per arm (its handle): the position error's mean and p99 [mm] over the run."""
+    e = run.series.full().pos_err_mm
+    names = [a.name for a in CellModel.load(run.cell).arms]
+    return {n: {"mean": float(e[:, i].mean()), "p99": float(np.percentile(e[:, i], 99))} for i, n in enumerate(names)}
+
+
+def worst_handle(run: RunResult) -> tuple[float, float]:
+    """The largest per-handle mean and the largest per-handle p99 [mm] (not necessarily one handle's)."""
+    h = per_handle(run).values()
+    return max(v["mean"] for v in h), max(v["p99"] for v in h)
+
+
 def targets(run: RunResult) -> dict:
     e = run.metrics["pos_err_mm"]
     if run.cell in FIXED:
         return {"fixed_p99_over_100mm": e["p99"] > FIXED_P99_MM}
-    out = {"mean_le_1mm": e["mean"] <= MEAN_MM, "p99_le_5mm": e["p99"] <= P99_MM}
+    # every handle (issue 12): pooled over the arms, one arm's lost handle hides under the others' (square2m
+    # on yumi_pair_diffdrive: pooled p99 0.18 mm, yumi_a_right's 14.8 mm)
+    mean, p99 = worst_handle(run)
+    out = {"mean_le_1mm": mean <= MEAN_MM, "p99_le_5mm": p99 <= P99_MM}
     bases = run.metrics.get("bases", {})
     if any(b["kind"] == "diff_drive" for b in bases.values()):
         out["never_sideways"] = all(b["max_sideways_m_s"] <= SIDEWAYS_M_S for b in bases.values())
@@ -95,19 +112,21 @@ def targets(run: RunResult) -> dict:
 
 def table(runs: list[RunResult]) -> list[str]:
     rows = [
-        "| cell | trajectory | scenario | pos. error mean / p99 / max [mm] | m arm (arm + base) | "
+        "| cell | trajectory | scenario | pos. error mean / p99 / max [mm] | worst handle mean / p99 [mm] | "
+        "m arm (arm + base) | "
         "base speed max [m/s] | yaw rate max [rad/s] | sideways max [m/s] | velocity / acceleration use | jerk p99 | "
         "frame time p50 [ms] | targets |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         e, bases = r.metrics["pos_err_mm"], r.metrics.get("bases", {})
         m, mb = r.metrics["manipulability"]["mean"], r.metrics.get("manipulability_with_base", {}).get("mean")
         use, acc = base_checks(r), base_accel_checks(r)
+        hm, hp = worst_handle(r)
         met = targets(r)
         rows.append(
             f"| {r.cell} | {r.trajectory} | {r.scenario} | {e['mean']:.3g} / {e['p99']:.3g} / {e['max']:.3g} | "
-            f"{m:.4f}"
+            f"{hm:.3g} / {hp:.3g} | {m:.4f}"
             + (f" ({mb:.4f})" if mb is not None else "")
             + " | "
             + (f"{max(b['max_speed_m_s'] for b in bases.values()):.3g}" if bases else "-")
@@ -187,7 +206,12 @@ def write_report(runs: list[RunResult], out: Path) -> None:
     ``<out>/mobile.md``."""
     summary = [
         r.to_json()
-        | {"targets": targets(r), "base_velocity_use": base_checks(r), "base_acceleration_use": base_accel_checks(r)}
+        | {
+            "targets": targets(r),
+            "per_handle_pos_err_mm": per_handle(r),
+            "base_velocity_use": base_checks(r),
+            "base_acceleration_use": base_accel_checks(r),
+        }
         for r in runs
     ]
     (out / "mobile.json").write_text(json.dumps({"runs": summary}, indent=1) + "\n")
