@@ -23,7 +23,9 @@ def test_the_rest_geometry_is_held_and_the_quarter_turn_is_reached_pose_by_pose_
     assert far > 5e-3
 
 
-def test_continued_from_the_start_the_right_wrist_stops_the_turn_at_about_a_third():
-    c = continued(Reach("B"), 0.18, 1.0)
-    assert 20.0 <= c["lost_at_deg"] <= 45.0
-    assert "yumi_joint_6_r" in c["joints_at_limits"]
+def test_continued_from_the_start_the_arms_take_the_quarter_turn():
+    """Followed from the planner's start, 0.1 m nearer at a quarter turn: with the right wrists at rest at -180
+    degrees (MoveIt home's, the cell file before) yumi_joint_6_r reached its limit at +32 degrees and the arms were
+    620 mm off at +90; at rest at 0 they hold both handles there (0.79 mm)."""
+    c = continued(Reach("B"), 0.1, 1.0)
+    assert c["err_at_90_mm"] < 1.0
