@@ -42,9 +42,19 @@ def _own_m_sums(jac_local, own_start, arm_stop, arm_block, n_blocks, m, sums):
 
 
 @nb.njit(cache=True)
+def _m_and_own(jac_local, arm_start, own_start, arm_stop, m, own):
+    """m over each arm's block (``kernels.manipulability``) and over its own joints, in one call."""
+    for a in range(m.shape[0]):
+        d = kernels._det(kernels._jjt(jac_local, a, arm_start[a], arm_stop[a]))
+        m[a] = np.sqrt(d) if d > 0.0 else 0.0
+        d = kernels._det(kernels._jjt(jac_local, a, own_start[a], arm_stop[a]))
+        own[a] = np.sqrt(d) if d > 0.0 else 0.0
+
+
+@nb.njit(cache=True)
 def _step_kernel(
     q, jac_local, tk, arm_start, arm_stop, own_start, arm_ptr, block_arms, arm_block, slot, max_arms, damping, dt,
-    theta_m, lower, upper, m, m_plus, m_minus, choice, q_next
+    theta_m, lower, upper, m, m_plus, m_minus, choice, q_next, m_own
 ):  # fmt: skip
     """``ManipulabilityStep.__call__``'s arithmetic in one compiled call, in its order (the same doubles): the
     free-rotation steps, each slot's two candidates through the tool kinematics (``tk``: ToolFrames.kernel_args),
@@ -58,6 +68,7 @@ def _step_kernel(
     block_m = np.empty(A)
     for a in range(A):
         block_m[a] = sums[arm_block[a]]
+        m_own[a] = own[a]
     (parent, kind, idx_q, P_rot, P_trans, o_rot, o_trans, Jw, tool_joint, oMi, iMf, col_ptr, cols) = tk
     rot, pos, jl = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, jac_local.shape[2]))
     d, q_s = np.zeros(nq), np.empty(nq)
@@ -106,6 +117,7 @@ class StepResult:
     m_plus: np.ndarray
     m_minus: np.ndarray
     choice: np.ndarray  # (A,) 0 none, +1 plus, -1 minus
+    m_own: np.ndarray | None = None  # (A,) m of each arm's own joints at the solution
 
 
 class ManipulabilityStep:
@@ -164,6 +176,15 @@ class ManipulabilityStep:
         kernels.manipulability(jac_local, self.arm_start, self.arm_stop, out)
         return out
 
+    def m_and_own(self, jac_local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(``m_of``, ``m_own``) in one compiled call (the same doubles); ``m_of`` twice without a base."""
+        if not self._own_differs:
+            m = self.m_of(jac_local)
+            return m, m
+        m, own = np.empty(len(self.frames)), np.empty(len(self.frames))
+        _m_and_own(jac_local, self.arm_start, self.own_start, self.arm_stop, m, own)
+        return m, own
+
     def m_own(self, jac_local: np.ndarray) -> np.ndarray:
         """(A,) m of each arm's own joints (``m_of`` where no arm is on a base)."""
         if not self._own_differs:
@@ -185,13 +206,13 @@ class ManipulabilityStep:
         if self.compiled and self._tk is not None:
             b, A = self.blocks, len(self.frames)
             m, m_plus, m_minus = np.empty(A), np.empty(A), np.empty(A)
-            choice, q_next = np.empty(A, dtype=np.int64), np.empty(len(q))
+            choice, q_next, m_own = np.empty(A, dtype=np.int64), np.empty(len(q)), np.empty(A)
             _step_kernel(
                 np.asarray(q, dtype=float), jac_local, self._tk, self.arm_start, self.arm_stop, self.own_start,
                 b.arm_ptr, b.arms, b.arm_block, b.slot, b.max_arms, float(self.damping), float(self.dt),
-                float(self.theta_m), self.lower, self.upper, m, m_plus, m_minus, choice, q_next,
+                float(self.theta_m), self.lower, self.upper, m, m_plus, m_minus, choice, q_next, m_own,
             )  # fmt: skip
-            return StepResult(q_next, m, m_plus, m_minus, choice)
+            return StepResult(q_next, m, m_plus, m_minus, choice, m_own)
         return self.reference(q, jac_local)
 
     def reference(self, q: np.ndarray, jac_local: np.ndarray) -> StepResult:
@@ -211,4 +232,4 @@ class ManipulabilityStep:
         gain = np.maximum(m_plus, m_minus) - block_m
         choice = np.where(gain > self.theta_m, best, 0)
         q_next = np.minimum(np.maximum(q + choice.astype(float) @ dq, self.lower), self.upper)
-        return StepResult(q_next, m, m_plus, m_minus, choice)
+        return StepResult(q_next, m, m_plus, m_minus, choice, judged)

@@ -367,16 +367,19 @@ class Planner:
         jac_local = r.evaluation.jac_local
         if self.scenario == "C":
             s = self.manip(r.q, jac_local)
-            m, choice, self.q_guess = s.m, s.choice, s.q_next
+            m, choice, self.q_guess, m_arm = s.m, s.choice, s.q_next, s.m_own
             if self.regularization == "anchor" and choice.any():
                 moved = self.blocks.any(choice != 0)[self.ik.block_of]
                 self.q_anchor = np.where(moved, s.q_next, self.q_anchor)
         else:
-            m, choice, self.q_guess = self.manip.m_of(jac_local), np.zeros(len(targets), dtype=int), r.q
-        return self._finish(r, targets, m, choice, t0, reseeded, jac_local)
+            (m, m_arm), choice, self.q_guess = self.manip.m_and_own(jac_local), np.zeros(len(targets), dtype=int), r.q
+        return self._finish(r, targets, m, choice, t0, reseeded, jac_local, m_arm)
 
-    def _finish(self, r, targets, m, choice, t0: float, reseeded, jac_local: np.ndarray) -> StepOutput:
-        """The step's solution becomes the planner's state; its output, as both step paths report it."""
+    def _finish(
+        self, r, targets, m, choice, t0: float, reseeded, jac_local: np.ndarray, m_arm: np.ndarray | None = None
+    ) -> StepOutput:
+        """The step's solution becomes the planner's state; its output, as both step paths report it. ``m_arm``:
+        the arms' own m where the caller has it (a mobile cell's; on a fixed one it is ``m``)."""
         self._q_before2, self.q_before, self.q = self.q_before, self.q, r.q
         self.free_angle = r.free_angle
         return StepOutput(
@@ -391,7 +394,7 @@ class Planner:
             time.perf_counter() - t0,
             r.solve_time_s,
             reseeded,
-            self._m_arm(jac_local, m),
+            m_arm if m_arm is not None and self.mobile else self._m_arm(jac_local, m),
         )
 
     def _m_arm(self, jac_local: np.ndarray, m: np.ndarray) -> np.ndarray:
