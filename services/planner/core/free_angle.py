@@ -39,7 +39,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 from kinematics.blocks import Blocks
 from schemas.cell import FreeAngleConfig
 
-from . import kernels, manip_gradient
+from . import kernels, manip_gradient, steer_kernels
 
 
 @dataclass(frozen=True)
@@ -155,11 +155,20 @@ class FreeAngleController:
         self._no_spring = np.zeros(n_arms)
         self._stiff = np.full(n_arms, params.w_phi)
         self._otg = Ruckig(1)
-        self._inp = InputParameter(1)
         self._traj = Trajectory(1)
-        self._inp.max_velocity = [params.max_rate]
-        self._inp.max_acceleration = [params.max_accel]
-        self._inp.max_jerk = [params.max_jerk]
+        # one arm's problem to a rate, and one to rest at a position: each keeps its interface and fixed targets
+        # set (a pybind setter a call is a fair share of a call's cost)
+        self._inp_rate, self._inp_rest = InputParameter(1), InputParameter(1)
+        for inp, interface in (
+            (self._inp_rate, ControlInterface.Velocity),
+            (self._inp_rest, ControlInterface.Position),
+        ):
+            inp.max_velocity = [params.max_rate]
+            inp.max_acceleration = [params.max_accel]
+            inp.max_jerk = [params.max_jerk]
+            inp.control_interface = interface
+            inp.target_velocity = [0.0]
+            inp.target_acceleration = [0.0]
         # every arm's rate loop as one ruckig problem, each joint on its own (``_profile_all``)
         self._otg_all = Ruckig(n_arms)
         self._inp_all = InputParameter(n_arms)
@@ -227,19 +236,15 @@ class FreeAngleController:
     def _profile(self, a: int, phi: float, dt: float, position: float | None, velocity: float = 0.0) -> None:
         """One frame of arm ``a``'s jerk-limited profile from (phi, omega, accel): to ``position`` at rest, or
         (``position`` None) to the rate ``velocity``."""
-        inp = self._inp
+        inp = self._inp_rate if position is None else self._inp_rest
         r, acc = self.p.max_rate, self.p.max_accel
         inp.current_position = [phi]
         inp.current_velocity = [min(max(float(self.omega[a]), -r), r)]
         inp.current_acceleration = [min(max(float(self.accel[a]), -acc), acc)]
         if position is None:
-            inp.control_interface = ControlInterface.Velocity
             inp.target_velocity = [velocity]
         else:
-            inp.control_interface = ControlInterface.Position
             inp.target_position = [position]
-            inp.target_velocity = [0.0]
-        inp.target_acceleration = [0.0]
         self._otg.calculate(inp, self._traj)
         _, v, acc = self._traj.at_time(min(dt, self._traj.duration))
         self.omega[a], self.accel[a] = v[0], acc[0]
@@ -326,22 +331,11 @@ class FreeAngleController:
             return None
         return 1.0 - self.spring
 
-    def update(self, phi: np.ndarray, slope: np.ndarray, dt: float) -> np.ndarray:
-        """The next frame's reference angle per arm, from the angle the IK reached and the slope of log m there."""
+    def wanted_rates(self, phi: np.ndarray, slope: np.ndarray) -> list[float]:
+        """state: the rate each arm's profile is asked for, up the slope of log m (``tanh``-saturated at
+        ``max_rate``), tapered near the bound it heads for, and no faster than can still stop before that bound
+        (braking at max_accel, after the jerk ramp). steer_kernels.wanted_rates compiles the same."""
         p = self.p
-        rate = np.zeros(self.n) if self._phi_last is None or dt <= 0 else (phi - self._phi_last) / dt
-        self._phi_last = phi
-        if p.formulation == "objective":
-            accel = (rate - self._rate_last) / dt if dt > 0 else np.zeros(self.n)
-            self._rate_last = rate
-            if not self._busy:
-                self.omega = rate  # the objective moves the angle itself; the profile's state follows it
-                return phi
-            self._switch_objective(phi, rate, accel, dt)
-            idle = self.phase == IDLE
-            self.omega = np.where(idle, rate, self.omega)
-            self._busy = not bool(idle.all())
-            return np.where(idle, phi, self.ref)
         # plain floats: numpy's scalar calls cost more than the arithmetic here (a third of D's frame, measured)
         rate_max, acc_max, jerk_max, taper, bound = p.max_rate, p.max_accel, p.max_jerk, p.taper, p.bound
         phis, omegas, slopes = phi.tolist(), self.omega.tolist(), slope.tolist()
@@ -355,8 +349,31 @@ class FreeAngleController:
             # no faster than can still stop before the bound (braking at max_accel, after the jerk ramp)
             stop = math.sqrt(2.0 * acc_max * max(room - abs(omegas[a]) * acc_max / jerk_max, 0.0))
             rates.append(min(max(want, -stop), stop))
+        return rates
+
+    def update(self, phi: np.ndarray, slope: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
+        """The next frame's reference angle per arm, from the angle the IK reached and the slope of log m there;
+        ``rates``: ``wanted_rates(phi, slope)`` where the caller has computed it (the planner's compiled frame)."""
+        p = self.p
+        if p.formulation == "objective":
+            rate = np.zeros(self.n) if self._phi_last is None or dt <= 0 else (phi - self._phi_last) / dt
+            self._phi_last = phi
+            accel = (rate - self._rate_last) / dt if dt > 0 else np.zeros(self.n)
+            self._rate_last = rate
+            if not self._busy:
+                self.omega = rate  # the objective moves the angle itself; the profile's state follows it
+                return phi
+            self._switch_objective(phi, rate, accel, dt)
+            idle = self.phase == IDLE
+            self.omega = np.where(idle, rate, self.omega)
+            self._busy = not bool(idle.all())
+            return np.where(idle, phi, self.ref)
+        self._phi_last = phi
+        rate_max = p.max_rate
+        phis = phi.tolist()
+        rates_l = self.wanted_rates(phi, slope) if rates is None else rates.tolist()
         # no arm switching (nearly every frame): the arms' rate loops in one ruckig call
-        if self.switching.any() or not self._profile_all(phis, rates, dt):
+        if self.switching.any() or not self._profile_all(phis, rates_l, dt):
             for a in range(self.n):
                 phi_a = phis[a]
                 if self.switching[a]:
@@ -364,8 +381,10 @@ class FreeAngleController:
                     if abs(self.target[a] - phi_a) < p.arrive and abs(self.omega[a]) < 0.05 * rate_max:
                         self.switching[a] = False
                     continue
-                self._profile(a, phi_a, dt, None, rates[a])
+                self._profile(a, phi_a, dt, None, rates_l[a])
         # never further out than the bound or than the angle already reached (the IK's own bound may hold it
         # a little past the reference's: clipping it back in would be a jump)
+        if rates is not None:  # the compiled frame's caller: the same in one call
+            return steer_kernels.next_reference(phi, self.omega, dt, p.bound)
         reach = np.maximum(p.bound, np.abs(phi))
         return np.minimum(np.maximum(phi + self.omega * dt, -reach), reach)

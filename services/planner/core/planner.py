@@ -45,7 +45,7 @@ import pinocchio as pin
 from kinematics.cell_model import CellModel
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS, Regularization, Scenario, WarmStart
 
-from . import kernels, manip_gradient
+from . import kernels, manip_gradient, steer_kernels
 from .free_angle import FreeAngleController, FreeAngleParams, free_angle_slope
 from .heading import HeadingPlanner
 from .ik import CellIK, FreeAngleTerms, IKParams, IKResult
@@ -102,6 +102,7 @@ class Planner:
         warm_start: WarmStart | None = None,
         reseed_after: int | None = None,
         base_velocity_factor: float = 1.0,
+        compiled_steer: bool = True,
     ):
         """``base_velocity_factor``: the share of their velocity bounds the heading planner drives differential-
         drive bases at most (the live service's velocity factor: nothing after it bounds them again)."""
@@ -141,6 +142,9 @@ class Planner:
         self.free_angle = np.zeros(len(cell.arms))  # the last step's, rad from the nominal grasp
         self._no_choice = np.zeros(len(cell.arms), dtype=int)
         self._no_slope = np.zeros(len(cell.arms))
+        # D's state formulation on blocks of one arm: its steering arithmetic in one compiled call a frame (the
+        # Python path, ``compiled_steer=False``, is the reference the tests hold it equal to)
+        self._compiled_steer = compiled_steer and self.fa.formulation == "state" and not self.blocks.coupled
         self.q_probe: list[np.ndarray] | None = None  # D: each arm's twins (free_angle.py, _probe)
         self.m_probe: list[np.ndarray] = []
         self._probe_tangent: list = []
@@ -524,20 +528,48 @@ class Planner:
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
         self._objective = (targets, q_guess, terms)
-        logm, grad = self._log_m(r)
+        rates = None
+        if self._compiled_steer:
+            logm, grad, slope, rates = self._state_frame(r)
+        else:
+            logm, grad = self._log_m(r)
+            slope = self._slope(r, grad) if self.fa.formulation == "state" else self._no_slope
         self._tangent = (r.q, grad)
         m = np.exp(logm)
-        slope = self._slope(r, grad) if self.fa.formulation == "state" else self._no_slope
         if self.fa.switching:
-            self._probe(targets, r, m, dt)
-        self.phi_ref = self.steer.update(r.free_angle, slope, dt)
+            self._probe(targets, r, m, dt)  # changes no rate: the controller's rates stay as the frame found them
+        self.phi_ref = self.steer.update(r.free_angle, slope, dt, rates)
         self.q_guess = r.q
         omega = self.steer.omega
-        if self.steer.busy:
+        if self._compiled_steer:  # the state formulation is always busy
+            choice = steer_kernels.steering_choice(omega, SETTLED_RATE)
+        elif self.steer.busy:
             choice = np.where(np.abs(omega) > SETTLED_RATE, np.sign(omega), 0).astype(int)
         else:
             choice = self._no_choice  # the objective alone moves the free angle: no steering to report
         return self._finish(r, targets, m, choice, t0, reseeded, r.evaluation.jac_local)
+
+    def _state_frame(self, r: IKResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(log m, its gradient, the slope, the controller's wanted rates): ``_log_m``, ``_slope`` and
+        ``steer.wanted_rates`` in one compiled call (steer_kernels.py), the same doubles."""
+        bl, p = self.blocks, self.fa
+        return steer_kernels.state_frame(
+            r.evaluation.jac_local,
+            bl.arm_start,
+            bl.arm_stop,
+            bl.arm_ptr,
+            bl.arms,
+            bl.start,
+            p.damping,
+            r.free_angle,
+            self.steer.omega,
+            p.gain,
+            p.max_rate,
+            p.max_accel,
+            p.max_jerk,
+            p.taper,
+            p.bound,
+        )
 
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
         """d log m / d phi per arm: the gradient (of the block's summed log m) along the joint motion J+ e_x

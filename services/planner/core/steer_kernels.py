@@ -1,0 +1,158 @@
+"""Scenario D's per-frame steering arithmetic for the ``state`` formulation, compiled (numba): log m and its
+gradient, the slope of log m along each arm's free rotation, and the rate each arm's profile is asked for.
+
+Entering each of these from Python (``manip_gradient.log_manipulability``, ``free_angle.free_angle_slope`` with
+its numpy reductions, ``FreeAngleController.wanted_rates``' loop of float arithmetic) cost about as much as B's
+whole step on a UR5 trio; here they are one call. It computes what those compute, operation for operation and in
+their order, numpy's summation included (``reduceat_sum``), so the doubles are theirs to the bit
+(tests/test_steer_kernels.py holds them equal on the cells' trajectories). Only blocks of one arm: a coupled
+block's slope is a matrix product, which numpy hands to BLAS, whose order this does not reproduce.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .kernels import free_rotation_step
+from .manip_gradient import log_m_and_grad
+
+PAIRWISE_BLOCK = 128  # numpy's PW_BLOCKSIZE: longer runs are summed as two halves
+
+
+@nb.njit(cache=True)
+def _pairwise_sum(x, i0, n):
+    """numpy's pairwise summation of x[i0 : i0 + n] (the inner loop of its float add reductions)."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += x[i0 + i]
+        return res
+    if n <= PAIRWISE_BLOCK:
+        r = np.empty(8)
+        for k in range(8):
+            r[k] = x[i0 + k]
+        i = 8
+        while i < n - (n % 8):
+            for k in range(8):
+                r[k] += x[i0 + i + k]
+            i += 8
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        while i < n:
+            res += x[i0 + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise_sum(x, i0, n2) + _pairwise_sum(x, i0 + n2, n - n2)
+
+
+@nb.njit(cache=True)
+def reduceat_sum(x, start, out):
+    """np.add.reduceat(x, start) to the bit: each run's first element plus numpy's pairwise sum of the rest (a
+    run that does not go forward is its first element alone)."""
+    B = start.shape[0]
+    for b in range(B):
+        i0 = start[b]
+        i1 = start[b + 1] if b + 1 < B else x.shape[0]
+        res = x[i0]
+        if i1 > i0 + 1:
+            res += _pairwise_sum(x, i0 + 1, i1 - i0 - 1)
+        out[b] = res
+
+
+@nb.njit(cache=True)
+def wanted_rates(phi, omega, slope, gain, rate_max, acc_max, jerk_max, taper, bound, out):
+    """``FreeAngleController.wanted_rates``: per arm, the rate up the slope (tanh-saturated), tapered near the
+    bound it heads for and no faster than can still stop before it. Python's min and max as written there."""
+    for a in range(phi.shape[0]):
+        phi_a = phi[a]
+        want = rate_max * math.tanh(gain * slope[a] / rate_max)
+        room = bound - phi_a if want > 0 else bound + phi_a
+        x = room / taper
+        if x < 0.0:
+            x = 0.0
+        if x > 1.0:
+            x = 1.0
+        want *= x * x * (3.0 - 2.0 * x)
+        left = room - abs(omega[a]) * acc_max / jerk_max
+        if left < 0.0:
+            left = 0.0
+        stop = math.sqrt(2.0 * acc_max * left)
+        if -stop > want:
+            want = -stop
+        if stop < want:
+            want = stop
+        out[a] = want
+
+
+@nb.njit(cache=True)
+def state_frame(
+    jac_local,
+    arm_start,
+    arm_stop,
+    arm_ptr,
+    block_arms,
+    block_start,
+    damping,
+    phi,
+    omega,
+    gain,
+    rate_max,
+    acc_max,
+    jerk_max,
+    taper,
+    bound,
+):
+    """(log m (A,), gradient of sum_a log m_a (nq,), d log m / d phi (A,), wanted rates (A,)) at a solution whose
+    LOCAL Jacobians are ``jac_local`` and free angles ``phi``, the controller's rates being ``omega``: the
+    planner's ``_log_m``, ``_slope`` and the controller's ``wanted_rates`` in one call, every block one arm."""
+    A, nq = jac_local.shape[0], jac_local.shape[2]
+    logm, grad = np.empty(A), np.zeros(nq)
+    log_m_and_grad(jac_local, arm_start, arm_stop, 0.0, logm, grad)
+    m, t = np.empty(A), np.zeros((A, nq))
+    free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, 1.0, m, t)
+    # grad * t.sum(axis=0): numpy sums the rows in order
+    g = np.empty(nq)
+    for j in range(nq):
+        s = t[0, j]
+        for a in range(1, A):
+            s = s + t[a, j]
+        g[j] = grad[j] * s
+    slope = np.empty(block_start.shape[0])
+    reduceat_sum(g, block_start, slope)
+    rates = np.empty(A)
+    wanted_rates(phi, omega, slope, gain, rate_max, acc_max, jerk_max, taper, bound, rates)
+    return logm, grad, slope, rates
+
+
+@nb.njit(cache=True)
+def next_reference(phi, omega, dt, bound):
+    """The end of ``FreeAngleController.update``: phi + omega dt, no further out than the bound or than the angle
+    already reached, as its np.maximum / np.minimum compute it (NaN kept)."""
+    out = np.empty(phi.shape[0])
+    for a in range(phi.shape[0]):
+        reach = abs(phi[a])
+        if not (reach > bound or reach != reach):
+            reach = bound
+        x = phi[a] + omega[a] * dt
+        if x < -reach or reach != reach:
+            x = -reach
+        if x > reach or reach != reach:
+            x = reach
+        out[a] = x
+    return out
+
+
+@nb.njit(cache=True)
+def steering_choice(omega, settled):
+    """The planner's np.where(np.abs(omega) > settled, np.sign(omega), 0).astype(int): the direction each arm's
+    free angle is being steered, 0 where it is at rest."""
+    out = np.zeros(omega.shape[0], dtype=np.int64)
+    for a in range(omega.shape[0]):
+        w = omega[a]
+        if abs(w) > settled:
+            out[a] = 1 if w > 0 else -1
+    return out

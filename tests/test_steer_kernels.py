@@ -1,0 +1,152 @@
+"""D's compiled steering (core/steer_kernels.py) changes no result: each kernel gives the Python it replaces to
+the bit (numpy's reductions and Python's min / max included), and the planner with it gives the Python path's
+commands, m, errors, free angles and steering state to the bit over the committed trajectories, switches
+included. The controller's reused ruckig inputs give what a problem set up from scratch gives."""
+
+import numpy as np
+import pytest
+from ruckig import ControlInterface, InputParameter, Ruckig, Trajectory
+
+from bench.common import payload_poses
+from kinematics.cell_model import CellModel
+from services.planner.core import steer_kernels
+from services.planner.core.free_angle import FreeAngleController, FreeAngleParams
+from services.planner.core.ik import IKParams
+from services.planner.core.planner import SETTLED_RATE, Planner
+
+DT = 1.0 / 144.0
+
+
+def _bits_equal(x, y) -> bool:
+    x, y = np.asarray(x), np.asarray(y)
+    return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+
+
+def _same(x, y) -> bool:
+    """To the bit, except a NaN's sign (a NaN phi comes out of the compiled arithmetic with its sign bit set): no
+    comparison, and no other value, tells two NaNs apart."""
+    x, y = np.asarray(x), np.asarray(y)
+    nan = np.isnan(x)
+    return _bits_equal(nan, np.isnan(y)) and _bits_equal(x[~nan], y[~nan])
+
+
+def test_reduceat_sum_is_numpys_to_the_bit():
+    rng = np.random.default_rng(11)
+    for k in range(3000):
+        n = int(rng.integers(1, 400))
+        x = rng.normal(size=n) * 10.0 ** rng.integers(-8, 8, n)
+        x[rng.random(n) < 0.1] = 0.0
+        x[rng.random(n) < 0.1] = -0.0
+        starts = np.sort(rng.choice(n, size=int(rng.integers(1, min(n, 12) + 1)), replace=False)).astype(np.int64)
+        if k % 5 == 0:  # runs that do not go forward: numpy gives their first element
+            starts = starts[::-1].copy()
+        out = np.empty(len(starts))
+        steer_kernels.reduceat_sum(x, starts, out)
+        assert _bits_equal(out, np.add.reduceat(x, starts)), (n, starts)
+
+
+def _planner_pair(name: str) -> tuple[Planner, Planner]:
+    cell = CellModel.load(name)
+    return Planner(cell, "D"), Planner(cell, "D", compiled_steer=False)
+
+
+def test_the_compiled_frame_is_the_python_steering_to_the_bit():
+    """At every frame's solution of a run: log m, its gradient, the slope along the free rotation and the rates
+    the controller asks ruckig for, against the planner's and the controller's Python."""
+    compiled, _ = _planner_pair("ur5_trio")
+    assert compiled._compiled_steer
+    compiled.start()
+    p = compiled
+    checked = 0
+    for pose in payload_poses(p.cell, "square")[:1500]:
+        q_guess = p.q_guess
+        r = p.ik.solve(p.cell.handle_targets(pose), p._start_point(), q_guess, True)
+        logm, grad, slope, rates = p._state_frame(r)
+        logm_py, grad_py = p._log_m(r)
+        slope_py = p._slope(r, grad_py)
+        assert _bits_equal(logm, logm_py) and _bits_equal(grad, grad_py) and _bits_equal(slope, slope_py)
+        assert _bits_equal(rates, np.array(p.steer.wanted_rates(r.free_angle, slope_py)))
+        p.step(pose, DT)
+        checked += 1
+    assert checked == 1500
+
+
+def test_wanted_rates_and_the_tail_are_the_pythons_on_edge_states():
+    """Random states: at and past the bound, rates at and past their limits, zero and negative zero slopes, NaN."""
+    cell = CellModel.load("ur5_trio")
+    ik, mp = IKParams.from_cell(cell), cell.config.manipulability
+    fa = FreeAngleParams.from_config(cell.config.free_angle, ik.free_bound, ik.w_reg, mp.damping)
+    c = FreeAngleController(fa, 3)
+    rng = np.random.default_rng(2)
+    special = np.array([0.0, -0.0, fa.bound, -fa.bound, np.nan, 1e-300])
+    for k in range(5000):
+        phi = rng.uniform(-1.2 * fa.bound, 1.2 * fa.bound, 3)
+        slope = rng.normal(size=3) * 10.0 ** rng.integers(-6, 3, 3)
+        c.omega = rng.uniform(-1.5 * fa.max_rate, 1.5 * fa.max_rate, 3)
+        if k % 3 == 0:
+            for x in (phi, slope, c.omega):
+                pick = rng.random(3) < 0.3
+                x[pick] = rng.choice(special, int(pick.sum()))
+        out = np.empty(3)
+        steer_kernels.wanted_rates(
+            phi, c.omega, slope, fa.gain, fa.max_rate, fa.max_accel, fa.max_jerk, fa.taper, fa.bound, out
+        )
+        assert _same(out, np.array(c.wanted_rates(phi, slope)))
+        reach = np.maximum(fa.bound, np.abs(phi))
+        ref = np.minimum(np.maximum(phi + c.omega * DT, -reach), reach)
+        assert _same(steer_kernels.next_reference(phi, c.omega, DT, fa.bound), ref)
+        choice = np.where(np.abs(c.omega) > SETTLED_RATE, np.sign(c.omega), 0).astype(int)
+        assert _bits_equal(steer_kernels.steering_choice(c.omega, SETTLED_RATE), choice)
+
+
+@pytest.mark.parametrize("trajectory", ["circle", "square"])
+def test_the_planner_with_compiled_steering_is_the_python_path_to_the_bit(trajectory):
+    compiled, python = _planner_pair("ur5_trio")
+    assert compiled._compiled_steer and not python._compiled_steer
+    assert _bits_equal(compiled.start(), python.start())
+    for pose in payload_poses(compiled.cell, trajectory):
+        a, b = compiled.step(pose, DT), python.step(pose, DT)
+        for f in ("q", "manipulability", "pos_err", "rot_err", "free_angle", "iterations", "manip_choice"):
+            assert _bits_equal(getattr(a, f), getattr(b, f)), f
+        for f in ("omega", "accel", "switching", "target"):
+            assert _bits_equal(getattr(compiled.steer, f), getattr(python.steer, f)), f
+        assert _bits_equal(compiled.phi_ref, python.phi_ref)
+    assert compiled.steer.switches == python.steer.switches > 0  # side switches were among the frames
+
+
+def _scratch_profile(fa: FreeAngleParams, phi, omega, accel, dt, position, velocity):
+    """One arm's profile as a problem set up from nothing: the reference for the controller's reused inputs."""
+    inp, traj = InputParameter(1), Trajectory(1)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [fa.max_rate], [fa.max_accel], [fa.max_jerk]
+    inp.current_position = [phi]
+    inp.current_velocity = [min(max(omega, -fa.max_rate), fa.max_rate)]
+    inp.current_acceleration = [min(max(accel, -fa.max_accel), fa.max_accel)]
+    if position is None:
+        inp.control_interface = ControlInterface.Velocity
+        inp.target_velocity = [velocity]
+    else:
+        inp.target_position = [position]
+        inp.target_velocity = [0.0]
+    inp.target_acceleration = [0.0]
+    Ruckig(1).calculate(inp, traj)
+    _, v, a = traj.at_time(min(dt, traj.duration))
+    return v[0], a[0]
+
+
+def test_the_reused_profile_inputs_are_a_fresh_problem_to_the_bit():
+    cell = CellModel.load("ur5_trio")
+    ik, mp = IKParams.from_cell(cell), cell.config.manipulability
+    fa = FreeAngleParams.from_config(cell.config.free_angle, ik.free_bound, ik.w_reg, mp.damping)
+    c = FreeAngleController(fa, 1)
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        phi = float(rng.uniform(-fa.bound, fa.bound))
+        omega = float(rng.uniform(-1.2, 1.2) * fa.max_rate * (rng.random() < 0.8))
+        accel = float(rng.uniform(-1.2, 1.2) * fa.max_accel * (rng.random() < 0.8))
+        # positions and rates in turn, in random order, so each input sees the other's calls in between
+        position = float(rng.choice([-fa.bound, fa.bound, phi + rng.normal(0, 1e-3)])) if rng.random() < 0.5 else None
+        velocity = float(rng.uniform(-fa.max_rate, fa.max_rate))
+        c.omega[0], c.accel[0] = omega, accel
+        c._profile(0, phi, DT, position, velocity)
+        v, a = _scratch_profile(fa, phi, omega, accel, DT, position, velocity)
+        assert c.omega[0] == v and c.accel[0] == a
