@@ -236,18 +236,27 @@ class FreeAngleController:
     def _profile(self, a: int, phi: float, dt: float, position: float | None, velocity: float = 0.0) -> None:
         """One frame of arm ``a``'s jerk-limited profile from (phi, omega, accel): to ``position`` at rest, or
         (``position`` None) to the rate ``velocity``."""
+        self.omega[a], self.accel[a] = self._profile_one(
+            phi, float(self.omega[a]), float(self.accel[a]), dt, position, velocity
+        )
+
+    def _profile_one(
+        self, phi: float, omega: float, accel: float, dt: float, position: float | None, velocity: float
+    ) -> tuple[float, float]:
+        """``_profile`` on plain floats: (rate, acceleration) a frame on from (phi, omega, accel)."""
         inp = self._inp_rate if position is None else self._inp_rest
         r, acc = self.p.max_rate, self.p.max_accel
         inp.current_position = [phi]
-        inp.current_velocity = [min(max(float(self.omega[a]), -r), r)]
-        inp.current_acceleration = [min(max(float(self.accel[a]), -acc), acc)]
+        inp.current_velocity = [min(max(omega, -r), r)]
+        inp.current_acceleration = [min(max(accel, -acc), acc)]
         if position is None:
             inp.target_velocity = [velocity]
         else:
             inp.target_position = [position]
-        self._otg.calculate(inp, self._traj)
-        _, v, acc = self._traj.at_time(min(dt, self._traj.duration))
-        self.omega[a], self.accel[a] = v[0], acc[0]
+        traj = self._traj
+        self._otg.calculate(inp, traj)
+        _, v, a = traj.at_time(min(dt, traj.duration))
+        return v[0], a[0]
 
     def _profile_all(self, phi: list[float], velocity: list[float], dt: float) -> bool:
         """``_profile`` to the rate ``velocity[a]`` for every arm at once: one unsynchronised ruckig problem, each
@@ -372,16 +381,20 @@ class FreeAngleController:
         rate_max = p.max_rate
         phis = phi.tolist()
         rates_l = self.wanted_rates(phi, slope) if rates is None else rates.tolist()
-        # no arm switching (nearly every frame): the arms' rate loops in one ruckig call
-        if self.switching.any() or not self._profile_all(phis, rates_l, dt):
+        # no arm switching: the arms' rate loops in one ruckig call; else one call an arm (a 3-arm problem with
+        # a switching arm's interface Position cost more than the three, measured)
+        switching = self.switching.tolist()
+        if any(switching) or not self._profile_all(phis, rates_l, dt):
+            omegas, accels, targets = self.omega.tolist(), self.accel.tolist(), self.target.tolist()
             for a in range(self.n):
                 phi_a = phis[a]
-                if self.switching[a]:
-                    self._profile(a, phi_a, dt, float(self.target[a]))
-                    if abs(self.target[a] - phi_a) < p.arrive and abs(self.omega[a]) < 0.05 * rate_max:
+                if switching[a]:
+                    omegas[a], accels[a] = self._profile_one(phi_a, omegas[a], accels[a], dt, targets[a], 0.0)
+                    if abs(targets[a] - phi_a) < p.arrive and abs(omegas[a]) < 0.05 * rate_max:
                         self.switching[a] = False
                     continue
-                self._profile(a, phi_a, dt, None, rates_l[a])
+                omegas[a], accels[a] = self._profile_one(phi_a, omegas[a], accels[a], dt, None, rates_l[a])
+            self.omega[:], self.accel[:] = omegas, accels
         # never further out than the bound or than the angle already reached (the IK's own bound may hold it
         # a little past the reference's: clipping it back in would be a jump)
         if rates is not None:  # the compiled frame's caller: the same in one call

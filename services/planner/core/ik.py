@@ -61,10 +61,12 @@ class IKParams:
         return replace(base, **overrides)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class FreeAngleTerms:
     """Scenario D's additions to the free-mode objective (planner.py says how D sets them): a spring
-    w_phi (phi - phi_ref)^2 per arm on the free angle, and -w_m sum_a log m_a (floored by ``m_floor``)."""
+    w_phi (phi - phi_ref)^2 per arm on the free angle, and -w_m sum_a log m_a (floored by ``m_floor``).
+    Not frozen: D builds one or two a frame, and a frozen dataclass's __init__ (object.__setattr__ a field)
+    cost five times a plain one's, a few microseconds of D's step; nothing changes one once built."""
 
     w_phi: np.ndarray  # (A,)
     phi_ref: np.ndarray  # (A,) rad, from the nominal grasp

@@ -145,6 +145,10 @@ class Planner:
         # D's state formulation on blocks of one arm: its steering arithmetic in one compiled call a frame (the
         # Python path, ``compiled_steer=False``, is the reference the tests hold it equal to)
         self._compiled_steer = compiled_steer and self.fa.formulation == "state" and not self.blocks.coupled
+        bl, fa = self.blocks, self.fa
+        self._steer_cell = (bl.arm_start, bl.arm_stop, bl.arm_ptr, bl.arms, bl.start, fa.damping)
+        self._steer_params = (fa.gain, fa.max_rate, fa.max_accel, fa.max_jerk, fa.taper, fa.bound)
+        self._probe_every = fa.probe_every
         self.q_probe: list[np.ndarray] | None = None  # D: each arm's twins (free_angle.py, _probe)
         self.m_probe: list[np.ndarray] = []
         self._probe_tangent: list = []
@@ -552,23 +556,8 @@ class Planner:
     def _state_frame(self, r: IKResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(log m, its gradient, the slope, the controller's wanted rates): ``_log_m``, ``_slope`` and
         ``steer.wanted_rates`` in one compiled call (steer_kernels.py), the same doubles."""
-        bl, p = self.blocks, self.fa
         return steer_kernels.state_frame(
-            r.evaluation.jac_local,
-            bl.arm_start,
-            bl.arm_stop,
-            bl.arm_ptr,
-            bl.arms,
-            bl.start,
-            p.damping,
-            r.free_angle,
-            self.steer.omega,
-            p.gain,
-            p.max_rate,
-            p.max_accel,
-            p.max_jerk,
-            p.taper,
-            p.bound,
+            r.evaluation.jac_local, *self._steer_cell, r.free_angle, self.steer.omega, *self._steer_params
         )
 
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
@@ -585,9 +574,10 @@ class Planner:
             self.q_probe = [r.q.copy(), r.q.copy()]
             self.m_probe = [np.full(len(m), -np.inf), np.full(len(m), -np.inf)]
             self._probe_tangent = [self._tangent, self._tangent]
-        self._probe_clock = (self._probe_clock + 1) % (2 * self.fa.probe_every)
+        every = self._probe_every
+        self._probe_clock = (self._probe_clock + 1) % (2 * every)
         self._probe_dt += dt
-        if self._probe_clock % self.fa.probe_every != 0:
+        if self._probe_clock % every != 0:
             return  # the twins and the decision wait for the next twin's solve
         far = self.steer.probe_angle(r.free_angle)
         angles = (far, 0.5 * (far + r.free_angle))
