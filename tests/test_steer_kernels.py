@@ -150,3 +150,41 @@ def test_the_reused_profile_inputs_are_a_fresh_problem_to_the_bit():
         c._profile(0, phi, DT, position, velocity)
         v, a = _scratch_profile(fa, phi, omega, accel, DT, position, velocity)
         assert c.omega[0] == v and c.accel[0] == a
+
+
+def test_the_twins_angles_and_weighing_are_the_pythons_on_random_states():
+    """probe_angle and the halfway angle, and a twin's m weighed in plus ``consider``, compiled against the
+    controller's numpy: switching arms, zero and NaN angles, twins not settled, dwell reached and not."""
+    cell = CellModel.load("ur5_trio")
+    ik, mp = IKParams.from_cell(cell), cell.config.manipulability
+    fa = FreeAngleParams.from_config(cell.config.free_angle, ik.free_bound, ik.w_reg, mp.damping)
+    compiled, python = FreeAngleController(fa, 3), FreeAngleController(fa, 3)
+    rng = np.random.default_rng(9)
+    starts = 0
+    for k in range(5000):
+        phi = rng.uniform(-fa.bound, fa.bound, 3)
+        phi[rng.random(3) < 0.1] = rng.choice([0.0, -0.0, np.nan])
+        switching = rng.random(3) < 0.3
+        target = rng.choice([-fa.bound, fa.bound, 0.0], 3)
+        better_for = rng.uniform(0, 1.5 * fa.switch_dwell, 3) * (rng.random(3) < 0.7)
+        for c in (compiled, python):
+            c.switching, c.target, c.better_for = switching.copy(), target.copy(), better_for.copy()
+        far, mid = steer_kernels.twin_angles(phi, compiled.switching, compiled.target, fa.bound)
+        far_py = python.probe_angle(phi)
+        assert _same(far, far_py) and _same(mid, 0.5 * (far_py + phi))
+        twin_phi = far + rng.normal(0, fa.taper, 3)
+        m = rng.uniform(0.01, 0.1, 3)
+        m_twin = m * rng.uniform(0.8, 1.3, 3)
+        m_other = np.where(rng.random(3) < 0.2, -np.inf, m * rng.uniform(0.8, 1.3, 3))
+        dt = DT * int(rng.integers(1, 4))
+        mine, theirs = [m_twin.copy(), m_other.copy()], [m_twin.copy(), m_other.copy()]
+        j = k % 2
+        started = compiled.consider_weighed(twin_phi, far, m_twin, mine[j], m, mine[0], mine[1], far, dt)
+        settled = np.abs(twin_phi - far) < fa.taper
+        theirs[j] = np.where(settled, m_twin, -np.inf)
+        started_py = python.consider(m, theirs[0], theirs[1], far, dt)
+        assert _bits_equal(started, started_py) and _bits_equal(mine[j], theirs[j])
+        for f in ("switching", "target", "better_for", "switches"):
+            assert _bits_equal(getattr(compiled, f), getattr(python, f)), f
+        starts += int(started.sum())
+    assert starts > 100  # switches did start

@@ -233,6 +233,45 @@ class FreeAngleController:
             self._fresh |= start
         return start
 
+    def consider_weighed(
+        self,
+        free_angle: np.ndarray,
+        angle: np.ndarray,
+        m_twin: np.ndarray,
+        m_probe: np.ndarray,
+        m: np.ndarray,
+        m_far: np.ndarray,
+        m_mid: np.ndarray,
+        probe_phi: np.ndarray,
+        dt: float,
+    ) -> np.ndarray:
+        """state: a twin's m weighed in (``m_probe``, in place: ``m_twin`` where the twin settled within the taper
+        of its ``angle``, else -inf) and ``consider`` run, in one compiled call (steer_kernels.weigh_twins)."""
+        p = self.p
+        start = steer_kernels.weigh_twins(
+            free_angle,
+            angle,
+            p.taper,
+            m_twin,
+            m_probe,
+            m,
+            m_far,
+            m_mid,
+            probe_phi,
+            dt,
+            1.0 + p.switch_margin,
+            1.0 - p.valley,
+            p.switch_dwell,
+            self.switching,
+            self.better_for,
+            self.target,
+        )
+        n = int(start.sum())
+        if n:
+            self._busy = True
+            self.switches += n
+        return start
+
     def _profile(self, a: int, phi: float, dt: float, position: float | None, velocity: float = 0.0) -> None:
         """One frame of arm ``a``'s jerk-limited profile from (phi, omega, accel): to ``position`` at rest, or
         (``position`` None) to the rate ``velocity``."""

@@ -579,9 +579,13 @@ class Planner:
         self._probe_dt += dt
         if self._probe_clock % every != 0:
             return  # the twins and the decision wait for the next twin's solve
-        far = self.steer.probe_angle(r.free_angle)
-        angles = (far, 0.5 * (far + r.free_angle))
-        k = self._probe_clock // self.fa.probe_every
+        if self._compiled_steer:
+            angles = steer_kernels.twin_angles(r.free_angle, self.steer.switching, self.steer.target, self.fa.bound)
+            far = angles[0]
+        else:
+            far = self.steer.probe_angle(r.free_angle)
+            angles = (far, 0.5 * (far + r.free_angle))
+        k = self._probe_clock // every
         p = self.ik.solve(
             targets,
             self.q_probe[k],
@@ -593,9 +597,15 @@ class Planner:
         self.q_probe[k] = p.q
         logm, grad = self._log_m(p)
         self._probe_tangent[k] = (p.q, grad)
-        settled = np.abs(p.free_angle - angles[k]) < self.fa.taper
-        self.m_probe[k] = np.where(settled, np.exp(logm), -np.inf)
-        started = self.steer.consider(m, self.m_probe[0], self.m_probe[1], far, self._probe_dt)
+        if self._compiled_steer:
+            m_far, m_mid = self.m_probe
+            started = self.steer.consider_weighed(
+                p.free_angle, angles[k], np.exp(logm), self.m_probe[k], m, m_far, m_mid, far, self._probe_dt
+            )
+        else:
+            settled = np.abs(p.free_angle - angles[k]) < self.fa.taper
+            self.m_probe[k] = np.where(settled, np.exp(logm), -np.inf)
+            started = self.steer.consider(m, self.m_probe[0], self.m_probe[1], far, self._probe_dt)
         self._probe_dt = 0.0
         if started.any() and self._tangent is not None:
             handed = self.blocks.any(started)[self.ik.block_of]

@@ -156,3 +156,69 @@ def steering_choice(omega, settled):
         if abs(w) > settled:
             out[a] = 1 if w > 0 else -1
     return out
+
+
+@nb.njit(cache=True)
+def _sign(x):
+    # np.sign: +-1, 0 for either zero, NaN kept
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    if x == 0.0:
+        return 0.0
+    return x
+
+
+@nb.njit(cache=True)
+def twin_angles(phi, switching, target, bound):
+    """(far, halfway): ``FreeAngleController.probe_angle(phi)`` (the bound opposite the side each arm is on, or
+    heading for) and the planner's 0.5 (far + phi), as their numpy computes them."""
+    n = phi.shape[0]
+    far, mid = np.empty(n), np.empty(n)
+    for a in range(n):
+        side = _sign(target[a]) if switching[a] else _sign(phi[a])
+        if side == 0.0:
+            side = 1.0
+        far[a] = -side * bound
+        mid[a] = 0.5 * (far[a] + phi[a])
+    return far, mid
+
+
+@nb.njit(cache=True)
+def weigh_twins(
+    free_angle,
+    angle,
+    taper,
+    m_twin,
+    m_probe,
+    m,
+    m_far,
+    m_mid,
+    probe_phi,
+    dt,
+    up,
+    down,
+    dwell,
+    switching,
+    better_for,
+    target,
+):
+    """A twin's solve weighed and a switch decided, the state formulation's, in place: m_probe[a] = m_twin[a] where
+    the twin has settled within ``taper`` of its ``angle``, else -inf (the planner's ``_probe``); then
+    ``FreeAngleController.consider`` with ``up`` = 1 + switch_margin and ``down`` = 1 - valley (``m_far`` and
+    ``m_mid`` being the twins' m, one of them ``m_probe``). Returns the arms that start a switch."""
+    n = m.shape[0]
+    for a in range(n):
+        m_probe[a] = m_twin[a] if abs(free_angle[a] - angle[a]) < taper else -np.inf
+    started = np.zeros(n, dtype=np.bool_)
+    for a in range(n):
+        better = (not switching[a]) and (m_far[a] > m[a] * up) and (m_mid[a] > m[a] * down)
+        b = better_for[a] + dt if better else 0.0
+        if better and b >= dwell:
+            started[a] = True
+            switching[a] = True
+            target[a] = probe_phi[a]
+            b = 0.0
+        better_for[a] = b
+    return started
