@@ -6,7 +6,7 @@ from pydantic import ConfigDict, Field
 
 from .bounds import MAX_ARMS, MAX_COUNTERS, MAX_DETAIL_LENGTH, MAX_JOINTS, Count, FiniteModel, Name
 from .geometry import Pose
-from .options import Hand, ManipStep, RunScenario, Scenario
+from .options import Hand, ManipStep, PlannerPhase, RunScenario, Scenario, WalkCause
 
 
 class Header(FiniteModel):
@@ -98,6 +98,21 @@ class PlannerDiagnostics(FiniteModel):
     limiter_lag_rad: float | None = Field(
         default=None, ge=0, description="command limiter on: largest |command - planner solution| this step [rad]"
     )
+
+
+class PlannerStatus(FiniteModel):
+    """The live planner's phase, sent when it changes: ``walking`` from the arms' measured state to its solution
+    (its start, a driver's restart), then ``following`` once a command reached the solution unlimited (the arms
+    are where the planner wants them). Whoever waits for the walk's end (the launcher, tests) subscribes before the
+    planner starts; logs from before this topic simply have none of it."""
+
+    header: Header
+    phase: PlannerPhase
+    cause: WalkCause = Field(description="what the walk (the one going on, or the one just over) followed")
+    step: Count = Field(description="the planner step at the change")
+    walk_rad: float = Field(ge=0, description="largest joint distance from the measured state to the solution")
+    walk_s: float | None = Field(default=None, ge=0, description="following: how long the walk took [s]")
+    walk_commands: Count = Field(default=0, description="following: the commands the walk took")
 
 
 class BridgeDiagnostics(FiniteModel):

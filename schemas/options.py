@@ -27,6 +27,11 @@ GuardMode = Literal["limit", "raise"]
 Hand = Literal["left", "right"]
 # Which way the manipulability step moved an arm this frame (planner diagnostics).
 ManipStep = Literal["none", "plus", "minus"]
+# What the live planner is doing (its status): walking the arms from their measured state to its solution (after
+# its start, or after the arms' driver restarted), or following the payload targets once they are there.
+PlannerPhase = Literal["walking", "following"]
+# Why the planner walks: its own start, or the driver (simulator) that came back after a restart.
+WalkCause = Literal["start", "driver_restart"]
 
 SCENARIOS: tuple[str, ...] = get_args(Scenario)
 RUN_SCENARIOS: tuple[str, ...] = (*SCENARIOS, "pink")

@@ -43,7 +43,7 @@ class Topic:
 
 
 # The input bridge reads what its WebXR page shows (states, targets, both diagnostics); the launcher reads the
-# commands to see the planner's start walk end, and the last target and states to resume a service it restarts;
+# planner's status to see its start walk end, and the last target and states to resume a service it restarts;
 # the operator role is any tool that switches the planner's scenario.
 # The recorder and the live Foxglove view (teleop-foxglove) read every topic.
 TOPICS: dict[str, Topic] = {
@@ -96,6 +96,13 @@ TOPICS: dict[str, Topic] = {
             m.PlannerDiagnostics,
             ("planner",),
             ("recorder", "foxglove_view", "input_bridge"),
+        ),
+        Topic(
+            "planner_status",
+            "planner/status",
+            m.PlannerStatus,
+            ("planner",),
+            ("recorder", "foxglove_view", "launcher"),
         ),
         Topic(
             "bridge_diagnostics",

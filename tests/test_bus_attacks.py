@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 CELL = "ur5_trio"
 FORGED_STEP = 777_777  # marks the attacker's joint command, should it ever reach anyone
 SHOULDER_JUMP_RAD = 1.5
-WALK_STATES = 750  # states at rest that end the start walk: 1 s of the 3 arms' at 250 Hz
+SETTLE_STATES = 75  # states taken after the walk, before the attacks: 0.1 s of the 3 arms' at 250 Hz
 STILL_RAD = 0.01  # the arms, holding the start pose, move less than this (measured: < 1e-4 rad)
 
 ATTACKER = textwrap.dedent(
@@ -64,14 +64,6 @@ ATTACKER = textwrap.dedent(
 )
 
 
-def _at_rest(recent: list[JointState]) -> bool:
-    """Every arm's recent states within a tenth of STILL_RAD of each other (the start walk is over)."""
-    by_arm: dict[str, list[np.ndarray]] = {}
-    for s in recent:
-        by_arm.setdefault(s.arm, []).append(np.array(s.q))
-    return len(by_arm) > 0 and all(np.ptp(np.array(qs), axis=0).max() < STILL_RAD / 10 for qs in by_arm.values())
-
-
 def attack(endpoint: str, login: str, state: JointState) -> dict:
     argv = [sys.executable, "-c", ATTACKER, endpoint, login, CELL, state.arm, json.dumps(state.names)]
     argv += [json.dumps(list(state.q)), str(SHOULDER_JUMP_RAD), str(FORGED_STEP)]
@@ -97,14 +89,13 @@ def test_the_issues_attacks_fail_against_a_running_pipeline(tmp_path):
         observer = pipeline.open_session("recorder")
         try:
             with TypedSubscriber(observer, "state", CELL, states.append, arm="*"):
-                # the start walk over first: once the planner has started (its log says so; before, the arms stand
-                # still too: measured once, the D start's 3.08 rad walk began after a rest check), a second of
-                # states at rest. The launcher takes 0.3 s without commands for the walk's end, which a planner
-                # stalled on a busy machine can fake (measured once: "an arm moved 0.70 rad" of walk)
+                # the start walk is over: the pipeline is up once the planner said so (planner/status: following;
+                # before that the launcher guessed from 0.3 s without commands, which a planner stalled on a busy
+                # machine faked: "an arm moved 0.70 rad" of the D start's 3.08 rad walk during the attacks)
+                walk = pipeline.start_walk
+                assert walk is not None and walk.phase == "following" and walk.walk_rad > 0.1, walk
                 planner_log = tmp_path / "planner.log"
-                assert until(lambda: "started from the measured state" in planner_log.read_text(), timeout=60)
-                walk_from = len(states)
-                assert until(lambda: len(states) > walk_from + WALK_STATES and _at_rest(states[-WALK_STATES:]), 90)
+                assert until(lambda: len(states) > SETTLE_STATES)
                 before = {s.arm: np.array(s.q) for s in states[-10:]}
                 first = len(states)
 

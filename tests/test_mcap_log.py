@@ -21,6 +21,7 @@ from schemas.messages import (
     PayloadTarget,
     PlannerControl,
     PlannerDiagnostics,
+    PlannerStatus,
     SimulatorDiagnostics,
 )
 from schemas.topics import TOPICS, topic
@@ -49,6 +50,10 @@ def _frame_messages(cell: CellModel, k: int) -> list[tuple[str, object]]:
         (topic("bridge_diagnostics").key(CELL), BridgeDiagnostics(header=h, accepted=k, dropped={"stale": 1})),
         (topic("planner_control").key(CELL), PlannerControl(header=h, scenario="B")),
         (topic("simulator_diagnostics").key(CELL), SimulatorDiagnostics(header=h, applied=k, refused={"too_fast": 1})),
+        (
+            topic("planner_status").key(CELL),
+            PlannerStatus(header=h, phase="walking", cause="driver_restart", step=k, walk_rad=0.01 * k),
+        ),
     ]
     for a in cell.arms:
         q = [0.1 * k + j for j in range(a.nq)]

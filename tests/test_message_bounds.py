@@ -22,6 +22,7 @@ from schemas.messages import (
     PayloadTarget,
     PlannerControl,
     PlannerDiagnostics,
+    PlannerStatus,
     SimulatorDiagnostics,
 )
 from schemas.topics import TOPICS, topic
@@ -57,6 +58,9 @@ SAMPLES = {
     "bridge_diagnostics": BridgeDiagnostics(header=H, accepted=4, dropped={"stale": 1}),
     "planner_control": PlannerControl(scenario="A"),
     "simulator_diagnostics": SimulatorDiagnostics(header=H, applied=3, refused={"too_fast": 2}, last_refusal="a: x"),
+    "planner_status": PlannerStatus(
+        header=H, phase="following", cause="start", step=0, walk_rad=3.08, walk_s=2.5, walk_commands=360
+    ),
 }
 
 

@@ -34,6 +34,7 @@ from schemas.messages import (
     PayloadTarget,
     PlannerControl,
     PlannerDiagnostics,
+    PlannerStatus,
 )
 from services.planner.core.planner import Planner
 from services.planner.service import (
@@ -219,11 +220,13 @@ class Observer:
         self.commands: list[JointCommand] = []
         self.handles: list[HandleTarget] = []
         self.diagnostics: list[PlannerDiagnostics] = []
+        self.statuses: list[PlannerStatus] = []
         self.states: dict[str, JointState] = {}
         self.subs = [
             TypedSubscriber(session, "command", CELL, self.commands.append, arm="*"),
             TypedSubscriber(session, "handle_target", CELL, self.handles.append, arm="*"),
             TypedSubscriber(session, "planner_diagnostics", CELL, self.diagnostics.append),
+            TypedSubscriber(session, "planner_status", CELL, self.statuses.append),
             TypedSubscriber(session, "state", CELL, lambda m: self.states.__setitem__(m.arm, m), arm="*"),
         ]
 
@@ -569,6 +572,73 @@ def _caught_up(svc: PlannerService, obs: Observer) -> Callable[[], bool]:
         return True
 
     return caught_up
+
+
+def _walk_over(obs: Observer, cause: str) -> Callable[[], bool]:
+    return lambda: any(s.phase == "following" and s.cause == cause for s in obs.statuses)
+
+
+def _assert_walk_ended_on_the_solution(svc: PlannerService, obs: Observer, ended: PlannerStatus) -> None:
+    """The command that ended the walk (its stamp is the status's) is the planner's solution for every arm."""
+    at = [c for c in obs.commands if c.header.stamp_ns == ended.header.stamp_ns]
+    assert sorted(c.arm for c in at) == sorted(a.name for a in obs.cell.arms)
+    solution = svc.planner.q
+    for c in at:
+        assert np.abs(np.subtract(c.q, solution[obs.cell.arm(c.arm).q_idx])).max() < 1e-9, c.arm
+
+
+def test_the_planner_says_when_its_start_walk_is_over(ur5):
+    """planner/status: "walking" once it has started (from the measured rest configuration, the walk's length
+    the largest joint distance to the settled solution), then "following" with the command that reaches the
+    solution, and nothing more without a target; the walk after a driver's restart is announced the same way."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint))
+    with open_session(BusConfig(rendezvous=endpoint)) as session:
+        obs = Observer(session, ur5)
+        targets = TypedPublisher(session, "payload_target", CELL)
+        driver = FakeDriver(session, ur5)
+        driver.start()
+        planner = RunningPlanner(config, ur5)
+        try:
+            svc = planner.svc
+            assert until(_walk_over(obs, "start"), timeout=60), obs.statuses
+            assert until(_caught_up(svc, obs), timeout=30)
+            walking, ended = obs.statuses[:2]
+            assert (walking.phase, walking.cause, ended.phase, ended.cause) == (
+                "walking",
+                "start",
+                "following",
+                "start",
+            )
+            assert walking.walk_rad == ended.walk_rad
+            assert walking.walk_rad == pytest.approx(float(np.max(np.abs(svc.planner.q - ur5.rest_q))), abs=1e-12)
+            assert walking.walk_rad > 0.1 and ended.walk_s is not None and ended.walk_s > 0
+            assert not svc.walking and svc.walks == [ended]
+            _assert_walk_ended_on_the_solution(svc, obs, ended)
+            # the walk's commands: every one of the first arm's up to the one that ended it
+            first_arm = ur5.arms[0].name
+            assert ended.walk_commands == len(obs.commands_of(first_arm))
+            assert all(c.header.stamp_ns <= ended.header.stamp_ns for c in obs.commands)
+
+            # a driver's restart: walking again from where the arms stood, following once back on the solution
+            stream(targets, ur5, 0.0, 0.3)
+            driver.stop()
+            assert until(lambda: svc._driver_gone, timeout=10)
+            stream(targets, ur5, 0.3, 0.5)
+            assert until(_caught_up(svc, obs), timeout=60)
+            n = len(obs.statuses)
+            driver.start()
+            assert until(_walk_over(obs, "driver_restart"), timeout=60), obs.statuses
+            assert [(s.phase, s.cause) for s in obs.statuses[n:]] == [
+                ("walking", "driver_restart"),
+                ("following", "driver_restart"),
+            ]
+            assert obs.statuses[-1].step == svc.step_index and obs.statuses[-1].walk_rad > 0.01
+            assert until(_caught_up(svc, obs), timeout=30)
+            _assert_walk_ended_on_the_solution(svc, obs, obs.statuses[-1])
+        finally:
+            planner.stop()
+            driver.close()
 
 
 def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(ur5):

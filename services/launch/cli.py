@@ -205,9 +205,13 @@ def run(cfg: LaunchConfig) -> int:
                 _error(str(pipeline.start_error))
                 failed.append("start-up")
             if pipeline.up:
+                walk = pipeline.start_walk
+                walked = (
+                    "" if walk is None else f"; the start walk: {walk.walk_rad:.3g} rad in {walk.walk_s or 0:.1f} s"
+                )
                 say(
                     f"pipeline up in {time.monotonic() - t_start:.1f} s: {', '.join(SERVICES)} on bus "
-                    f"{pipeline.endpoint} (cell {cell_name}, scenario {cfg.scenario}, logins: {cfg.bus_auth})"
+                    f"{pipeline.endpoint} (cell {cell_name}, scenario {cfg.scenario}, logins: {cfg.bus_auth}{walked})"
                 )
                 if cfg.bus_auth == "none":
                     say(f"warning: the bus is open (--bus-auth none): anyone reaching {pipeline.endpoint} can publish")

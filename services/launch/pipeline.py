@@ -9,7 +9,8 @@
    before anyone publishes.
 2. The other services, each logged in to the router as its role (or, with ``bus_auth="none"``, as zenoh peers
    meeting at the rendezvous endpoint); their health tokens awaited, then the planner's start walk (the arms
-   going from rest to the start solution under the velocity guard) until its commands stop.
+   going from rest to the start solution under the limiter and the velocity guard) until the planner says it is
+   over (``planner/status``: following; ``start_walk`` keeps that status).
 3. While it runs, whoever calls ``supervisor.poll()`` (the launcher) has a service that dies started again
    (``cfg.restarts``): the planner settled at the last payload target, the simulator's arms where they were, the
    bridge's clutch holding the payload where it was, the recorder writing the run's next log segment; the router
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import zenoh
 
+from schemas.messages import PlannerStatus
 from services.runtime.bus import open_session
 from services.runtime.credentials import CredentialsError
 from services.runtime.lifecycle import Lifecycle
@@ -92,6 +94,7 @@ class Pipeline:
         self.say = say or (lambda text: print(f"launch: {text}", flush=True))
         self.progress = progress or Progress()
         self.wait_for_walk = wait_for_walk
+        self.start_walk: PlannerStatus | None = None  # the planner's status that ended its start walk
         self.raise_on_failure = raise_on_failure
         self.pairing = pairing_env()
         self.run_id = uuid.uuid4().hex  # in every log segment's run metadata: they are one run
@@ -235,9 +238,12 @@ class Pipeline:
                 self.start(name)
         if not sup.wait_healthy(list(self.services), cfg.startup_timeout_s, life, self.progress):
             return
-        walking = self.wait_for_walk and "planner" in self.services
-        if walking and not sup.wait_start_walk(cfg.startup_timeout_s, life, self.progress) and life.running:
-            self.say(f"warning: the planner's start walk did not finish within {cfg.startup_timeout_s:g} s; going on")
+        if self.wait_for_walk and "planner" in self.services:
+            self.start_walk = sup.wait_start_walk(cfg.startup_timeout_s, life, self.progress)
+            if self.start_walk is None and life.running:
+                self.say(
+                    f"warning: the planner's start walk did not finish within {cfg.startup_timeout_s:g} s; going on"
+                )
         self.up = life.running
 
     def check(self, what: str = "died") -> None:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import zenoh
 
-from services.runtime.bus import BusConfig, HealthWatch, health_key, open_session
+from schemas.messages import PlannerStatus
+from services.runtime.bus import BusConfig, HealthWatch, TypedSubscriber, health_key, open_session
 from services.runtime.lifecycle import Lifecycle
 
 from .argv import HEADSET
@@ -32,9 +33,6 @@ _NOTEWORTHY = re.compile(r"\b(WARN|WARNING|ERROR|CRITICAL|FATAL)\b|^Traceback|: 
 # purpose, e.g. the input bridge's pairing code and page address: shown too.
 _LOG_RECORD = re.compile(r"^\d{4}-\d\d-\d\d[ T]\d\d:\d\d")
 _ANNOUNCING = ("input_bridge",)
-# The planner sends catch-up commands at 144 Hz while the arms lag its solution: this long without one, the
-# start walk is over.
-WALK_QUIET_S = 0.3
 # A service's standby that died on its own this many times is not started again (its restarts start cold).
 STANDBY_FAILURES = 2
 
@@ -79,6 +77,10 @@ class Supervisor:
         self.commands_seen = 0
         self.last_command = 0.0
         self._command_sub: zenoh.Subscriber | None = None
+        self._status_sub: TypedSubscriber[PlannerStatus] | None = None
+        self.walks: list[PlannerStatus] = []  # the planner's "following" statuses: each walk that ended
+        self._walks_lock = threading.Lock()
+        self._walks_said = 1  # the first start walk's end is the "up" line's; later ones poll() says
         self.book = RestartBook(policy or RestartPolicy(limit=0))
         self.restartable = restartable if restart_argv is not None else ()
         self._restart_argv = restart_argv
@@ -95,7 +97,9 @@ class Supervisor:
     def __enter__(self) -> Supervisor:
         session = self.session = open_session(self.bus.watcher())
         self.watch = HealthWatch(session, self.cell)
-        # Declared before the planner starts, so its start walk cannot be over before anyone listened.
+        # Declared before the planner starts, so its start walk cannot be over before anyone listened. (The
+        # commands: when a restarted planner's first one came, for bench/restart.py.)
+        self._status_sub = TypedSubscriber(session, "planner_status", self.cell, self._on_status)
         self._command_sub = session.declare_subscriber(f"teleop/{self.cell}/arm/*/command", self._on_command)
         self._token_sub = session.liveliness().declare_subscriber(health_key(self.cell, "*"), self._on_token)
         return self
@@ -111,13 +115,18 @@ class Supervisor:
 
     def __exit__(self, *exc) -> None:
         self.close_standbys()
-        for handle in (self._command_sub, self._token_sub, self.watch):
+        for handle in (self._status_sub, self._command_sub, self._token_sub, self.watch):
             if handle is not None:
                 handle.undeclare()
-        self._command_sub = self._token_sub = self.watch = None
+        self._status_sub = self._command_sub = self._token_sub = self.watch = None
         if self.session is not None:
             self.session.close()
             self.session = None
+
+    def _on_status(self, status: PlannerStatus) -> None:
+        if status.phase == "following":
+            with self._walks_lock:
+                self.walks.append(status)
 
     def _on_command(self, _sample) -> None:
         self.commands_seen += 1
@@ -167,6 +176,7 @@ class Supervisor:
             if time.monotonic() >= restart.due_at:
                 self._restart(name, restart)
         self._keep_standbys()
+        self._say_walks()
         for name, restart in list(self._awaiting.items()):
             seen = self._token_put.get(name)
             if restart.started_at is not None and seen is not None and seen >= restart.started_at:
@@ -180,6 +190,16 @@ class Supervisor:
                 del self._awaiting[name]  # said once; it is still watched for dying
                 self.say(f"warning: {name} restarted {self.back_timeout_s:g} s ago and its health token is not back")
         return fatal
+
+    def _say_walks(self) -> None:
+        """A restarted planner's start walk, or one after the simulator's restart, is over: said once each."""
+        with self._walks_lock:
+            new, self._walks_said = self.walks[self._walks_said :], max(self._walks_said, len(self.walks))
+        for w in new:
+            after = "its restart" if w.cause == "start" else "the simulator's restart"
+            self.say(
+                f"planner following again: the walk after {after}, {w.walk_rad:.3g} rad, took {w.walk_s or 0:.1f} s"
+            )
 
     def _restart(self, name: str, restart: Restart) -> None:
         assert self._restart_argv is not None  # restartable is empty without it
@@ -288,27 +308,34 @@ class Supervisor:
             )
             self._watching().wait_for(lambda alive: all(n in alive for n in names), 0.1)
 
-    def wait_start_walk(self, timeout_s: float, life: Lifecycle, progress: Progress) -> bool:
-        """Wait until the planner has sent its start commands and then paused; False on timeout or a stop."""
+    def start_walk(self) -> PlannerStatus | None:
+        """The planner's status that ended its start walk (``following``); None while it walks or before."""
+        with self._walks_lock:
+            return next((w for w in self.walks if w.cause == "start"), None)
+
+    def wait_start_walk(self, timeout_s: float, life: Lifecycle, progress: Progress) -> PlannerStatus | None:
+        """Wait until the planner says its start walk is over (``planner/status``: following) and return that
+        status; None on timeout or a stop."""
         t0 = time.monotonic()
         while life.running:
             self.echo()
             for child in self.died():
                 progress.clear()
                 raise self.failure(child, f"exited with code {child.returncode} while starting")
-            now = time.monotonic()
-            if self.commands_seen and now - self.last_command >= WALK_QUIET_S:
+            done = self.start_walk()
+            if done is not None:
                 progress.clear()
-                return True
+                return done
+            now = time.monotonic()
             if now - t0 > timeout_s:
                 progress.clear()
-                return False
+                return None
             progress.update(
                 f"launch: planner walking the arms to the start pose ({self.commands_seen} commands, {now - t0:.1f} s)"
             )
             time.sleep(0.05)
         progress.clear()
-        return False
+        return None
 
     def stop_all(self, timeout_s: float, force: threading.Event) -> dict[str, str]:
         """Stop every child, newest first (the recorder, started first, last)."""

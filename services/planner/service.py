@@ -7,14 +7,16 @@ token went and came back: a restarted simulator, whose arms the commands go on f
 wins: each target is stepped on the subscriber's own thread as it arrives, the newest one after a step, so no
 hand-over between threads delays it; the serving loop sends the catch-up commands while no target comes) and
 ``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
-``arm/<arm>/command`` and ``arm/<arm>/handle_target``, and ``planner/diagnostics``, and holds the liveliness token
-``health/planner``.
+``arm/<arm>/command`` and ``arm/<arm>/handle_target``, ``planner/diagnostics``, and ``planner/status`` when its
+phase changes (``walking`` after its start or a driver's restart, ``following`` once the arms are where it wants
+them), and holds the liveliness token ``health/planner``.
 
 Start: it waits for every arm's measured state, settles the planner at the payload home (or ``--start-payload``,
 where a restarted planner's payload was: the launcher passes the last target) seeded from it, and walks the arms
 from the measured configuration to the settled one under the limiter and the velocity guard, its first step no
-longer than a frame's. Once the arms are where the planner wants them and no target comes, it publishes nothing
-(the simulator holds the last command).
+longer than a frame's. The walk is over at the first command the limiter and the guard let reach the planner's
+solution: ``planner/status`` then says ``following`` (the launcher's "up" waits for it). Once the arms are where
+the planner wants them and no target comes, it publishes nothing (the simulator holds the last command).
 
 Commands: each planner solution goes through the acceleration- and jerk-limiter (``core/limiter.py``, the cell's
 per-joint limits; on by default, ``--no-limit-commands`` turns it off), then through the velocity guard, which
@@ -53,6 +55,7 @@ from schemas.messages import (
     PayloadTarget,
     PlannerControl,
     PlannerDiagnostics,
+    PlannerStatus,
 )
 from schemas.options import (
     GUARD_MODES,
@@ -60,8 +63,10 @@ from schemas.options import (
     SCENARIOS,
     WARM_STARTS,
     GuardMode,
+    PlannerPhase,
     Regularization,
     Scenario,
+    WalkCause,
     WarmStart,
 )
 from schemas.ranges import RateHz, Threshold, TimeoutS
@@ -266,6 +271,9 @@ class PlannerService:
         rate = config.max_step_rate_hz
         self._min_step_s = 0.0 if rate is None else 1.0 / rate
         self._step_due = 0.0  # monotonic time before which a target waits (max_step_rate_hz)
+        # the walk going on (its cause, distance, start time and the guard's command count then); None: following
+        self._walk: tuple[WalkCause, float, float, int] | None = None
+        self.walks: list[PlannerStatus] = []  # the "following" status of every walk that ended
 
     # --- setup --------------------------------------------------------------------------------------------
     def __enter__(self) -> PlannerService:
@@ -279,6 +287,7 @@ class PlannerService:
                 a.name: TypedPublisher(s, "handle_target", n, a.name) for a in self.cell.arms
             }
             self.pub_diagnostics: TypedPublisher[PlannerDiagnostics] = TypedPublisher(s, "planner_diagnostics", n)
+            self.pub_status: TypedPublisher[PlannerStatus] = TypedPublisher(s, "planner_status", n)
             self.sub_target: LatestSubscriber[PayloadTarget] = LatestSubscriber(
                 s, "payload_target", n, on_message=self._on_target_message
             )
@@ -405,6 +414,7 @@ class PlannerService:
             float(np.max(np.abs(settled - measured))),
             "limiter and the velocity guard" if self.limiter else "velocity guard",
         )
+        self._begin_walk("start", measured)
         self.started.set()
         return measured
 
@@ -446,6 +456,7 @@ class PlannerService:
         self.q_command = measured
         self.behind = True
         self.driver_resyncs += 1
+        self._begin_walk("driver_restart", measured)
         log.warning(
             "the %s is back (restarted): commands go on from the measured state, %.3g rad (largest joint) from "
             "the last command",
@@ -453,6 +464,57 @@ class PlannerService:
             float(np.max(np.abs(measured - last))) if last is not None else 0.0,
         )
         return measured
+
+    def _begin_walk(self, cause: WalkCause, measured: np.ndarray) -> None:
+        """The arms walk from ``measured`` to the planner's solution: say so on ``planner/status``."""
+        solution = self.planner.q
+        walk_rad = float(np.max(np.abs(solution - measured))) if solution is not None else 0.0
+        self._walk = (cause, walk_rad, time.monotonic(), self.guard.steps)
+        self._put_status("walking", cause, walk_rad, time.time_ns())
+
+    def _end_walk(self, stamp_ns: int) -> None:
+        """(after a command that reached the solution) the walk is over: ``following`` on ``planner/status``."""
+        if self._walk is None:
+            return
+        cause, walk_rad, t0, steps = self._walk
+        self._walk = None
+        status = self._put_status(
+            "following", cause, walk_rad, stamp_ns, time.monotonic() - t0, self.guard.steps - steps
+        )
+        self.walks.append(status)
+        log.info(
+            "following: the %s walk of %.3g rad (largest joint) took %.2f s, %d commands",
+            cause.replace("_", " "),
+            walk_rad,
+            status.walk_s,
+            status.walk_commands,
+        )
+
+    def _put_status(
+        self,
+        phase: PlannerPhase,
+        cause: WalkCause,
+        walk_rad: float,
+        stamp_ns: int,
+        walk_s: float | None = None,
+        commands: int = 0,
+    ) -> PlannerStatus:
+        status = PlannerStatus(
+            header=_header(self.pub_status, stamp_ns),
+            phase=phase,
+            cause=cause,
+            step=self.step_index,
+            walk_rad=walk_rad,
+            walk_s=walk_s,
+            walk_commands=commands,
+        )
+        self.pub_status.put(status)
+        return status
+
+    @property
+    def walking(self) -> bool:
+        """The arms are on their way from a measured state to the planner's solution (a start, a resync)."""
+        return self._walk is not None
 
     def serve(self, life: Lifecycle) -> None:
         if not self.started.is_set() and self.start(life) is None:
@@ -605,6 +667,8 @@ class PlannerService:
                     origin_stamp_ns=self.origin_stamp_ns,
                 )
             )
+        if not self.behind:
+            self._end_walk(stamp_ns)
         return g
 
     def next_command(self, stamp_ns: int) -> tuple[np.ndarray, np.ndarray, GuardStep]:
