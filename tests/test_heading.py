@@ -9,7 +9,7 @@ import pytest
 
 from bench.common import payload_poses
 from kinematics.cell_model import CellModel
-from services.planner.core.heading import WIND_RAD, BaseBounds, HeadingPlanner
+from services.planner.core.heading import CARRY_S, WIND_RAD, BaseBounds, HeadingPlanner
 from services.planner.core.ik import CellIK
 from services.planner.core.planner import Planner
 
@@ -321,3 +321,19 @@ def test_wind_deg_is_a_differential_drive_option_read_from_the_cell_file():
         HeadingPlanner(np.zeros((1, 2)), BOUNDS, winds=np.array([0.5 * np.pi]))
     np.testing.assert_allclose(HeadingPlanner.for_cell(CellModel.load("yumi_pair_diffdrive"))._winds, np.deg2rad(113))
     np.testing.assert_array_equal(HeadingPlanner.for_cell(CellModel.load("ur5_trio_diffdrive"))._winds, WIND_RAD)
+
+
+def test_a_stream_that_stops_mid_motion_leaves_the_bases_near_its_last_reference():
+    """Targets that stop while the payload moves (the live planner starved of them under load, the operator's
+    stream gone): the catch-up commands carry the last reference on along its fitted speed for CARRY_S at most,
+    so the bases stop near it instead of driving on at the payload's last speed for as long as nothing comes
+    (before: 1.50 m past it after 5 s; live, once: a base 1.38 m past the payload's end)."""
+    hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
+    hp.reset(np.zeros((1, 3)))
+    refs = _square()[: 144 + 600]  # still, then 600 frames along the first side: at speed (0.3 m/s)
+    _drive(hp, refs)
+    for _ in range(5 * 144):  # 5 s of catch-up commands, no target
+        pose = hp.advance(DT)
+    past = pose[0, 0] - refs[-1, 0, 0]
+    assert abs(pose[0, 1]) < 1e-9
+    assert 0 < past <= 0.3 * CARRY_S + 0.02, past  # what the carried reference and the base's stop take

@@ -66,6 +66,12 @@ TIE_RAD = 0.2  # rad: two headings whose turns differ by less are a tie, broken 
 # The default: a cell file's ``wind_deg`` sets it per base (a YuMi, with no pan, takes less: yumi_pair_diffdrive).
 WIND_RAD = 0.75 * np.pi
 HEADING_TAU_S = 0.05  # s: the turn rate for a heading error below the time-optimal profile's linear region
+# s: how long past the newest reference ``advance`` carries it on along its fitted velocity; then it holds, at
+# rest (its velocity no longer fed forward). The catch-up commands between live targets bridge a frame or a busy
+# machine's gap; a stream that stops mid-motion (the planner starved of targets, the operator's stream gone) left
+# the bases driving on at its last speed for as long as nothing came (a test's 5 s: 1.50 m past the reference;
+# live, once: a base 1.38 m past the payload's end, tests/test_diffdrive_e2e.py).
+CARRY_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -137,10 +143,14 @@ def _frame(
     the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
     ``winds`` (k,): how far each heading may turn from its start [rad]; ``params``: catch_up, min_speed, heading
-    tau, centripetal share, tie. ``push``: ``handles`` are a new reference, ``ref_dt`` seconds after the one before
-    (the fit's time between them; the bases drive ``dt``); else the newest one, ``ahead`` seconds on along its
-    fitted velocity, is followed."""
+    tau, centripetal share, tie, carry. ``push``: ``handles`` are a new reference, ``ref_dt`` seconds after the one
+    before (the fit's time between them; the bases drive ``dt``); else the newest one, ``ahead`` seconds on along
+    its fitted velocity, is followed: ``carry`` seconds at most, after which it holds there, at rest."""
     catch_up, min_speed, tau_heading, centripetal, tie = params[0], params[1], params[2], params[3], params[4]
+    carry = params[5]
+    held = not push and ahead >= carry
+    if held:
+        ahead = carry
     k = state.shape[0]
     W = ring.shape[0]
     if push:
@@ -201,6 +211,8 @@ def _frame(
             state[i, 6],
         )
         ex, ey = ring[head, i, 0] + vx * ahead - x, ring[head, i, 1] + vy * ahead - y
+        if held:
+            vx = vy = 0.0
         gap = np.hypot(ex, ey)
         # feedback: the gap over catch_up, no faster than what stops within it
         fb = 0.0
@@ -349,7 +361,7 @@ class HeadingPlanner:
         if window < 2:
             raise ValueError("the velocity estimate needs at least 2 frames")
         self.catch_up_s, self.min_speed, self.window = catch_up_s, min_speed, window
-        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD])
+        self._params = np.array([catch_up_s, min_speed, HEADING_TAU_S, CENTRIPETAL, TIE_RAD, CARRY_S])
         self._state = np.zeros((k, 7))  # x, y, yaw, forward speed, turn rate, their accelerations
         self._ring = np.zeros((window, k, 2))  # the last references, newest at _meta[1] - 1
         self._ring_dt = np.zeros(window)
@@ -401,7 +413,7 @@ class HeadingPlanner:
 
     def advance(self, dt: float) -> np.ndarray | None:
         """The bases' poses after ``dt`` more seconds with no new handles: towards the last reference carried on
-        along its fitted velocity (None before the first step)."""
+        along its fitted velocity, ``CARRY_S`` at most (None before the first step)."""
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if self._handles is None:
