@@ -168,14 +168,18 @@ def test_command_lines_drive_the_payload_over_udp_and_zenoh(tmp_path):
     assert "pairing code: " in out
     assert sum(diagnostics[-1].dropped.values()) == 0
     # a payload target for every sample the payload was held on (the clutch replayed over the grips as the bridge
-    # published them), however many frames a busy machine let the sim send
+    # published them), however many frames a busy machine let the sim send, or one newer that reached the bridge
+    # in the same turn in its place (latest wins: counted, never published; a loaded machine batches packets in
+    # the socket, which superseded 3-5 of ~150 in 4 of 4 runs at load 11-12); the last one always goes out
     assert [c.sender_seq for c in controller] == list(range(sent))
     grabbed, held = False, []
     for c in controller:
         grabbed = grip_holds(c.grip, grabbed)
         if grabbed:
             held.append(c.sender_stamp_ns)
-    assert held and [t.origin_stamp_ns for t in targets] == held
+    published = [t.origin_stamp_ns for t in targets]
+    assert held and set(published) <= set(held) and published == sorted(published) and published[-1] == held[-1]
+    assert len(published) + diagnostics[-1].counts["targets_superseded"] == len(held)
     end_xyz, end_q = trajectory.in_cell_frame((0, 0, 0.3), (0, 0, 0, 1))
     assert targets[-1].pose.position.as_list() == pytest.approx(end_xyz[-1], abs=1e-5)
     assert np.abs(np.dot(targets[-1].pose.orientation.as_list(), end_q[-1])) == pytest.approx(1.0, abs=1e-9)
