@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from analysis.figures import save_figure
 from kinematics.cell_model import CellModel
 from kinematics.manipulability import manipulability
 from services.planner.core.ik import CellIK
@@ -67,12 +68,10 @@ def sweep(cell: CellModel, payload: pin.SE3 | None = None, step_deg: float = 2.5
 
 
 def plot(results: list[dict], path: Path) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 4), squeeze=False)
+    fig = Figure(figsize=(6 * len(results), 4))
+    axes = fig.subplots(1, len(results), squeeze=False)
     for ax, res in zip(axes[0], results):
         for arm, m in zip(res["arms"], res["m"]):
             ax.plot(res["phi_deg"], m, label=arm["arm"])
@@ -83,10 +82,7 @@ def plot(results: list[dict], path: Path) -> None:
         ax.set_ylabel("m(q)")
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, tight=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,6 +33,7 @@ from kinematics.cell_model import CellModel
 from schemas.ranges import Workers
 from services.runtime.argtypes import ranged
 
+from .figures import save_figure
 from .reproduce import Job, run_job
 from .runs import RunResult
 
@@ -144,13 +145,11 @@ def table(runs: list[RunResult]) -> list[str]:
 
 
 def plot_base_paths(run: RunResult, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     cell = CellModel.load(run.cell)
-    fig, ax = plt.subplots(figsize=(7, 6))
+    fig = Figure(figsize=(7, 6))
+    ax = fig.subplots()
     for b in cell.bases:
         q = run.series.full().q_arms[b.arms[0]]
         (line,) = ax.plot(q[:, 0], q[:, 1], lw=1.2, label=f"base {b.robot}")
@@ -175,10 +174,7 @@ def plot_base_paths(run: RunResult, path: Path) -> None:
         aspect="equal",
     )
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90, tight=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,19 +7,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .figures import save_figure
 from .runs import RunResult
 
 ARM_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=110)
-    return path
 
 
 def _label(run: RunResult) -> str:
@@ -50,7 +43,7 @@ def manipulability_b_vs_c(
     axes[-1].set_xlabel("time step (frame)")
     shown = ["B", "C"] + [r.scenario for r in others if r is not None]
     fig.suptitle(f"Manipulability, scenarios {' vs '.join(shown)}: {_label(run_b)}", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def manipulability_one(run: RunResult, path: Path) -> Path:
@@ -63,7 +56,7 @@ def manipulability_one(run: RunResult, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time step (frame)")
     fig.suptitle(f"Manipulability, scenario {run.scenario}: {_label(run)}", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def scenario_a_error_and_m(run_a: RunResult, path: Path) -> Path:
@@ -84,4 +77,4 @@ def scenario_a_error_and_m(run_a: RunResult, path: Path) -> Path:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Scenario A, position error and manipulability: {_label(run_a)}", fontsize=10)
     fig.legend(*ax_m.get_legend_handles_labels(), loc="outside lower center", fontsize=8, ncols=min(len(run_a.arms), 6))
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -30,6 +30,7 @@ from typing import cast
 import numpy as np
 import pinocchio as pin
 
+from analysis.figures import save_figure
 from kinematics.cell_model import CellModel
 from schemas.options import Scenario
 from services.planner.core.ik import CellIK
@@ -126,13 +127,11 @@ def continued(reach: Reach, approach: float, sign: float) -> dict:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     scen = list(results)
-    fig, axes = plt.subplots(1, len(scen), figsize=(6 * len(scen), 4.6), squeeze=False)
+    fig = Figure(figsize=(6 * len(scen), 4.6))
+    axes = fig.subplots(1, len(scen), squeeze=False)
     for ax, s in zip(axes[0], scen):
         err = np.array(results[s]["grid_mm"])
         im = ax.pcolormesh(PHI_GRID_DEG, R_GRID, np.log10(np.maximum(err, 1e-3)), vmin=-2, vmax=2.5, shading="nearest")
@@ -146,10 +145,7 @@ def plot(results: dict, path: Path) -> None:
             ylabel="base to payload centre [m]",
         )
         fig.colorbar(im, ax=ax, label="log10 worst position error [mm]")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90, tight=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -159,26 +159,8 @@ class ToolFrames:
         A = len(self.parents)
         rot, pos, jac_local = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, self.model.nv))
         if self.joints is not None:
-            t = self.joints
-            tool_kinematics(
-                np.asarray(q, dtype=float),
-                t.parent,
-                t.kind,
-                t.idx_q,
-                t.rot,
-                t.trans,
-                self._o_rot,
-                self._o_trans,
-                self._Jw,
-                self.tool_joint,
-                self._oMi,
-                self.iMf,
-                self.col_ptr,
-                self.cols,
-                rot,
-                pos,
-                jac_local,
-            )
+            args = (np.asarray(q, dtype=float), *self.kernel_args(), rot, pos, jac_local)
+            tool_kinematics(*args)
             return rot, pos, jac_local
         data = self.data
         pin.computeJointJacobians(self.model, data, q)

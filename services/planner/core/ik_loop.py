@@ -150,6 +150,33 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
 
 
 @nb.njit(cache=True)
+def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed):
+    """The line search's trial point into the ``_n`` buffers: q + alpha (per block) step, clipped to the limits,
+    evaluated, and its Newton system. ``fixed``: what stays over the loop (solve_loop's arguments and ``curv``)."""
+    block_of, lo, hi, tk, rot_T, pos_t, curv, ns, free, tangent, q_lin = fixed
+    for j in range(q.shape[0]):
+        trial[j] = q[j] + alpha[block_of[j]] * step[j]
+    _clip(trial, lo, hi, q_n)
+    _evaluate(q_n, tk, rot_T, pos_t, rot_n, pos_n, jl_n, err_n, jac_n)
+    _newton(
+        q_n,
+        err_n,
+        jac_n,
+        jl_n,
+        rot_n,
+        curv,
+        ns,
+        free,
+        q_lin if tangent else q_n,
+        block_of,
+        cost_n,
+        gnorm_n,
+        dec_n,
+        step_n,
+    )
+
+
+@nb.njit(cache=True)
 def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo, hi, residual, max_it, out):
     """The loop of ``CellIK._solve_reference`` from q_init (already clipped, held joints set). ``tk``: the tool
     kinematics' tables (ToolFrames.kernel_args); ``ns``: the Newton system's constants (CellIK._solve_compiled
@@ -175,6 +202,7 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
     active = np.empty(B, dtype=np.bool_)
     worse = np.zeros(B, dtype=np.bool_)
     alpha = np.empty(B)
+    fixed = (block_of, lo, hi, tk, rot_T, pos_t, curv, ns, free, tangent, q_lin)
     for b in range(B):
         iterations[b] = 0
         converged[b] = gnorm[b] < residual
@@ -190,26 +218,7 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
             alpha[b] = 1.0 if active[b] else 0.0
         found = False
         for _ls in range(HALVINGS):
-            for j in range(nq):
-                trial[j] = q[j] + alpha[block_of[j]] * step[j]
-            _clip(trial, lo, hi, q_n)
-            _evaluate(q_n, tk, rot_T, pos_t, rot_n, pos_n, jl_n, err_n, jac_n)
-            _newton(
-                q_n,
-                err_n,
-                jac_n,
-                jl_n,
-                rot_n,
-                curv,
-                ns,
-                free,
-                q_lin if tangent else q_n,
-                block_of,
-                cost_n,
-                gnorm_n,
-                dec_n,
-                step_n,
-            )
+            _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed)
             any_worse = False
             for b in range(B):
                 worse[b] = (cost_n[b] > cost[b] * ARMIJO_REL + ARMIJO_ABS) and active[b]
@@ -227,26 +236,7 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
                 if worse[b]:
                     converged[b] = True
                     alpha[b] = 0.0
-            for j in range(nq):
-                trial[j] = q[j] + alpha[block_of[j]] * step[j]
-            _clip(trial, lo, hi, q_n)
-            _evaluate(q_n, tk, rot_T, pos_t, rot_n, pos_n, jl_n, err_n, jac_n)
-            _newton(
-                q_n,
-                err_n,
-                jac_n,
-                jl_n,
-                rot_n,
-                curv,
-                ns,
-                free,
-                q_lin if tangent else q_n,
-                block_of,
-                cost_n,
-                gnorm_n,
-                dec_n,
-                step_n,
-            )
+            _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed)
         for b in range(B):
             if active[b]:
                 iterations[b] += 1

@@ -13,23 +13,34 @@ import numba as nb
 import numpy as np
 
 
+@nb.njit(cache=True, inline="always")
+def _pivot_squared(H, j):
+    """The square of the j-th pivot of H's Cholesky factor, columns 0..j-1 of it already in H's lower triangle."""
+    s = H[j, j]
+    for k in range(j):
+        s -= H[j, k] * H[j, k]
+    return s
+
+
+@nb.njit(cache=True, inline="always")
+def _factor_column(H, j, d):
+    """Column j of the factor in place: the pivot ``d`` on the diagonal, the entries below it."""
+    H[j, j] = d
+    for i in range(j + 1, H.shape[0]):
+        t = H[i, j]
+        for k in range(j):
+            t -= H[i, k] * H[j, k]
+        H[i, j] = t / d
+
+
 @nb.njit(cache=True)
 def _cholesky_solve(H, g, out):
     """Solve H x = g for a small symmetric positive definite H (overwritten with its factor)."""
-    n = H.shape[0]
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= H[j, k] * H[j, k]
+    for j in range(H.shape[0]):
+        s = _pivot_squared(H, j)
         if s <= 1e-300:
             s = 1e-300
-        d = np.sqrt(s)
-        H[j, j] = d
-        for i in range(j + 1, n):
-            t = H[i, j]
-            for k in range(j):
-                t -= H[i, k] * H[j, k]
-            H[i, j] = t / d
+        _factor_column(H, j, np.sqrt(s))
     _solve_factored(H, g, out)
 
 
@@ -37,20 +48,11 @@ def _cholesky_solve(H, g, out):
 def cholesky_pd(H, floor):
     """Factor H in place (its lower triangle becomes L, L L^T = H) and say whether every pivot exceeded
     ``floor[j]`` (else H is not, or barely, positive definite, and its factor is not to be used)."""
-    n = H.shape[0]
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= H[j, k] * H[j, k]
+    for j in range(H.shape[0]):
+        s = _pivot_squared(H, j)
         if not s > floor[j]:
             return False
-        d = np.sqrt(s)
-        H[j, j] = d
-        for i in range(j + 1, n):
-            t = H[i, j]
-            for k in range(j):
-                t -= H[i, k] * H[j, k]
-            H[i, j] = t / d
+        _factor_column(H, j, np.sqrt(s))
     return True
 
 
