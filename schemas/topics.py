@@ -43,7 +43,8 @@ class Topic:
 
 
 # The input bridge reads what its WebXR page shows (states, targets, both diagnostics); the launcher reads the
-# planner's status to see its start walk end, and the last target and states to resume a service it restarts;
+# planner's status to see its start walk end, the last target and states to resume a service it restarts, and
+# the bridge's diagnostics and the commands to see the pipeline take the simulated headset's last packet;
 # the operator role is any tool that switches the planner's scenario.
 # The recorder and the live Foxglove view (teleop-foxglove) read every topic.
 TOPICS: dict[str, Topic] = {
@@ -109,7 +110,7 @@ TOPICS: dict[str, Topic] = {
             "input/diagnostics",
             m.BridgeDiagnostics,
             ("input_bridge",),
-            ("recorder", "foxglove_view", "input_bridge"),
+            ("recorder", "foxglove_view", "input_bridge", "launcher"),
         ),
         Topic(
             "simulator_diagnostics",

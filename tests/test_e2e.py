@@ -140,6 +140,9 @@ def test_launcher_says_where_the_log_is_and_stops_in_order(headset_run):
     out = headset_run.proc.stdout
     log = str(headset_run.mcap.relative_to(headset_run.run_dir.parents[1]))  # shown relative to the cwd
     assert "pipeline up" in out and "simulated headset finished" in out
+    # up once the planner said its start walk was over; stopped once the pipeline had taken every packet
+    assert re.search(r"pipeline up in .*; the start walk: [0-9.e+-]+ rad in [0-9.]+ s\)", out), out
+    assert re.search(r"simulated headset finished \(\d+ packets\)", out) and "has not followed" not in out, out
     assert f"log:    {log}" in out
     # the follow-up commands in absolute paths, to work pasted into a fresh shell (tests/test_launch_errors.py)
     for what in ("report", "view"):
@@ -160,9 +163,15 @@ def test_launcher_says_where_the_log_is_and_stops_in_order(headset_run):
 def test_the_log_holds_every_topic(headset_run):
     prefix = f"teleop/{CELL}/"
     want = {"input/controller", "input/diagnostics", "payload/target", "planner/diagnostics", "simulator/diagnostics"}
+    want |= {"planner/status"}
     want |= {f"arm/{a}/{t}" for a in ARMS for t in ("state", "command", "handle_target")}
     have = {k[len(prefix) :] for k, n in headset_run.log.counts.items() if n > 0}
     assert want <= have, sorted(want - have)
+    # the planner said its start walk was over before the headset's first target (the launcher waited for it)
+    status = list(headset_run.log.messages("planner_status"))
+    assert [(m.msg.phase, m.msg.cause) for m in status] == [("walking", "start"), ("following", "start")]
+    first_target = next(headset_run.log.messages("payload_target"))
+    assert status[-1].log_time_ns < first_target.log_time_ns
 
 
 @pytest.mark.slow

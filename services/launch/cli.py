@@ -10,7 +10,8 @@
 1. The recorder first, and its health token awaited, so its subscriber exists before anyone publishes.
 2. The simulator, the planner and the input bridge, each a client of the router logged in as its role (no
    multicast, no Docker); their health tokens awaited, then the planner's start walk (the arms going from rest
-   to the start solution under the velocity guard) until its commands stop.
+   to the start solution under the limiter and the velocity guard) until the planner says it is over
+   (``planner/status``: following).
 3. Unless ``--wait-for-headset``: the simulated headset plays the trajectory through the bridge's UDP port as a
    headset would (grip open, grab, move, release). With it, the bridge waits for a real headset's packets.
 4. A process that dies (the router, the recorder, the simulator, the planner, the bridge) is started again while
@@ -24,7 +25,8 @@
    the planner, numba's kernels loaded, it waits to be handed the restart's command line, so the service is back
    in about the time its bus session takes (``--no-standby``: every restart from scratch).
 5. It stops on Ctrl-C/SIGTERM, after ``--duration`` seconds (counted from when the pipeline is up), or a short
-   tail after the simulated headset has finished: SIGINT to the headset, the bridge, the planner, the simulator,
+   tail after the simulated headset has finished and the pipeline has taken its packets (the bridge read them
+   all, the planner followed the last target): SIGINT to the headset, the bridge, the planner, the simulator,
    the recorder and the router last, each awaited (killed after ``--stop-timeout``), so the log is closed with
    its summary and index. A second Ctrl-C kills what is still running. The exit code is 1 if a service died
    (restarted or not), failed to start, exited non-zero or had to be killed.
@@ -37,6 +39,7 @@ tagged with the process's name.
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 import sys
 import time
@@ -61,6 +64,9 @@ from .preflight import preflight
 from .restarts import Restart
 
 PROG = "python -m services.launch"
+# After the simulated headset finished, how long the launcher waits at most for the bridge to read its packets
+# and the planner to follow the last one before the tail (a loaded machine's are seconds behind at worst).
+DRAIN_TIMEOUT_S = 30.0
 # The option each LaunchConfig field comes from, for one-line errors that name it.
 OPTION = {
     "scenario": "--scenario",
@@ -271,14 +277,35 @@ def _supervise(
     """Run until a stop, the duration, the headset's end (plus the tail) or a death; the names that died."""
     sup = pipeline.supervisor
     tail_until = None
+    draining: tuple[int, float] | None = None  # the headset's packets, and until when to wait for their taking
     while life.running:
         dead = sup.poll()
         headset = sup.children.get(HEADSET)
         if headset in dead and headset.returncode == 0:
             dead.remove(headset)
             headset.stopped_by_us = True  # it finished as planned
-            say(f"simulated headset finished; stopping in {cfg.tail_s:g} s")
-            tail_until = time.monotonic() + cfg.tail_s
+            sent = _packets_sent(headset.tail(5))
+            if sent is None:
+                say(f"simulated headset finished; stopping in {cfg.tail_s:g} s")
+                tail_until = time.monotonic() + cfg.tail_s
+            else:
+                say(
+                    f"simulated headset finished ({sent} packets); stopping {cfg.tail_s:g} s after the planner "
+                    "has followed the last of them"
+                )
+                draining = (sent, time.monotonic() + DRAIN_TIMEOUT_S)
+        if draining is not None:
+            # a busy machine's bridge may still read the socket and its planner still step when the headset is
+            # done: the tail counts from when they are through, not from the headset's end
+            sent, give_up = draining
+            if pipeline.took_all(sent) or time.monotonic() >= give_up:
+                if not pipeline.took_all(sent):
+                    say(
+                        f"warning: {DRAIN_TIMEOUT_S:g} s after the headset finished the pipeline has not followed "
+                        f"its last packet (bridge read {sup.packets_taken()} of {sent}); stopping anyway"
+                    )
+                draining = None
+                tail_until = time.monotonic() + cfg.tail_s
         if dead:
             for child in dead:
                 _error(str(sup.failure(child, f"died (exit code {child.returncode})")))
@@ -292,6 +319,15 @@ def _supervise(
         else:
             life.wait(0.1)
     return []
+
+
+def _packets_sent(lines: list[str]) -> int | None:
+    """The count of the simulated headset's last line (headset_sim: "sent N packets")."""
+    for line in reversed(lines):
+        m = re.search(r"\bsent (\d+) packets\b", line)
+        if m:
+            return int(m.group(1))
+    return None
 
 
 def _restart_note(restarts: list[Restart], deaths: int) -> str:
@@ -406,7 +442,8 @@ def _parse_args(argv: list[str] | None = None) -> LaunchConfig:
         type=float,
         default=1.5,
         metavar="S",
-        help="how long to keep recording after the simulated headset has finished",
+        help="how long to keep recording after the simulated headset has finished (counted from when the bridge "
+        "has read its packets and the planner followed the last one)",
     )
     parser.add_argument(
         "--echo",

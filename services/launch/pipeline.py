@@ -246,6 +246,15 @@ class Pipeline:
                 )
         self.up = life.running
 
+    def took_all(self, sent: int) -> bool:
+        """The pipeline has taken ``sent`` packets of a headset: the bridge has read them all, and the newest
+        command follows the newest payload target (there is none where no packet held the payload)."""
+        taken = self.supervisor.packets_taken()
+        if taken is None or taken < sent:
+            return False
+        target = self.memory.last_target() if self.memory is not None else None
+        return target is None or self.supervisor.followed_target() == target.header.seq
+
     def check(self, what: str = "died") -> None:
         """Echo the processes' output; raise LaunchError if one has exited unasked."""
         self.supervisor.echo()

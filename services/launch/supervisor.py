@@ -13,7 +13,7 @@ from pathlib import Path
 
 import zenoh
 
-from schemas.messages import PlannerStatus
+from schemas.messages import BridgeDiagnostics, JointCommand, PlannerStatus
 from services.runtime.bus import BusConfig, HealthWatch, TypedSubscriber, health_key, open_session
 from services.runtime.lifecycle import Lifecycle
 
@@ -78,6 +78,9 @@ class Supervisor:
         self.last_command = 0.0
         self._command_sub: zenoh.Subscriber | None = None
         self._status_sub: TypedSubscriber[PlannerStatus] | None = None
+        self._bridge_sub: TypedSubscriber[BridgeDiagnostics] | None = None
+        self.bridge: BridgeDiagnostics | None = None  # the input bridge's newest diagnostics
+        self._newest_command: bytes | None = None
         self.walks: list[PlannerStatus] = []  # the planner's "following" statuses: each walk that ended
         self._walks_lock = threading.Lock()
         self._walks_said = 1  # the first start walk's end is the "up" line's; later ones poll() says
@@ -98,8 +101,10 @@ class Supervisor:
         session = self.session = open_session(self.bus.watcher())
         self.watch = HealthWatch(session, self.cell)
         # Declared before the planner starts, so its start walk cannot be over before anyone listened. (The
-        # commands: when a restarted planner's first one came, for bench/restart.py.)
+        # commands: which target the newest followed, and when a restarted planner's first one came, for
+        # bench/restart.py.)
         self._status_sub = TypedSubscriber(session, "planner_status", self.cell, self._on_status)
+        self._bridge_sub = TypedSubscriber(session, "bridge_diagnostics", self.cell, self._on_bridge)
         self._command_sub = session.declare_subscriber(f"teleop/{self.cell}/arm/*/command", self._on_command)
         self._token_sub = session.liveliness().declare_subscriber(health_key(self.cell, "*"), self._on_token)
         return self
@@ -115,10 +120,10 @@ class Supervisor:
 
     def __exit__(self, *exc) -> None:
         self.close_standbys()
-        for handle in (self._status_sub, self._command_sub, self._token_sub, self.watch):
+        for handle in (self._status_sub, self._bridge_sub, self._command_sub, self._token_sub, self.watch):
             if handle is not None:
                 handle.undeclare()
-        self._status_sub = self._command_sub = self._token_sub = self.watch = None
+        self._status_sub = self._bridge_sub = self._command_sub = self._token_sub = self.watch = None
         if self.session is not None:
             self.session.close()
             self.session = None
@@ -128,9 +133,28 @@ class Supervisor:
             with self._walks_lock:
                 self.walks.append(status)
 
-    def _on_command(self, _sample) -> None:
+    def _on_bridge(self, diagnostics: BridgeDiagnostics) -> None:
+        self.bridge = diagnostics
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
         self.commands_seen += 1
         self.last_command = time.monotonic()
+        self._newest_command = sample.payload.to_bytes()  # decoded only when asked (followed_target)
+
+    def followed_target(self) -> int | None:
+        """The payload target (its header.seq) the newest command seen followed; None before one did."""
+        raw = self._newest_command
+        if raw is None:
+            return None
+        try:
+            return JointCommand.model_validate_json(raw).target_seq
+        except ValueError:
+            return None
+
+    def packets_taken(self) -> int | None:
+        """Packets the input bridge has read so far, accepted or dropped (its newest diagnostics)."""
+        d = self.bridge
+        return None if d is None else d.accepted + sum(d.dropped.values())
 
     def start(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Child:
         child = Child(name, argv, self.run_dir / f"{name}.log", env).start()
