@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -58,6 +59,14 @@ def warm_up(pub: TypedPublisher, received: list, timeout: float = 10.0) -> None:
     assert until(lambda: (pub.put(target(pub)) or True) and bool(received), timeout, poll=0.05), (
         "no message crossed between the sessions"
     )
+
+
+def handed_over(latest: LatestSubscriber) -> int | None:
+    """The seq of the sample a ``wake=True`` subscriber's thread has handed over and take() not taken yet. The
+    thread needs the GIL for that, after zenoh has called the other subscribers: seeing the last message on a
+    plain subscriber does not say this one has it yet."""
+    slot = latest._slot
+    return None if slot is None else json.loads(slot.payload.to_bytes())["header"]["seq"]
 
 
 def test_round_trip_between_two_sessions(pair):
@@ -140,7 +149,7 @@ def test_latest_subscriber_keeps_only_the_newest(pair):
         for _ in range(100):
             pub.put(target(pub))
         last_seq = pub._seq - 1
-        assert until(lambda: seen[-1].header.seq == last_seq)
+        assert until(lambda: seen[-1].header.seq == last_seq and handed_over(latest) == last_seq)
         msg = latest.take()
         assert msg is not None and msg.header.seq == last_seq
         assert latest.take() is None  # the 99 before it were overwritten, not queued
@@ -165,7 +174,7 @@ def test_latest_subscriber_keeps_the_newest_in_zenoh_with_or_without_its_thread(
         for _ in range(50):
             pub.put(target(pub))
         last_seq = pub._seq - 1
-        assert until(lambda: seen[-1].header.seq == last_seq)
+        assert until(lambda: seen[-1].header.seq == last_seq and (not wake or handed_over(latest) == last_seq))
         msg = latest.take()
         assert msg is not None and msg.header.seq == last_seq and latest.take() is None
         assert (
@@ -369,8 +378,12 @@ def test_a_second_signal_forces_and_each_is_announced_once():
     assert signal.getsignal(signal.SIGINT) is before
 
 
+# The child's publisher blocks rather than drops when congested (zenoh's default drops): "none lost" is this
+# test's claim, and a loaded machine's stalled receiver (its callbacks' thread waiting for the GIL) may back the
+# link up for a while.
 CHILD = textwrap.dedent("""
     import sys
+    import zenoh
     from schemas.geometry import Pose
     from schemas.messages import PayloadTarget
     from services.runtime.bus import BusConfig, TypedPublisher, declare_health, open_session
@@ -379,7 +392,9 @@ CHILD = textwrap.dedent("""
     cfg = BusConfig(listen=(), connect=(sys.argv[1],), rendezvous=None)
     with Lifecycle() as life, open_session(cfg) as session:
         token = declare_health(session, "testcell", "child")
-        with TypedPublisher(session, "payload_target", "testcell") as pub:
+        with TypedPublisher(
+            session, "payload_target", "testcell", congestion_control=zenoh.CongestionControl.BLOCK
+        ) as pub:
             print("ready", flush=True)
             while life.wait(0.005):
                 pub.put(PayloadTarget(header=pub.next_header(), pose=Pose(), source="child"))
