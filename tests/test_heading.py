@@ -327,7 +327,7 @@ def test_a_stream_that_stops_mid_motion_leaves_the_bases_near_its_last_reference
     """Targets that stop while the payload moves (the live planner starved of them under load, the operator's
     stream gone): the catch-up commands carry the last reference on along its fitted speed for CARRY_S at most,
     so the bases stop near it instead of driving on at the payload's last speed for as long as nothing comes
-    (before: 1.50 m past it after 5 s; live, once: a base 1.38 m past the payload's end)."""
+    (before: 1.50 m past it after 5 s, now 0.03 m; live, once: a base 1.38 m past the payload's end)."""
     hp = HeadingPlanner(np.zeros((1, 2)), BOUNDS)
     hp.reset(np.zeros((1, 3)))
     refs = _square()[: 144 + 600]  # still, then 600 frames along the first side: at speed (0.3 m/s)

@@ -70,8 +70,11 @@ HEADING_TAU_S = 0.05  # s: the turn rate for a heading error below the time-opti
 # rest (its velocity no longer fed forward). The catch-up commands between live targets bridge a frame or a busy
 # machine's gap; a stream that stops mid-motion (the planner starved of targets, the operator's stream gone) left
 # the bases driving on at its last speed for as long as nothing came (a test's 5 s: 1.50 m past the reference;
-# live, once: a base 1.38 m past the payload's end, tests/test_diffdrive_e2e.py).
-CARRY_S = 0.25
+# live, once: a base 1.38 m past the payload's end, tests/test_diffdrive_e2e.py; now 0.03 m, the held reference).
+# Two of the guard's credited frames (guard_max_dt_s): a gap longer than that is no frame's, and what a reference
+# carried further puts the bases past a payload that stopped with its stream (a busy bridge's last packets in one
+# turn: one target for the hold, then none) is more than that test's 5 cm.
+CARRY_S = 0.1
 
 
 @dataclass(frozen=True)
