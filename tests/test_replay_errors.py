@@ -98,7 +98,12 @@ def test_an_unreachable_stretch_warns_with_its_frames_and_fails_with_strict(shor
     assert "not reached" not in capsys.readouterr().err
 
 
-def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path):
+@pytest.mark.parametrize("compiling", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path, compiling):
+    """``compiling``: numba's cache is an empty directory, so the signal, sent as the log opens, finds the kernels
+    compiling (under load the 0.5 s delay did too): Python's KeyboardInterrupt raised inside llvmlite's ctypes
+    callback was swallowed there and the replay went on; the replay's own handler only sets a flag its loop
+    checks."""
     # teleop looped (15 min at 144 Hz): the replay must still be stepping when the signal arrives, and the
     # compiled planner got through teleop's 90 s alone before it on the loaded machine
     t = load_trajectory("teleop")
@@ -114,22 +119,27 @@ def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path):
     tmp_path = tmp_path / "run"
     tmp_path.mkdir()
     out = tmp_path / "long.mcap"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path.parent / "numba")} if compiling else None
     proc = subprocess.Popen(
         _cli() + [str(src), "--cell", CELL, "--scenario", "C", "--out", str(out), "--no-progress"],
         stderr=subprocess.PIPE,
         text=True,
         cwd=REPO,
+        env=env,
     )
     try:
         deadline = time.monotonic() + 120
-        # the part file appears once the log is open, i.e. the replay is stepping frames
+        # the part file appears once the writer opened the log: the loop about to run (its kernels loading, or
+        # compiling), or running; the signal must do the same wherever it lands
         while not any(p.name.endswith(".part") for p in tmp_path.iterdir()):
             assert proc.poll() is None, proc.stderr.read()
             assert time.monotonic() < deadline, "the replay never started writing"
             time.sleep(0.05)
-        time.sleep(0.5)
+        if not compiling:
+            time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        # compiling: it stops at the loop's first check, once the kernels it is compiling are done
+        _, err = proc.communicate(timeout=300 if compiling else 60)
     finally:
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)

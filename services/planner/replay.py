@@ -14,9 +14,13 @@ what the live planner saw); ``rate`` then defaults to their median rate.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +118,7 @@ def replay(
             tmp, cell_model, run_meta, frames, scenario, foxglove, limiter is not None, separate_writer
         ) as writer:
             stats = _run(frames, cell_model, planner, writer, progress, limiter)
+        _raise_if_interrupted()  # a Ctrl-C while the log was finished: not written either
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
@@ -220,6 +225,40 @@ def frames_from_log(path: Path, cell: str | None, rate: float | None) -> tuple[F
     return carried_over(logged.frames, logged.config.payload.home, cell_model.config.payload.home), cell_model
 
 
+# Set by the command line's SIGINT handler (_sigint_sets_flag); the loop raises KeyboardInterrupt where it checks.
+_INTERRUPTED = threading.Event()
+
+
+def _raise_if_interrupted() -> None:
+    if _INTERRUPTED.is_set():
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigint_sets_flag() -> Iterator[None]:
+    """The first SIGINT only sets a flag, which the replay loop checks every frame (and once the log is done);
+    a second one interrupts at once. Python's own KeyboardInterrupt is raised wherever the signal finds the main
+    thread: inside numba's compile callbacks (llvmlite's ctypes object-cache hook) it is swallowed ("Exception
+    ignored on calling ctypes callback function ... KeyboardInterrupt") and the replay went on (under load, the
+    signal 0.5 s after the log opened found the kernels compiling: tests/test_replay_errors.py's Ctrl-C test)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigint(signum, frame) -> None:
+        if _INTERRUPTED.is_set():
+            raise KeyboardInterrupt
+        _INTERRUPTED.set()
+
+    _INTERRUPTED.clear()
+    before = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+        _INTERRUPTED.clear()
+
+
 def _run(
     frames: Frames,
     cell: CellModel,
@@ -247,6 +286,7 @@ def _run(
     )
     planner_s, t_loop = 0.0, time.perf_counter()
     for k in range(len(frames)):
+        _raise_if_interrupted()
         stamp = int(frames.t_ns[k])
         p, q = frames.position[k], frames.quat_xyzw[k]
         # the frame's duration: the stamps' own spacing (a log's targets), the rate's for the first frame
@@ -380,20 +420,21 @@ def main(argv: list[str] | None = None) -> int:
         return live_main([a for a in (sys.argv[1:] if argv is None else argv) if a != "--live"])
     args = parser.parse_args(argv)
     try:
-        s = replay(
-            args.input,
-            args.cell,
-            args.scenario,
-            args.out,
-            args.regularization,
-            progress=not args.no_progress,
-            rate=args.rate,
-            theta_m=args.theta_m,
-            warm_start=args.warm_start,
-            force=args.force,
-            foxglove=not args.no_foxglove,
-            limit_commands=args.limit_commands,
-        )
+        with _sigint_sets_flag():
+            s = replay(
+                args.input,
+                args.cell,
+                args.scenario,
+                args.out,
+                args.regularization,
+                progress=not args.no_progress,
+                rate=args.rate,
+                theta_m=args.theta_m,
+                warm_start=args.warm_start,
+                force=args.force,
+                foxglove=not args.no_foxglove,
+                limit_commands=args.limit_commands,
+            )
     except ReplayError as e:
         print(f"teleop-replay: error: {e}", file=sys.stderr)
         return 2
