@@ -102,8 +102,7 @@ def test_an_unreachable_stretch_warns_with_its_frames_and_fails_with_strict(shor
 def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path, compiling):
     """``compiling``: numba's cache is an empty directory, so the signal, sent as the log opens, finds the kernels
     compiling (under load the 0.5 s delay did too): Python's KeyboardInterrupt raised inside llvmlite's ctypes
-    callback was swallowed there and the replay went on; the replay's own handler only sets a flag its loop
-    checks."""
+    callback was swallowed there and the replay went on; the replay's handler also sets a flag its loop checks."""
     # teleop looped (15 min at 144 Hz): the replay must still be stepping when the signal arrives, and the
     # compiled planner got through teleop's 90 s alone before it on the loaded machine
     t = load_trajectory("teleop")
@@ -138,7 +137,7 @@ def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path, compilin
         if not compiling:
             time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
-        # compiling: it stops at the loop's first check, once the kernels it is compiling are done
+        # compiling: at once, or (the interrupt swallowed in a compile callback) at the loop's first check
         _, err = proc.communicate(timeout=300 if compiling else 60)
     finally:
         if proc.poll() is None:

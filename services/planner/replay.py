@@ -225,7 +225,8 @@ def frames_from_log(path: Path, cell: str | None, rate: float | None) -> tuple[F
     return carried_over(logged.frames, logged.config.payload.home, cell_model.config.payload.home), cell_model
 
 
-# Set by the command line's SIGINT handler (_sigint_sets_flag); the loop raises KeyboardInterrupt where it checks.
+# Set by the command line's SIGINT handler (_sigint_sets_flag): the loop raises KeyboardInterrupt where it checks,
+# should the handler's own have been swallowed.
 _INTERRUPTED = threading.Event()
 
 
@@ -236,19 +237,18 @@ def _raise_if_interrupted() -> None:
 
 @contextlib.contextmanager
 def _sigint_sets_flag() -> Iterator[None]:
-    """The first SIGINT only sets a flag, which the replay loop checks every frame (and once the log is done);
-    a second one interrupts at once. Python's own KeyboardInterrupt is raised wherever the signal finds the main
-    thread: inside numba's compile callbacks (llvmlite's ctypes object-cache hook) it is swallowed ("Exception
-    ignored on calling ctypes callback function ... KeyboardInterrupt") and the replay went on (under load, the
-    signal 0.5 s after the log opened found the kernels compiling: tests/test_replay_errors.py's Ctrl-C test)."""
+    """SIGINT raises KeyboardInterrupt as Python's own handler does, and also sets a flag that the replay loop
+    checks every frame (and once the log is done): where the interrupt is swallowed, inside numba's compile
+    callbacks (llvmlite's ctypes object-cache hook: "Exception ignored on calling ctypes callback function ...
+    KeyboardInterrupt"), the replay no longer goes on (under load, the signal 0.5 s after the log opened found
+    the kernels compiling: tests/test_replay_errors.py's Ctrl-C test, 2 of 4 runs at load 17)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def on_sigint(signum, frame) -> None:
-        if _INTERRUPTED.is_set():
-            raise KeyboardInterrupt
         _INTERRUPTED.set()
+        raise KeyboardInterrupt
 
     _INTERRUPTED.clear()
     before = signal.signal(signal.SIGINT, on_sigint)
