@@ -146,3 +146,50 @@ def test_ctrl_c_during_a_replay_is_one_line_and_leaves_no_log(tmp_path, compilin
     line = _one_line(err)
     assert line.startswith("teleop-replay: interrupted") and str(out) in line
     assert list(tmp_path.iterdir()) == []
+
+
+def _children(pid: int) -> list[int]:
+    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    return [int(c) for c in text.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree from /proc")
+def test_a_replay_killed_outright_leaves_no_writer_process_behind(tmp_path):
+    """SIGKILL gives the replay no chance to tell its forked log writer; the writer must still see the pipe close
+    and end (before, it held the parent's end of the pipe itself and waited in recv for ever)."""
+    t = load_trajectory("teleop")
+    src = save_trajectory(t, tmp_path / "input" / "teleop.csv")
+    run = tmp_path / "run"
+    run.mkdir()
+    proc = subprocess.Popen(
+        _cli() + [str(src), "--cell", CELL, "--scenario", "B", "--out", str(run / "t.mcap"), "--no-progress"],
+        stderr=subprocess.DEVNULL,
+        cwd=REPO,
+    )
+    writers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while not writers:
+            assert proc.poll() is None, "the replay ended before its writer was seen"
+            assert time.monotonic() < deadline, "no writer process appeared"
+            if any(p.name.endswith(".part") for p in run.iterdir()):
+                writers = _children(proc.pid)
+            time.sleep(0.05)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    deadline = time.monotonic() + 30
+    while any(_alive(w) for w in writers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in writers if _alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"writer process(es) {left} outlived the killed replay"

@@ -175,8 +175,11 @@ class FrameWriter:
         self.log.close()
 
 
-def _child(conn, args: tuple) -> None:
+def _child(conn, args: tuple, parent_end) -> None:
     """The writer process: blocks until ``None``, then reports when the last frame was written and the count."""
+    # the fork gave us the parent's end too: while we hold it, a parent killed outright (SIGKILL) never closes the
+    # pipe and recv() would wait for ever, holding the parent's stderr open
+    parent_end.close()
     try:
         writer = FrameWriter(*args)
         try:
@@ -210,7 +213,7 @@ class Writers:
         if separate and forks:
             ctx = multiprocessing.get_context("fork")
             self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_child, args=(child, args), name="replay-writer", daemon=True)
+            self._proc = ctx.Process(target=_child, args=(child, args, self._conn), name="replay-writer", daemon=True)
             self._proc.start()
             child.close()
         else:
