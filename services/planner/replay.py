@@ -235,19 +235,33 @@ def _raise_if_interrupted() -> None:
         raise KeyboardInterrupt
 
 
+def _in_compile_callback(frame) -> bool:
+    """Whether ``frame`` runs inside llvmlite's object-cache hooks, which C calls through ctypes (numba compiling)."""
+    while frame is not None:
+        if frame.f_code.co_name.startswith("_raw_object_cache") and "llvmlite" in frame.f_code.co_filename:
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextlib.contextmanager
 def _sigint_sets_flag() -> Iterator[None]:
     """SIGINT raises KeyboardInterrupt as Python's own handler does, and also sets a flag that the replay loop
     checks every frame (and once the log is done): where the interrupt is swallowed, inside numba's compile
     callbacks (llvmlite's ctypes object-cache hook: "Exception ignored on calling ctypes callback function ...
-    KeyboardInterrupt"), the replay no longer goes on (under load, the signal 0.5 s after the log opened found
-    the kernels compiling: tests/test_replay_errors.py's Ctrl-C test, 2 of 4 runs at load 17)."""
+    KeyboardInterrupt", a traceback on stderr), the handler does not raise but sends the signal again 50 ms later,
+    and the flag stops the replay should that never land outside (under load, the signal 0.5 s after the log
+    opened found the kernels compiling: tests/test_replay_errors.py's Ctrl-C test, 2 of 4 runs at load 17)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def on_sigint(signum, frame) -> None:
         _INTERRUPTED.set()
+        if _in_compile_callback(frame):
+            # raised here, ctypes prints it ("Exception ignored ...") and drops it: ask again once it returned
+            threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGINT)).start()
+            return
         raise KeyboardInterrupt
 
     _INTERRUPTED.clear()
