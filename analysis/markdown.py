@@ -369,6 +369,8 @@ FIGURE_KINDS = {
     "a": "scenario A: position error and m(q)",
     "b": "m(q), scenario B (no C run to set it against)",
     "c": "m(q), scenario C (no B run to set it against)",
+    "d": "m(q), scenario D (no B and C runs to set it beside)",
+    "pink": "m(q), pink's ManipulabilityTask peer (no B and C runs to set it beside)",
 }
 
 

@@ -47,7 +47,7 @@ def manipulability_b_vs_c(
 
 
 def manipulability_one(run: RunResult, path: Path) -> Path:
-    """One panel per arm: m(q) over planner steps of a B or C run that has no partner to be set against."""
+    """One panel per arm: m(q) over planner steps of a run that has no B and C pair to be drawn beside."""
     fig = Figure(figsize=(9, 1.9 * len(run.arms) + 0.8), layout="constrained")
     axes = fig.subplots(len(run.arms), 1, sharex=True, squeeze=False)[:, 0]
     for i, (ax, arm) in enumerate(zip(axes, run.arms)):

@@ -81,21 +81,21 @@ def load_runs(paths: list[str], progress: bool = True) -> list[RunResult]:
 
 
 def plot_plan(runs: list[RunResult], out_dir: Path) -> list[tuple[tuple[str, str, str, str], Path, Callable]]:
-    """Every figure the runs give, as (link key, file, draw): B against C where both ran, A's error and m(q).
-    Runs that give none of these (a lone B or C log) get their own m(q) figure, so --plots never writes nothing."""
+    """Every figure the runs give, as (link key, file, draw): B against C (D and pink beside them) where both ran,
+    A's error and m(q). Runs that give none of these (a lone B, C, D or pink log) get their own m(q) figure, so
+    --plots never writes nothing."""
     sel = Selection(runs)
     plan: list[tuple[tuple[str, str, str, str], Path, Callable]] = []
     lone: list[tuple[tuple[str, str, str, str], Path, Callable]] = []
     for cell in selection.cells(runs):
         for traj in selection.trajectories(runs):
             for reg in selection.formulations(runs):
-                a, b, c = (sel.get(cell, traj, s, reg) for s in "ABC")
+                a, b, c, d, pink = (sel.get(cell, traj, s, reg) for s in ("A", "B", "C", "D", "pink"))
                 stem = f"{cell}_{traj}_" + re.sub(r"[^A-Za-z0-9.]+", "_", reg).strip("_")
                 if b and c:
-                    others = (sel.get(cell, traj, "D", reg), sel.get(cell, traj, "pink", reg))
-                    draw = partial(plots.manipulability_b_vs_c, b, c, others=others)
+                    draw = partial(plots.manipulability_b_vs_c, b, c, others=(d, pink))
                     plan.append((("bc", cell, traj, reg), out_dir / f"m_BC_{stem}.png", draw))
-                for kind, run in (("b", b), ("c", c)):
+                for kind, run in (("b", b), ("c", c), ("d", d), ("pink", pink)):
                     if run and not (b and c):
                         draw = partial(plots.manipulability_one, run)
                         lone.append(((kind, cell, traj, reg), out_dir / f"m_{kind.upper()}_{stem}.png", draw))
@@ -108,7 +108,7 @@ def plot_plan(runs: list[RunResult], out_dir: Path) -> list[tuple[tuple[str, str
 def make_plots(runs: list[RunResult], out_dir: Path, force: bool = True) -> markdown.PlotLinks:
     plan = plot_plan(runs, out_dir)
     if not plan:
-        raise ReportError(f"--plots {out_dir}: these logs give no figure (no run of scenario A, B or C was measured)")
+        raise ReportError(f"--plots {out_dir}: these logs give no figure (no run was measured)")
     existing = [p for _, p, _ in plan if p.exists()]
     if existing and not force:
         raise ReportError(

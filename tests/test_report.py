@@ -308,6 +308,18 @@ def test_plots_of_a_single_log_are_written(logs, tmp_path, index, name):
     assert png.name in (tmp_path / "r.md").read_text()
 
 
+def test_a_lone_d_log_gets_its_own_figure(logs, tmp_path):
+    """`make reproduce --scenarios D` (no B or C run to draw D beside) used to stop at the plots with an error."""
+    root, _, _ = logs
+    log = tmp_path / "ur5_trio_circle_D.mcap"
+    replay(root / "circle.csv", "ur5_trio", "D", log, None, progress=False)
+    plots = tmp_path / "plots"
+    assert report.main([str(log), "--plots", str(plots), "--md", str(tmp_path / "r.md"), "--no-progress"]) == 0
+    (png,) = plots.glob("*.png")
+    assert png.name.startswith("m_D_") and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.name in (tmp_path / "r.md").read_text() and "scenario D" in (tmp_path / "r.md").read_text()
+
+
 def test_a_live_logs_derivatives_are_flagged_as_not_comparable_with_the_papers(logs, tmp_path):
     _, paths, _ = logs
     offline = read_log(paths[2])
