@@ -26,6 +26,8 @@ import numba as nb
 import numpy as np
 import pinocchio as pin
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
+
 # joint kinds: revolute about x, y, z; prismatic along x, y, z
 _KINDS = {
     "JointModelRX": 0,

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
+
 _SMALL = 1e-5  # below this angle the series are exact to rounding
 _NEAR_PI = 1e-3  # within this of pi, sin(theta) is too small to divide by: the axis from the symmetric part
 

@@ -21,6 +21,8 @@ import numba as nb
 import numpy as np
 import pinocchio as pin
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
+
 from .joint_kernels import JointTables, joint_jacobians
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 from kinematics.so3_kernels import jlog3
 
 _SERIES = 1e-2  # rad: below this beta and beta'/theta from their series (exact to ~1e-14 there)

@@ -44,6 +44,7 @@ import numba as nb
 import numpy as np
 import pinocchio as pin
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 from kinematics.cell_model import CellModel
 
 # Shares of the bounds the planner plans with; the rest is the margin its discrete steps may use (the

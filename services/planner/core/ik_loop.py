@@ -22,6 +22,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 from kinematics.so3_kernels import pose_errors
 from kinematics.tool_frames import tool_kinematics
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
+
 
 @nb.njit(cache=True, inline="always")
 def _pivot_squared(H, j):

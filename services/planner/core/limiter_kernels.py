@@ -11,6 +11,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
+
 # Target derivatives are kept this far inside the limits: ruckig refuses a target state it could not hold.
 TARGET_SLACK = 0.98
 # A gap is out of a frame's reach (limiter.py's fast path) when it is this many times what the jerk limit can close.

@@ -13,6 +13,7 @@ import numba as nb
 import numpy as np
 import pinocchio as pin
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 from kinematics.blocks import Blocks
 from kinematics.tool_frames import ToolFrames, tool_kinematics
 

@@ -16,6 +16,8 @@ import math
 import numba as nb
 import numpy as np
 
+from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
+
 from .kernels import free_rotation_step
 from .manip_gradient import log_m_and_grad
 
