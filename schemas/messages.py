@@ -103,8 +103,9 @@ class PlannerDiagnostics(FiniteModel):
 class PlannerStatus(FiniteModel):
     """The live planner's phase, sent when it changes: ``walking`` from the arms' measured state to its solution
     (its start, a driver's restart), then ``following`` once a command reached the solution unlimited (the arms
-    are where the planner wants them). Whoever waits for the walk's end (the launcher, tests) subscribes before the
-    planner starts; logs from before this topic simply have none of it."""
+    are where the planner wants them). Sent again about once a second with ``repeat`` set, for whoever joins
+    later (a live replay waits for ``following``); the changes are the messages without it. Logs from before this
+    topic simply have none of it."""
 
     header: Header
     phase: PlannerPhase
@@ -113,6 +114,7 @@ class PlannerStatus(FiniteModel):
     walk_rad: float = Field(ge=0, description="largest joint distance from the measured state to the solution")
     walk_s: float | None = Field(default=None, ge=0, description="following: how long the walk took [s]")
     walk_commands: Count = Field(default=0, description="following: the commands the walk took")
+    repeat: bool = Field(default=False, description="the phase again, unchanged, for late joiners")
 
 
 class BridgeDiagnostics(FiniteModel):

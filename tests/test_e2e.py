@@ -169,7 +169,9 @@ def test_the_log_holds_every_topic(headset_run):
     assert want <= have, sorted(want - have)
     # the planner said its start walk was over before the headset's first target (the launcher waited for it)
     status = list(headset_run.log.messages("planner_status"))
-    assert [(m.msg.phase, m.msg.cause) for m in status] == [("walking", "start"), ("following", "start")]
+    changes = [(m.msg.phase, m.msg.cause) for m in status if not m.msg.repeat]
+    assert changes == [("walking", "start"), ("following", "start")]
+    assert all((m.msg.phase, m.msg.cause) == ("following", "start") for m in status if m.msg.repeat)
     first_target = next(headset_run.log.messages("payload_target"))
     assert status[-1].log_time_ns < first_target.log_time_ns
 

@@ -73,7 +73,7 @@ def test_the_project_cache_is_keyed_and_old_keys_are_pruned(tmp_path, monkeypatc
     pkg = tmp_path / "pkg"
     pkg.mkdir()
     (pkg / "k.py").write_text("x = 1\n")
-    monkeypatch.setattr(numba.config, "CACHE_DIR", numba.config.CACHE_DIR)  # restored after the test
+    monkeypatch.setattr(numba.config, "CACHE_DIR", numba.config.CACHE_DIR)  # type: ignore[attr-defined]
     current = numba_cache.configure([pkg], None)
     kept = sorted(p.name for p in root.glob("kernels-*"))
     newest = [f"kernels-old{i}" for i in range(3, numba_cache.KEEP + 3)]

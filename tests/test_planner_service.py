@@ -38,6 +38,7 @@ from schemas.messages import (
 )
 from services.planner.core.planner import Planner
 from services.planner.service import (
+    STATUS_REPEAT_S,
     PlannerService,
     PlannerServiceConfig,
     PlannerServiceError,
@@ -220,15 +221,19 @@ class Observer:
         self.commands: list[JointCommand] = []
         self.handles: list[HandleTarget] = []
         self.diagnostics: list[PlannerDiagnostics] = []
-        self.statuses: list[PlannerStatus] = []
+        self.statuses: list[PlannerStatus] = []  # the changes
+        self.repeats: list[PlannerStatus] = []  # the phase again, for late joiners
         self.states: dict[str, JointState] = {}
         self.subs = [
             TypedSubscriber(session, "command", CELL, self.commands.append, arm="*"),
             TypedSubscriber(session, "handle_target", CELL, self.handles.append, arm="*"),
             TypedSubscriber(session, "planner_diagnostics", CELL, self.diagnostics.append),
-            TypedSubscriber(session, "planner_status", CELL, self.statuses.append),
+            TypedSubscriber(session, "planner_status", CELL, self._on_status),
             TypedSubscriber(session, "state", CELL, lambda m: self.states.__setitem__(m.arm, m), arm="*"),
         ]
+
+    def _on_status(self, status: PlannerStatus) -> None:
+        (self.repeats if status.repeat else self.statuses).append(status)
 
     def measured(self) -> np.ndarray:
         return measured_configuration(self.cell, dict(self.states))
@@ -615,6 +620,12 @@ def test_the_planner_says_when_its_start_walk_is_over(ur5):
             assert walking.walk_rad > 0.1 and ended.walk_s is not None and ended.walk_s > 0
             assert not svc.walking and svc.walks == [ended]
             _assert_walk_ended_on_the_solution(svc, obs, ended)
+            # and again about once a second for late joiners, marked a repeat, the walk's figures unchanged
+            assert until(lambda: len(obs.repeats) >= 2, timeout=10)
+            again = obs.repeats[-1]
+            assert again.model_dump(exclude={"header", "repeat"}) == ended.model_dump(exclude={"header", "repeat"})
+            gap_s = (obs.repeats[-1].header.stamp_ns - obs.repeats[-2].header.stamp_ns) * 1e-9
+            assert STATUS_REPEAT_S <= gap_s < 3 * STATUS_REPEAT_S
             # the walk's commands: every one of the first arm's up to the one that ended it
             first_arm = ur5.arms[0].name
             assert ended.walk_commands == len(obs.commands_of(first_arm))

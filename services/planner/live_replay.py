@@ -7,15 +7,18 @@ Unlike the offline ``teleop-replay``, nothing here is deterministic: the live se
 and the recorder makes the new log. Each target is published with a fresh header (seq from 0, stamp = now) and
 source "replay"; the schedule keeps the gaps between the recorded stamps, divided by ``speed``. Publishing
 starts only once the services named in ``wait_for`` are up and someone subscribes to the targets, because
-zenoh drops what is put before a subscriber is known.
+zenoh drops what is put before a subscriber is known, and, when the planner is among them, once its
+``planner/status`` says ``following``: targets sent while it walks the arms to the start would be superseded.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,13 +27,14 @@ import zenoh
 
 from schemas.cell import CellFileError, load_cell_file
 from schemas.geometry import Pose
-from schemas.messages import PayloadTarget
+from schemas.messages import PayloadTarget, PlannerStatus
 from schemas.ranges import Speed, TimeoutS
 from services.runtime.argtypes import ranged
 from services.runtime.bus import (
     BusConfig,
     HealthWatch,
     TypedPublisher,
+    TypedSubscriber,
     add_bus_arguments,
     bus_config_from_args,
     open_session,
@@ -107,14 +111,28 @@ def live_replay(
 
 def _wait_for_listeners(session, cell: str, pub: TypedPublisher, wait_for, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
-    if wait_for:
-        with HealthWatch(session, cell) as watch:
-            if not watch.wait_for(lambda alive: set(wait_for) <= alive, timeout_s):
-                missing = sorted(set(wait_for) - watch.alive)
-                raise TimeoutError(
-                    f"after {timeout_s:g} s no health token from {', '.join(missing)} on cell "
-                    f"{cell!r} (up: {', '.join(sorted(watch.alive)) or 'nobody'})"
-                )
+    following = threading.Event()
+
+    def on_status(status: PlannerStatus) -> None:
+        (following.set if status.phase == "following" else following.clear)()
+
+    with contextlib.ExitStack() as stack:
+        if "planner" in wait_for:
+            # subscribed first, so the change to following is seen even if it comes while the tokens are awaited
+            stack.enter_context(TypedSubscriber(session, "planner_status", cell, on_status))
+        if wait_for:
+            with HealthWatch(session, cell) as watch:
+                if not watch.wait_for(lambda alive: set(wait_for) <= alive, timeout_s):
+                    missing = sorted(set(wait_for) - watch.alive)
+                    raise TimeoutError(
+                        f"after {timeout_s:g} s no health token from {', '.join(missing)} on cell "
+                        f"{cell!r} (up: {', '.join(sorted(watch.alive)) or 'nobody'})"
+                    )
+        if "planner" in wait_for and not following.wait(max(deadline - time.monotonic(), 0.0)):
+            raise TimeoutError(
+                f"after {timeout_s:g} s the planner is not following yet (planner/status: it is walking the arms "
+                "to its solution, or it predates that topic: --wait-for none skips the wait)"
+            )
     # A second publisher on the same key sees the same subscribers; TypedPublisher does not expose its own.
     probe = session.declare_publisher(pub.key)
     try:

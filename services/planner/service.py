@@ -100,6 +100,7 @@ SERVICE_NAME = "planner"
 DRIVER = "simulator"
 # Lifecycle and control are looked at least this often while no target comes.
 IDLE_POLL_S = 0.05
+STATUS_REPEAT_S = 1.0  # planner/status again, for late joiners (a live replay waiting for following)
 GUARD_REPORT_PERIOD_S = 1.0
 
 
@@ -273,6 +274,7 @@ class PlannerService:
         self._step_due = 0.0  # monotonic time before which a target waits (max_step_rate_hz)
         # the walk going on (its cause, distance, start time and the guard's command count then); None: following
         self._walk: tuple[WalkCause, float, float, int] | None = None
+        self._status: tuple[PlannerStatus, float] | None = None  # the last status sent, and when (monotonic)
         self.walks: list[PlannerStatus] = []  # the "following" status of every walk that ended
 
     # --- setup --------------------------------------------------------------------------------------------
@@ -509,7 +511,17 @@ class PlannerService:
             walk_commands=commands,
         )
         self.pub_status.put(status)
+        self._status = (status, time.monotonic())
         return status
+
+    def _repeat_status(self) -> None:
+        """The last status again, marked a repeat, once ``STATUS_REPEAT_S`` has passed since it was last sent."""
+        if self._status is None or time.monotonic() - self._status[1] < STATUS_REPEAT_S:
+            return
+        last = self._status[0]
+        again = last.model_copy(update={"header": _header(self.pub_status, time.time_ns()), "repeat": True})
+        self.pub_status.put(again)
+        self._status = (last, time.monotonic())
 
     @property
     def walking(self) -> bool:
@@ -544,6 +556,7 @@ class PlannerService:
                         self.planner.advance_bases(self._base_dt(stamp))
                         self.publish_commands(stamp)
                     self._report_guard()
+                    self._repeat_status()
         finally:
             with self._step_lock:
                 self._stepping = False
