@@ -169,11 +169,15 @@ def test_the_log_holds_every_topic(headset_run):
     assert want <= have, sorted(want - have)
     # the planner said its start walk was over before the headset's first target (the launcher waited for it)
     status = list(headset_run.log.messages("planner_status"))
-    changes = [(m.msg.phase, m.msg.cause) for m in status if not m.msg.repeat]
-    assert changes == [("walking", "start"), ("following", "start")]
-    assert all((m.msg.phase, m.msg.cause) == ("following", "start") for m in status if m.msg.repeat)
+    changes = [m for m in status if not m.msg.repeat]
+    assert [(m.msg.phase, m.msg.cause) for m in changes] == [("walking", "start"), ("following", "start")]
+    # each repeat (about once a second, for late joiners) says the phase of the change before it
+    current = changes[0].msg
+    for m in status:
+        current = current if m.msg.repeat else m.msg
+        assert (m.msg.phase, m.msg.cause, m.msg.step) == (current.phase, current.cause, current.step)
     first_target = next(headset_run.log.messages("payload_target"))
-    assert status[-1].log_time_ns < first_target.log_time_ns
+    assert changes[-1].log_time_ns < first_target.log_time_ns
 
 
 @pytest.mark.slow

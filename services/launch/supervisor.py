@@ -129,7 +129,7 @@ class Supervisor:
             self.session = None
 
     def _on_status(self, status: PlannerStatus) -> None:
-        if status.phase == "following":
+        if status.phase == "following" and not status.repeat:  # the repeats are for late joiners: seen already
             with self._walks_lock:
                 self.walks.append(status)
 
