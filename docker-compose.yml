@@ -104,8 +104,9 @@ services:
       - "${TELEOP_CREDENTIALS:-./out/bus-credentials}/health_check:/credentials/health_check:ro"
     healthcheck:
       <<: *health
+      # healthy once following (its start walk over), as the launcher waits: the simulated headset starts then
       test: ["CMD", "python", "-m", "services.runtime.health", "--cell", "${CELL:-ur5_trio}", "planner",
-             "--bus-mode", "client", "--bus-connect", "${ZENOH_ROUTER:-tls/router:7447}",
+             "--following", "--bus-mode", "client", "--bus-connect", "${ZENOH_ROUTER:-tls/router:7447}",
              "--bus-credentials", "/credentials/health_check"]
     depends_on:
       recorder:

@@ -45,7 +45,7 @@ class Topic:
 # The input bridge reads what its WebXR page shows (states, targets, both diagnostics); the launcher reads the
 # planner's status to see its start walk end, the last target and states to resume a service it restarts, and
 # the bridge's diagnostics and the commands to see the pipeline take the simulated headset's last packet;
-# a live replay reads the planner's status to start once the arms follow;
+# a live replay and the health check read the planner's status to wait until the arms follow;
 # the operator role is any tool that switches the planner's scenario.
 # The recorder and the live Foxglove view (teleop-foxglove) read every topic.
 TOPICS: dict[str, Topic] = {
@@ -104,7 +104,7 @@ TOPICS: dict[str, Topic] = {
             "planner/status",
             m.PlannerStatus,
             ("planner",),
-            ("recorder", "foxglove_view", "launcher", "replay"),
+            ("recorder", "foxglove_view", "launcher", "replay", "health_check"),
         ),
         Topic(
             "bridge_diagnostics",

@@ -22,6 +22,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -29,10 +30,11 @@ import pytest
 import yaml
 from support import free_port
 
+from schemas.messages import PlannerStatus
 from services.input_bridge import service as bridge_service
 from services.input_bridge.config import DEFAULT_HTTP_PORT, DEFAULT_HTTPS_PORT, DEFAULT_UDP_PORT
 from services.launch import HEADSET, MODULES, ROUTER, SERVICES, LaunchConfig, router_argv, run_metadata, service_argv
-from services.runtime.bus import BusConfig, declare_health, open_session
+from services.runtime.bus import BusConfig, TypedPublisher, declare_health, open_session
 from services.runtime.credentials import ensure, role_dir
 from services.runtime.router import open_router
 
@@ -164,6 +166,7 @@ def test_every_container_runs_what_the_launcher_runs(tmp_path, env):
             "--cell",
             cell,
             name,
+            *(["--following"] if name == "planner" else []),  # healthy once its start walk is over
             "--bus-mode",
             "client",
             "--bus-connect",
@@ -372,6 +375,44 @@ def test_health_waits_for_a_token_declared_later(bus_peer):
             proc.wait()
 
 
+class StatusSender:
+    """The planner's status, again every 0.2 s as the planner repeats it (there: once a second)."""
+
+    def __init__(self, session, cell: str, phase: str):
+        self.pub = TypedPublisher(session, "planner_status", cell)
+        self.phase = phase
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self.done.wait(0.2):
+            header = self.pub.next_header()
+            self.pub.put(PlannerStatus(header=header, phase=self.phase, cause="start", step=0, walk_rad=0.5))
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join(5)
+
+
+def test_health_following_waits_for_the_planner_to_follow(bus_peer):
+    session, endpoint = bus_peer
+    bus = ["--bus-mode", "client", "--bus-connect", endpoint]
+    token = declare_health(session, "testcell", "planner")
+    sender = StatusSender(session, "testcell", "walking")
+    try:
+        assert health("--cell", "testcell", "planner", *bus).returncode == 0  # the token alone
+        walking = health("--cell", "testcell", "planner", "--following", *bus, timeout="1")
+        assert walking.returncode == 1 and "planner (walking, not following yet)" in walking.stderr
+        sender.phase = "following"
+        assert health("--cell", "testcell", "planner", "--following", *bus).returncode == 0
+        refused = health("--cell", "testcell", "recorder", "--following", *bus)
+        assert refused.returncode == 2 and "name planner among the services" in refused.stderr
+    finally:
+        sender.stop()
+        token.undeclare()
+
+
 def test_health_without_a_router_is_an_error():
     out = health(
         "--cell", "testcell", "recorder", "--bus-mode", "client", "--bus-connect", f"tcp/127.0.0.1:{free_port()}"
@@ -394,4 +435,10 @@ def test_health_on_the_authenticated_bus_needs_the_health_check_login(tmp_path):
         assert blind.returncode == 1  # the simulator's login is not a watcher's: it is sent no tokens
         anonymous = health("--cell", "ur5_trio", "planner", "--bus-mode", "client", "--bus-connect", endpoint)
         assert anonymous.returncode == 2 and "cannot join the bus" in anonymous.stderr
+        sender = StatusSender(session, "ur5_trio", "following")  # the health_check login may read the status
+        try:
+            follows = health("--cell", "ur5_trio", "planner", "--following", *bus, str(role_dir(root, HEALTH_ROLE)))
+            assert follows.returncode == 0, follows.stderr
+        finally:
+            sender.stop()
         token.undeclare()

@@ -11,6 +11,11 @@ On the authenticated bus (``make run``, docker-compose.yml) it logs in as ``heal
 every health token: ``--bus-mode client --bus-connect tcp/127.0.0.1:7447 --bus-credentials
 out/bus-credentials/health_check``; another role's login sees none (exit 1), no login is refused (exit 2).
 
+``--following`` (with ``planner`` among the services): the planner counts as up only once its ``planner/status``
+says ``following``, its walk to the start pose (or after a driver's restart) over, as the launcher waits for. The
+status comes again about once a second, so a check that joins late still sees it. The compose file's planner uses
+it, so the simulated headset starts only once the arms follow.
+
 The check only watches (``BusConfig.watcher``): in peer mode it connects to the rendezvous instead of trying to
 listen on it, so a check run while the pipeline starts cannot become the peer the services meet at.
 """
@@ -20,13 +25,23 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+import threading
+import time
 from collections.abc import Sequence
 
 import zenoh
 
+from schemas.messages import PlannerStatus
 from schemas.ranges import TimeoutS
 from services.runtime.argtypes import ranged
-from services.runtime.bus import BusConfig, HealthWatch, add_bus_arguments, bus_config_from_args, open_session
+from services.runtime.bus import (
+    BusConfig,
+    HealthWatch,
+    TypedSubscriber,
+    add_bus_arguments,
+    bus_config_from_args,
+    open_session,
+)
 
 PROG = "python -m services.runtime.health"
 
@@ -40,13 +55,31 @@ def cell_name(cell: str) -> str:
     return load_cell_file(cell).name
 
 
-def missing(bus: BusConfig, cell: str, services: Sequence[str], timeout_s: float) -> set[str]:
-    """The services among ``services`` whose token was not seen within ``timeout_s``."""
+WALKING = "planner (walking, not following yet)"
+
+
+def missing(bus: BusConfig, cell: str, services: Sequence[str], timeout_s: float, following: bool = False) -> set[str]:
+    """The services among ``services`` whose token was not seen within ``timeout_s``; with ``following``, also
+    :data:`WALKING` if the planner's status did not say ``following`` in that time."""
     wanted = set(services)
+    deadline = time.monotonic() + timeout_s
+    follows = threading.Event()
+
+    def on_status(status: PlannerStatus) -> None:
+        (follows.set if status.phase == "following" else follows.clear)()
+
     with open_session(bus.watcher()) as session, HealthWatch(session, cell) as watch:
-        # the watch's history query reports tokens already declared; a token declared later arrives as a PUT
-        watch.wait_for(lambda alive: wanted <= alive, timeout_s)
-        return wanted - set(watch.alive)
+        status = TypedSubscriber(session, "planner_status", cell, on_status) if following else None
+        try:
+            # the watch's history query reports tokens already declared; a token declared later arrives as a PUT
+            watch.wait_for(lambda alive: wanted <= alive, timeout_s)
+            absent = wanted - set(watch.alive)
+            if status is not None and not follows.wait(max(deadline - time.monotonic(), 0.0)):
+                absent.add(WALKING)
+            return absent
+        finally:
+            if status is not None:
+                status.undeclare()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,17 +91,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--timeout", type=ranged(TimeoutS), default=3.0, metavar="S", help="how long to wait for the tokens"
     )
+    parser.add_argument(
+        "--following",
+        action="store_true",
+        help="the planner is up only once planner/status says following (its start walk over)",
+    )
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     if args.timeout <= 0:
         parser.error("--timeout must be > 0")
+    if args.following and "planner" not in args.services:
+        parser.error("--following is about the planner: name planner among the services")
     try:
         bus = bus_config_from_args(args)
         cell = cell_name(args.cell)
     except ValueError as exc:  # a bad bus configuration, or a cell file that is not one (CellFileError)
         parser.error(str(exc))
     try:
-        absent = missing(bus, cell, args.services, args.timeout)
+        absent = missing(bus, cell, args.services, args.timeout, args.following)
     except zenoh.ZError as exc:
         print(f"health: cannot join the bus ({exc})", file=sys.stderr)
         return 2
