@@ -25,12 +25,17 @@ KEEP = 4  # keyed directories kept beside the current one (other branches' check
 
 
 def source_key(packages: Iterable[Path]) -> str:
-    """A hash of every .py file's path (relative to its package) and bytes, in a fixed order."""
+    """A hash of the path (relative to its package) and bytes of every .py file that imports numba, in a fixed
+    order: a compiled callee can only be a numba function, so the files without one cannot change a kernel, and
+    editing them (the planner, the service) keeps the compiled kernels."""
     digest = hashlib.sha256()
     for package in packages:
         for path in sorted(package.glob("*.py")):
+            source = path.read_bytes()
+            if b"import numba" not in source:
+                continue
             digest.update(f"{package.name}/{path.name}\0".encode())
-            digest.update(path.read_bytes())
+            digest.update(source)
             digest.update(b"\0")
     return digest.hexdigest()[:16]
 

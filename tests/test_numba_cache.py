@@ -53,12 +53,14 @@ def test_the_key_follows_every_source_and_nothing_else(tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     for pkg in (one, two):
         pkg.mkdir()
-        (pkg / "k.py").write_text("x = 1\n")
+        (pkg / "k.py").write_text("import numba\nx = 1\n")
     (one / "notes.txt").write_text("not a source")
+    (one / "plain.py").write_text("y = 1\n")  # no kernel in it, none it could call
     key = numba_cache.source_key([one, two])
     (one / "notes.txt").write_text("still not a source")
+    (one / "plain.py").write_text("y = 2\n")
     assert numba_cache.source_key([one, two]) == key
-    (two / "k.py").write_text("x = 2\n")
+    (two / "k.py").write_text("import numba\nx = 2\n")
     assert numba_cache.source_key([one, two]) != key
 
 
