@@ -265,10 +265,14 @@ def test_latest_subscriber_hands_its_own_thread_the_newest_after_a_wait(pair):
         release.set()
         # warm-up targets still in flight may be stepped after n was taken (seen under load): they number < 1000
         assert until(lambda: last_seq in stepped)
-        assert [s for s in stepped[n:] if s >= 1000] == [last_seq]
+        # the newest the ring had at the release: the last one, or (the other subscriber saw it first, the ring
+        # got it microseconds later) the one before it, and then the last one once it arrived; never 1000 itself
+        # (replaced by the newest) and never one handed over twice
+        after = [s for s in stepped[n:] if s >= 1000]
+        assert after in ([last_seq], [last_seq - 1, last_seq]), after
         assert latest.latest is not None and latest.latest.header.seq == last_seq
         time.sleep(0.2)
-        assert [s for s in stepped[n:] if s >= 1000] == [last_seq]  # not handed over a second time
+        assert [s for s in stepped[n:] if s >= 1000] == after  # not handed over a second time
         assert latest.newest(target(pub, x=0.3)).pose.position.x == 0.3  # nothing newer: the message itself
 
 
