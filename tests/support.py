@@ -16,3 +16,18 @@ def until(predicate, timeout: float = 20.0, poll: float = 0.01) -> bool:
             return True
         time.sleep(poll)
     return predicate()
+
+
+def replayed_circle(directory, cell: str, scenario: str, frames: int):
+    """The first ``frames`` frames of the circle trajectory through the planner offline: an MCAP log with every
+    planner topic (``directory``/circle_<frames>_<scenario>.mcap)."""
+    from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
+    from services.planner.replay import replay
+
+    full = load_trajectory("circle")
+    name = f"circle_{frames}"
+    n = frames
+    cut = Trajectory(name, full.t[:n].copy(), full.position[:n].copy(), full.quat_xyzw[:n].copy())
+    out = directory / f"{name}_{scenario}.mcap"
+    replay(save_trajectory(cut, directory / f"{name}.csv"), cell, scenario, out, progress=False)
+    return out

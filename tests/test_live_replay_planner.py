@@ -8,27 +8,20 @@ import threading
 import time
 
 import pytest
-from support import free_port
+from support import free_port, replayed_circle
 from test_planner_service import CELL, FakeDriver, RunningPlanner
 
 from kinematics.cell_model import CellModel
-from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
 from schemas.messages import PayloadTarget, PlannerStatus
 from services.planner.live_replay import live_replay
-from services.planner.replay import replay
 from services.planner.service import STATUS_REPEAT_S, PlannerServiceConfig
 from services.runtime.bus import BusConfig, TypedSubscriber, open_session
 
 
 @pytest.fixture(scope="module")
 def short_log(tmp_path_factory):
-    full = load_trajectory("circle")
     n = 60
-    cut = Trajectory("circle_short", full.t[:n].copy(), full.position[:n].copy(), full.quat_xyzw[:n].copy())
-    d = tmp_path_factory.mktemp("live_replay")
-    out = d / "circle_short_B.mcap"
-    replay(save_trajectory(cut, d / "circle_short.csv"), CELL, "B", out, progress=False)
-    return out, n
+    return replayed_circle(tmp_path_factory.mktemp("live_replay"), CELL, "B", n), n
 
 
 def test_a_live_replay_waits_for_the_planner_to_follow(short_log):

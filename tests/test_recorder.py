@@ -14,9 +14,8 @@ from pathlib import Path
 import pytest
 import zenoh
 from mcap.reader import make_reader
-from support import free_port, until
+from support import free_port, replayed_circle, until
 
-from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
 from schemas.geometry import Pose
 from schemas.messages import BridgeDiagnostics, ControllerState, JointState, PayloadTarget
 from schemas.topics import TOPICS, topic
@@ -39,13 +38,7 @@ def bus() -> BusConfig:
 @pytest.fixture(scope="module")
 def offline_log(tmp_path_factory) -> Path:
     """About a second of circle through the planner offline: every planner topic, per arm, 145 frames."""
-    full = load_trajectory("circle")
-    n = 145
-    cut = Trajectory("circle_1s", full.t[:n].copy(), full.position[:n].copy(), full.quat_xyzw[:n].copy())
-    d = tmp_path_factory.mktemp("offline")
-    out = d / "circle_1s_C.mcap"
-    replay(save_trajectory(cut, d / "circle_1s.csv"), CELL, "C", out, progress=False)
-    return out
+    return replayed_circle(tmp_path_factory.mktemp("offline"), CELL, "C", 145)
 
 
 WARMUP = f"teleop/{CELL}/warmup"

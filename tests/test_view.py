@@ -11,14 +11,13 @@ import numpy as np
 import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
+from support import replayed_circle
 
 from analysis.view import main, view
 from kinematics.cell_model import CellModel
-from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
 from schemas.geometry import Pose
 from schemas.messages import JointState, PayloadTarget
 from schemas.topics import topic
-from services.planner.replay import replay
 from services.runtime.mcap_log import LogWriter, read_log
 
 CELL = "ur5_trio"
@@ -26,13 +25,7 @@ CELL = "ur5_trio"
 
 @pytest.fixture(scope="module")
 def offline_log(tmp_path_factory) -> Path:
-    full = load_trajectory("circle")
-    n = 145
-    cut = Trajectory("circle_1s", full.t[:n].copy(), full.position[:n].copy(), full.quat_xyzw[:n].copy())
-    d = tmp_path_factory.mktemp("offline")
-    out = d / "circle_1s_C.mcap"
-    replay(save_trajectory(cut, d / "circle_1s.csv"), CELL, "C", out, progress=False)
-    return out
+    return replayed_circle(tmp_path_factory.mktemp("offline"), CELL, "C", 145)
 
 
 @pytest.fixture(scope="module")
