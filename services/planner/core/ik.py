@@ -378,14 +378,15 @@ class CellIK:
         max_iterations: int | None = None,
         terms: FreeAngleTerms | None = None,
         positions: np.ndarray | None = None,
+        arrays: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> IKResult:
-        """``positions`` (A, 3): the targets' translations where the caller has them already."""
+        """``positions`` (A, 3): the targets' translations where the caller has them already; ``arrays``: both
+        of ``target_arrays``, where the caller has them (a frame that solves for the same targets twice)."""
         t0 = time.perf_counter()
         p = self.params
         max_it = p.max_iterations if max_iterations is None else max_iterations
         q_ref = self.regularization_target(q_ref)
-        rot_T = np.array([t.rotation.T for t in targets])
-        pos_t = np.array([t.translation for t in targets]) if positions is None else positions
+        rot_T, pos_t = self.target_arrays(targets, positions) if arrays is None else arrays
         q_init = self.clip(q_init)  # a new array
         if self.hold is not None:
             q_init[self.diff_q] = self.hold
@@ -410,6 +411,49 @@ class CellIK:
             cost,
         )
 
+    def target_arrays(
+        self, targets: list[pin.SE3], positions: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(rot_T (A, 3, 3), pos_t (A, 3)): the targets as a solve takes them, their rotations transposed."""
+        rot_T = np.array([t.rotation.T for t in targets])
+        pos_t = np.array([t.translation for t in targets]) if positions is None else positions
+        return rot_T, pos_t
+
+    def loop_constants(
+        self,
+        q_ref: np.ndarray,
+        w_phi: np.ndarray,
+        phi_ref: np.ndarray,
+        w_m: float = 0.0,
+        grad_m: np.ndarray | None = None,
+    ) -> tuple:
+        """The Newton system's constants over a compiled solve (ik_loop.solve_loop's ``ns``) for regularisation
+        target ``q_ref`` (as ``regularization_target`` gives it) and D's spring; ``w_m`` > 0 with the m term
+        linearised, its gradient ``grad_m``."""
+        p = self.params
+        return (
+            np.asarray(q_ref, dtype=float),
+            self.block_start,
+            self.block_stop,
+            self.blocks.arm_ptr,
+            self.blocks.arms,
+            self.lo_m,
+            self.hi_m,
+            float(p.w_err),
+            self.w_reg,
+            float(p.w_lim),
+            self.held,
+            float(p.free_bound),
+            np.asarray(w_phi, dtype=float),
+            np.asarray(phi_ref, dtype=float),
+            float(w_m),
+            self._no_logm,
+            np.asarray(self._no_grad if grad_m is None else grad_m, dtype=float),
+            DECREMENT_FLOOR,
+            self._curved,
+            self._any_curved,
+        )
+
     def _solve_compiled(
         self,
         q_init: np.ndarray,
@@ -425,28 +469,7 @@ class CellIK:
         t = self._no_terms if terms is None else terms
         tangent = t.w_m > 0.0 and t.tangent is not None
         q_lin, grad_m = t.tangent if tangent and t.tangent is not None else (q_init, self._no_grad)
-        ns = (
-            np.asarray(q_ref, dtype=float),
-            self.block_start,
-            self.block_stop,
-            self.blocks.arm_ptr,
-            self.blocks.arms,
-            self.lo_m,
-            self.hi_m,
-            float(p.w_err),
-            self.w_reg,
-            float(p.w_lim),
-            self.held,
-            float(p.free_bound),
-            np.asarray(t.w_phi, dtype=float),
-            np.asarray(t.phi_ref, dtype=float),
-            float(t.w_m) if tangent else 0.0,
-            self._no_logm,
-            np.asarray(grad_m, dtype=float),
-            DECREMENT_FLOOR,
-            self._curved,
-            self._any_curved,
-        )
+        ns = self.loop_constants(q_ref, t.w_phi, t.phi_ref, t.w_m if tangent else 0.0, grad_m)
         A, nq, B = self.A, self.cell.nq, self._B
         rot, pos = np.empty((A, 3, 3)), np.empty((A, 3))
         ev = Evaluation(np.empty(nq), np.empty((A, 6)), np.empty((6 * A, nq)), np.empty((A, 6, nq)), rot=rot)

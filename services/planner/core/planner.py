@@ -149,6 +149,24 @@ class Planner:
         self._steer_cell = (bl.arm_start, bl.arm_stop, bl.arm_ptr, bl.arms, bl.start, fa.damping)
         self._steer_params = (fa.gain, fa.max_rate, fa.max_accel, fa.max_jerk, fa.taper, fa.bound)
         self._probe_every = fa.probe_every
+        # the compiled twin (``_twin_weighed``): its solve's constant inputs and the buffers it writes
+        self._twin_compiled = self._compiled_steer and self.ik.compiled
+        A, nq = len(cell.arms), cell.nq
+        self._twin_w_phi = np.full(A, fa.w_phi)
+        self._twin_angle = np.zeros(A)  # the twin's spring reference, written by the kernel
+        self._twin_buffers = (np.empty(A), np.empty(A), np.empty(A))  # its free angles, log m, the far angles
+        self._twin_scratch = (
+            np.empty((A, 3, 3)),
+            np.empty((A, 3)),
+            np.empty((A, 6, nq)),
+            np.empty((A, 6)),
+            np.empty((6 * A, nq)),
+            np.empty(self.blocks.n),
+            np.empty(self.blocks.n, dtype=np.int64),
+            np.empty(self.blocks.n, dtype=np.bool_),
+        )
+        self._hold_idx = self.ik.diff_q.ravel().astype(np.int64)
+        self._no_hold_idx, self._no_hold = np.zeros(0, dtype=np.int64), np.zeros(0)
         self.q_probe: list[np.ndarray] | None = None  # D: each arm's twins (free_angle.py, _probe)
         self.m_probe: list[np.ndarray] = []
         self._probe_tangent: list = []
@@ -527,7 +545,8 @@ class Planner:
             np.minimum.at(per_block, self.blocks.arm_block, scale)
             tangent = (tangent[0], tangent[1] * per_block[self.ik.block_of])
         terms = self._terms(self.phi_ref, self.steer.w_phi(), tangent)
-        r = self.ik.solve(targets, start, q_guess, True, terms=terms, positions=positions)
+        arrays = self.ik.target_arrays(targets, positions)  # the twin's solve takes them too
+        r = self.ik.solve(targets, start, q_guess, True, terms=terms, arrays=arrays)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
@@ -541,7 +560,9 @@ class Planner:
         self._tangent = (r.q, grad)
         m = np.exp(logm)
         if self.fa.switching:
-            self._probe(targets, r, m, dt)  # changes no rate: the controller's rates stay as the frame found them
+            self._probe(
+                targets, r, m, dt, arrays
+            )  # changes no rate: the controller's rates stay as the frame found them
         self.phi_ref = self.steer.update(r.free_angle, slope, dt, rates)
         self.q_guess = r.q
         omega = self.steer.omega
@@ -565,7 +586,14 @@ class Planner:
         turning each tool about its bar (holding the block's other tools)."""
         return free_angle_slope(r.evaluation.jac_local, self.blocks, self.fa.damping, grad)[1]
 
-    def _probe(self, targets: list[pin.SE3], r: IKResult, m: np.ndarray, dt: float) -> None:
+    def _probe(
+        self,
+        targets: list[pin.SE3],
+        r: IKResult,
+        m: np.ndarray,
+        dt: float,
+        arrays: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         """Track each arm's twins, one held at its opposite bound and one halfway (the valley a switch crosses),
         solving one of the two every ``probe_every`` frames in turn, and let the controller decide on a switch
         then. A twin starts as the arm's own solution and walks out to its angle; an arm that starts a switch
@@ -579,13 +607,76 @@ class Planner:
         self._probe_dt += dt
         if self._probe_clock % every != 0:
             return  # the twins and the decision wait for the next twin's solve
+        k = self._probe_clock // every
+        if self._twin_compiled:
+            started = self._twin_weighed(k, self.ik.target_arrays(targets) if arrays is None else arrays, r, m)
+        else:
+            started = self._twin_python(k, targets, r, m)
+        self._probe_dt = 0.0
+        if started.any() and self._tangent is not None:
+            handed = self.blocks.any(started)[self.ik.block_of]
+            self.q_probe[0] = np.where(handed, r.q, self.q_probe[0])
+            self._probe_tangent[0] = (self.q_probe[0], np.where(handed, self._tangent[1], self._probe_tangent[0][1]))
+            self.m_probe[0][started] = -np.inf
+            self.m_probe[1][started] = -np.inf
+
+    def _twin_weighed(self, k: int, arrays: tuple[np.ndarray, np.ndarray], r: IKResult, m: np.ndarray) -> np.ndarray:
+        """``_twin_python`` (the state formulation, the compiled solve) in two compiled calls: twin ``k``'s angles,
+        solve and log m (steer_kernels.twin_solve), then its weighing and the switch decision. The same doubles,
+        without the solve's Python (its result's errors and evaluation, which no twin reads); ``arrays``: the
+        frame's targets (``CellIK.target_arrays``). Returns the arms that start a switch."""
+        ik, nq = self.ik, self.cell.nq
+        assert self.q_probe is not None
+        q_twin = self.q_probe[k]
+        rot_T, pos_t = arrays
+        ns = ik.loop_constants(ik.regularization_target(q_twin), self._twin_w_phi, self._twin_angle)
+        hold = self._no_hold if ik.hold is None else ik.hold.ravel()
+        q, grad = np.empty(nq), np.zeros(nq)
+        free, logm, far = self._twin_buffers
+        steer_kernels.twin_solve(
+            k,
+            r.free_angle,
+            self.steer.switching,
+            self.steer.target,
+            self.fa.bound,
+            q_twin,
+            self._hold_idx if ik.hold is not None else self._no_hold_idx,
+            hold,
+            rot_T,
+            pos_t,
+            ik._tool_args,
+            ns,
+            ik.block_of,
+            ik.lo,
+            ik.hi,
+            float(ik.params.residual),
+            int(self.fa.probe_iterations),
+            ik.arm_start,
+            ik.arm_stop,
+            self._twin_scratch,
+            q,
+            grad,
+            free,
+            logm,
+            far,
+        )
+        self.q_probe[k] = q
+        self._probe_tangent[k] = (q, grad)
+        m_far, m_mid = self.m_probe
+        return self.steer.consider_weighed(
+            free, self._twin_angle, np.exp(logm), self.m_probe[k], m, m_far, m_mid, far, self._probe_dt
+        )
+
+    def _twin_python(self, k: int, targets: list[pin.SE3], r: IKResult, m: np.ndarray) -> np.ndarray:
+        """Twin ``k``'s solve at its angle, weighed, and the controller's decision on a switch: the arms that
+        start one."""
         if self._compiled_steer:
             angles = steer_kernels.twin_angles(r.free_angle, self.steer.switching, self.steer.target, self.fa.bound)
             far = angles[0]
         else:
             far = self.steer.probe_angle(r.free_angle)
             angles = (far, 0.5 * (far + r.free_angle))
-        k = self._probe_clock // every
+        assert self.q_probe is not None
         p = self.ik.solve(
             targets,
             self.q_probe[k],
@@ -606,13 +697,7 @@ class Planner:
             settled = np.abs(p.free_angle - angles[k]) < self.fa.taper
             self.m_probe[k] = np.where(settled, np.exp(logm), -np.inf)
             started = self.steer.consider(m, self.m_probe[0], self.m_probe[1], far, self._probe_dt)
-        self._probe_dt = 0.0
-        if started.any() and self._tangent is not None:
-            handed = self.blocks.any(started)[self.ik.block_of]
-            self.q_probe[0] = np.where(handed, r.q, self.q_probe[0])
-            self._probe_tangent[0] = (self.q_probe[0], np.where(handed, self._tangent[1], self._probe_tangent[0][1]))
-            self.m_probe[0][started] = -np.inf
-            self.m_probe[1][started] = -np.inf
+        return started
 
     def _start_point(self) -> np.ndarray:
         q_guess = self.q_guess

@@ -18,6 +18,7 @@ import numpy as np
 
 from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 
+from .ik_loop import _clip, solve_loop
 from .kernels import free_rotation_step
 from .manip_gradient import log_m_and_grad
 
@@ -224,3 +225,56 @@ def weigh_twins(
             b = 0.0
         better_for[a] = b
     return started
+
+
+@nb.njit(cache=True)
+def twin_solve(
+    k,
+    phi,
+    switching,
+    target,
+    bound,
+    q_twin,
+    hold_idx,
+    hold,
+    rot_T,
+    pos_t,
+    tk,
+    ns,
+    block_of,
+    lo,
+    hi,
+    residual,
+    max_it,
+    arm_start,
+    arm_stop,
+    scratch,
+    q_out,
+    grad_out,
+    free_out,
+    logm_out,
+    far_out,
+):
+    """One twin's frame up to its weighing, the planner's ``_probe`` between the bookkeeping: the twins' angles
+    (``twin_angles``; twin ``k`` 0 held at the far one, 1 at the halfway one), the twin's solve from its last
+    solution ``q_twin`` (``CellIK.solve``'s: clipped to the limits, held joints at ``hold``, then
+    ik_loop.solve_loop) with ``ns`` (``CellIK.loop_constants``, whose spring reference ``ns[13]`` receives the
+    twin's angle here) and the log m and its gradient there (``manip_gradient.log_manipulability``). Writes the
+    solution into ``q_out``, the gradient into ``grad_out`` (zeroed), its free angles, log m and the far angles
+    into the rest; ``scratch`` = the solve's other outputs (rot, pos, jac_local, err, jac, cost, iterations,
+    converged), read here only."""
+    far, mid = twin_angles(phi, switching, target, bound)
+    angle = ns[13]
+    for a in range(far.shape[0]):
+        far_out[a] = far[a]
+        angle[a] = far[a] if k == 0 else mid[a]
+    q_init = np.empty(q_twin.shape[0])
+    _clip(q_twin, lo, hi, q_init)
+    for i in range(hold_idx.shape[0]):
+        q_init[hold_idx[i]] = hold[i]
+    rot, pos, jac_local, err, jac, cost, iterations, converged = scratch
+    out = (q_out, rot, pos, jac_local, err, jac, cost, iterations, converged)
+    solve_loop(q_init, rot_T, pos_t, tk, ns, True, False, q_init, block_of, lo, hi, residual, max_it, out)
+    for a in range(err.shape[0]):
+        free_out[a] = err[a, 3]
+    log_m_and_grad(jac_local, arm_start, arm_stop, 0.0, logm_out, grad_out)
