@@ -148,6 +148,11 @@ class Planner:
         bl, fa = self.blocks, self.fa
         self._steer_cell = (bl.arm_start, bl.arm_stop, bl.arm_ptr, bl.arms, bl.start, fa.damping)
         self._steer_params = (fa.gain, fa.max_rate, fa.max_accel, fa.max_jerk, fa.taper, fa.bound)
+        self._steer_buffers = (
+            np.empty(len(cell.arms)),
+            np.empty(bl.n),
+            np.empty(len(cell.arms)),
+        )  # log m, slope, rates
         self._probe_every = fa.probe_every
         # the compiled twin (``_twin_weighed``): its solve's constant inputs and the buffers it writes
         self._twin_compiled = self._compiled_steer and self.ik.compiled
@@ -576,10 +581,22 @@ class Planner:
 
     def _state_frame(self, r: IKResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(log m, its gradient, the slope, the controller's wanted rates): ``_log_m``, ``_slope`` and
-        ``steer.wanted_rates`` in one compiled call (steer_kernels.py), the same doubles."""
-        return steer_kernels.state_frame(
-            r.evaluation.jac_local, *self._steer_cell, r.free_angle, self.steer.omega, *self._steer_params
+        ``steer.wanted_rates`` in one compiled call (steer_kernels.py), the same doubles. All but the gradient
+        are the planner's buffers, written again at the next frame."""
+        logm, slope, rates = self._steer_buffers
+        grad = np.zeros(self.cell.nq)  # a new array each frame: the tangent keeps it
+        steer_kernels.state_frame(
+            r.evaluation.jac_local,
+            *self._steer_cell,
+            r.free_angle,
+            self.steer.omega,
+            *self._steer_params,
+            logm,
+            grad,
+            slope,
+            rates,
         )
+        return logm, grad, slope, rates
 
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
         """d log m / d phi per arm: the gradient (of the block's summed log m) along the joint motion J+ e_x

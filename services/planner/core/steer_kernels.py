@@ -108,12 +108,17 @@ def state_frame(
     jerk_max,
     taper,
     bound,
+    logm,
+    grad,
+    slope,
+    rates,
 ):
-    """(log m (A,), gradient of sum_a log m_a (nq,), d log m / d phi (A,), wanted rates (A,)) at a solution whose
-    LOCAL Jacobians are ``jac_local`` and free angles ``phi``, the controller's rates being ``omega``: the
-    planner's ``_log_m``, ``_slope`` and the controller's ``wanted_rates`` in one call, every block one arm."""
+    """Into ``logm`` (A,), ``grad`` (nq,, zeroed by the caller), ``slope`` (A,) and ``rates`` (A,): log m, the
+    gradient of sum_a log m_a, d log m / d phi and the wanted rates at a solution whose LOCAL Jacobians are
+    ``jac_local`` and free angles ``phi``, the controller's rates being ``omega``: the planner's ``_log_m``,
+    ``_slope`` and the controller's ``wanted_rates`` in one call, every block one arm. (Written in place: a
+    returned array costs its boxing, a few tenths of a microsecond each.)"""
     A, nq = jac_local.shape[0], jac_local.shape[2]
-    logm, grad = np.empty(A), np.zeros(nq)
     log_m_and_grad(jac_local, arm_start, arm_stop, 0.0, logm, grad)
     m, t = np.empty(A), np.zeros((A, nq))
     free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, 1.0, m, t)
@@ -124,11 +129,8 @@ def state_frame(
         for a in range(1, A):
             s = s + t[a, j]
         g[j] = grad[j] * s
-    slope = np.empty(block_start.shape[0])
     reduceat_sum(g, block_start, slope)
-    rates = np.empty(A)
     wanted_rates(phi, omega, slope, gain, rate_max, acc_max, jerk_max, taper, bound, rates)
-    return logm, grad, slope, rates
 
 
 @nb.njit(cache=True)
