@@ -46,7 +46,13 @@ def test_reduceat_sum_is_numpys_to_the_bit():
 
 
 def _planner_pair(name: str) -> tuple[Planner, Planner]:
+    """``name``, or "<cell>:state": the cell with D's state formulation (a mobile cell's bases held by the
+    heading planner then reach the compiled steering)."""
+    name, _, formulation = name.partition(":")
     cell = CellModel.load(name)
+    if formulation:
+        fa = cell.config.free_angle.model_copy(update={"formulation": formulation})
+        cell = CellModel(cell.config.model_copy(update={"free_angle": fa}))
     return Planner(cell, "D"), Planner(cell, "D", compiled_steer=False)
 
 
@@ -99,19 +105,31 @@ def test_wanted_rates_and_the_tail_are_the_pythons_on_edge_states():
         assert _bits_equal(steer_kernels.steering_choice(c.omega, SETTLED_RATE), choice)
 
 
-@pytest.mark.parametrize("trajectory", ["circle", "square"])
-def test_the_planner_with_compiled_steering_is_the_python_path_to_the_bit(trajectory):
-    compiled, python = _planner_pair("ur5_trio")
-    assert compiled._compiled_steer and not python._compiled_steer
+@pytest.mark.parametrize(
+    "cell, trajectory", [("ur5_trio", "circle"), ("ur5_trio", "square"), ("ur5_trio_diffdrive:state", "circle")]
+)
+def test_the_planner_with_compiled_steering_is_the_python_path_to_the_bit(cell, trajectory):
+    """Its twins too (steer_kernels.twin_solve: their solutions, m and gradients), on a cell whose bases the
+    heading planner holds as well (the twin's held joints)."""
+    compiled, python = _planner_pair(cell)
+    assert compiled._compiled_steer and compiled._twin_compiled and not python._compiled_steer
     assert _bits_equal(compiled.start(), python.start())
-    for pose in payload_poses(compiled.cell, trajectory):
-        a, b = compiled.step(pose, DT), python.step(pose, DT)
+    for k, pose in enumerate(payload_poses(compiled.cell, trajectory)):
+        dt = DT * (1.5 if k % 7 == 0 else 1.0)  # the twins' weighing sums the frames' own dt
+        a, b = compiled.step(pose, dt), python.step(pose, dt)
         for f in ("q", "manipulability", "pos_err", "rot_err", "free_angle", "iterations", "manip_choice"):
             assert _bits_equal(getattr(a, f), getattr(b, f)), f
-        for f in ("omega", "accel", "switching", "target"):
+        for f in ("omega", "accel", "switching", "target", "better_for"):
             assert _bits_equal(getattr(compiled.steer, f), getattr(python.steer, f)), f
         assert _bits_equal(compiled.phi_ref, python.phi_ref)
-    assert compiled.steer.switches == python.steer.switches > 0  # side switches were among the frames
+        assert compiled.q_probe is not None and python.q_probe is not None
+        for j in (0, 1):
+            assert _bits_equal(compiled.q_probe[j], python.q_probe[j])
+            assert _bits_equal(compiled.m_probe[j], python.m_probe[j])
+            assert _bits_equal(compiled._probe_tangent[j][1], python._probe_tangent[j][1])
+    assert compiled.steer.switches == python.steer.switches
+    if cell == "ur5_trio":
+        assert compiled.steer.switches > 0  # side switches were among the frames
 
 
 def _scratch_profile(fa: FreeAngleParams, phi, omega, accel, dt, position, velocity):

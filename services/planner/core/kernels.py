@@ -323,7 +323,14 @@ def _det(M):
 
 @nb.njit(cache=True)
 def _jjt(jac_local, a, s, e):
-    M = np.zeros((6, 6))
+    M = np.empty((6, 6))
+    jjt_into(jac_local, a, s, e, M)
+    return M
+
+
+@nb.njit(cache=True)
+def jjt_into(jac_local, a, s, e, M):
+    """M (6, 6) = J J^T of arm ``a``'s LOCAL Jacobian over columns s:e (every entry written)."""
     for i in range(6):
         for j in range(i + 1):
             t = 0.0
@@ -331,7 +338,6 @@ def _jjt(jac_local, a, s, e):
                 t += jac_local[a, i, k] * jac_local[a, j, k]
             M[i, j] = t
             M[j, i] = t
-    return M
 
 
 @nb.njit(cache=True)

@@ -28,18 +28,24 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
     """Per arm a: logm_out[a] = log sqrt(det(J J^T + floor I)), and its gradient over the arm's block s:e added
     to grad_out (which holds the gradient of sum_a log m_a once the caller zeroed it: arms sharing a mobile base
     add theirs on its joints). ``floor`` (>= 0) keeps both finite at a singularity; 0 is the exact log m. The
-    block's columns outside the arm's chain are zero in its Jacobian and add nothing."""
+    block's columns outside the arm's chain are zero in its Jacobian and add nothing. The work arrays are
+    allocated once for all arms (an allocation a few of them cost as much as an arm's arithmetic)."""
+    n_max = 0
+    for a in range(arm_start.shape[0]):
+        n_max = max(n_max, arm_stop[a] - arm_start[a])
+    M, L = np.empty((6, 6)), np.empty((6, 6))
+    Y = np.empty((6, n_max))
+    col, y = np.empty(6), np.empty(6)
+    sv, sw = np.empty(3), np.empty(3)
     for a in range(arm_start.shape[0]):
         s, e = arm_start[a], arm_stop[a]
         n = e - s
-        M = kernels._jjt(jac_local, a, s, e)
+        kernels.jjt_into(jac_local, a, s, e, M)
         for i in range(6):
             M[i, i] += floor
-        L = M.copy()
+        L[:] = M
         # log det from the Cholesky factor; Y = M^-1 J column by column with the same factor
-        Y = np.zeros((6, n))
-        col = np.zeros(6)
-        y = np.zeros(6)
+        col[:] = 0.0
         kernels._cholesky_solve(L, col, y)  # factorises L in place (rhs zero)
         logdet = 0.0
         for i in range(6):
@@ -51,8 +57,8 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
             kernels._solve_factored(L, col, y)
             for i in range(6):
                 Y[i, k] = y[i]
-        sv = np.zeros(3)  # sum_{i<j} y_i^v x w_i
-        sw = np.zeros(3)  # sum_{i<j} y_i^v x v_i + y_i^w x w_i
+        sv[:] = 0.0  # sum_{i<j} y_i^v x w_i
+        sw[:] = 0.0  # sum_{i<j} y_i^v x v_i + y_i^w x w_i
         for k in range(n):
             c = s + k
             vx, vy, vz = jac_local[a, 0, c], jac_local[a, 1, c], jac_local[a, 2, c]

@@ -565,9 +565,8 @@ class Planner:
         self._tangent = (r.q, grad)
         m = np.exp(logm)
         if self.fa.switching:
-            self._probe(
-                targets, r, m, dt, arrays
-            )  # changes no rate: the controller's rates stay as the frame found them
+            # changes no rate: the controller's rates stay as the frame found them
+            self._probe(targets, r, m, dt, arrays)
         self.phi_ref = self.steer.update(r.free_angle, slope, dt, rates)
         self.q_guess = r.q
         omega = self.steer.omega
