@@ -14,8 +14,7 @@ a model with joints joint_kernels does not cover, and the m term evaluated at ev
 numba's on-disk cache keys a function by its own file only: the loop compiled here keeps the callees it was
 compiled with (kernels.newton_system, curvature, the tool kinematics) until this file changes or __pycache__ is
 cleared. A change to a callee's arithmetic therefore comes with a change here (this paragraph came with
-newton_system's sparse accumulation over a shared block's arms), or a checkout runs the old callee. The same
-holds for steer_kernels.twin_solve, which compiles this loop into D's twin: a change here comes with one there.
+newton_system's sparse accumulation over a shared block's arms), or a checkout runs the old callee.
 """
 
 from __future__ import annotations
