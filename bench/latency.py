@@ -58,6 +58,8 @@ from services.runtime.bus import BusConfig, add_bus_arguments, bus_config_from_a
 from services.runtime.lifecycle import Lifecycle
 
 from .common import free_port
+from .latency_cpu import BENCH, SENDER, Counters, pooled, read_counters, snapshot, window
+from .latency_cpu import phase_figures as cpu_phase_figures
 from .latency_floor import floor_figures, measure_floor, udp_relay, zenoh_relay
 from .latency_stages import REFERENCE, STAGES, stage_figures, stage_samples
 from .latency_stats import (  # noqa: F401  (grabbed_mask, phase_figures: the bench's tests read them here)
@@ -95,6 +97,8 @@ HOP_KEY = f"teleop/{HOP_CELL}/payload/target"
 HOP_WRITER, HOP_READER = "replay", "recorder"
 HOP_PAYLOAD_BYTES = 300
 DEFAULT_BUS: BusAuth = "usrpwd"  # make run's: the top-level figures
+# Before the phases: each process's counters without packets (the simulator stepping, its states recorded).
+IDLE_WINDOW_S = 1.0
 # The sender's script around the motion: still with the grip open, the squeeze, ..., the release, still.
 LEAD_IN_S, GRIP_RAMP_S, TAIL_S = 0.25, 0.1, 0.25
 # Motion: x, y = A sin^2(pi t / T): starts and ends at rest, a few cm at about the speed of a careful carry.
@@ -123,8 +127,13 @@ def motion(seconds: float, rate_hz: float = 1000.0):
     return Trajectory("latency", t, p, q)
 
 
-def send_phase(to: tuple[str, int], rate_hz: float, seconds: float, first_seq: int, cell: str) -> dict:
-    """Send one phase in real time; returns every packet's (seq, sender_time_ns, grip)."""
+def send_phase(
+    to: tuple[str, int], rate_hz: float, seconds: float, first_seq: int, cell: str, go: Path | None = None
+) -> dict:
+    """Send one phase in real time; returns every packet's (seq, sender_time_ns, grip), and this process's CPU
+    counters (latency_cpu.py) over the sending. With ``go``: once ready to send (imports done, the session
+    started), write ``go`` + ".ready" and wait for ``go`` to exist, so whoever reads the pipeline's counters
+    around the phase leaves this process's start-up out."""
     from schemas.cell import load_cell_file
     from services.input_bridge.frames import OperatorPlacement
     from services.input_bridge.headset_sim import OperatorScript, packet_for
@@ -138,6 +147,9 @@ def send_phase(to: tuple[str, int], rate_hz: float, seconds: float, first_seq: i
     packets, seq, last_ns = [], first_seq, 0
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         session = _session(sock, to)
+        if go is not None:
+            _wait_for_go(go)
+        counters_before = read_counters(os.getpid())
         start = time.perf_counter()
         tick = 0
         while (t := time.perf_counter() - start) <= script.duration_s:
@@ -154,7 +166,23 @@ def send_phase(to: tuple[str, int], rate_hz: float, seconds: float, first_seq: i
             if delay > 0:
                 time.sleep(delay)  # sleeping, never spinning: the receiving side shares the 2 cores
         elapsed = time.perf_counter() - start
-    return {"rate_hz": rate_hz, "achieved_hz": len(packets) / elapsed, "packets": packets}
+        counters_after = read_counters(os.getpid())
+    cpu = None if counters_before is None or counters_after is None else counters_after - counters_before
+    return {
+        "rate_hz": rate_hz,
+        "achieved_hz": len(packets) / elapsed,
+        "packets": packets,
+        "counters": None if cpu is None else vars(cpu),
+    }
+
+
+def _wait_for_go(go: Path, timeout_s: float = 60.0) -> None:
+    Path(f"{go}.ready").write_text("ready")
+    deadline = time.monotonic() + timeout_s
+    while not go.exists():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"no go ({go}) within {timeout_s:g} s")
+        time.sleep(0.005)
 
 
 def _session(sock: socket.socket, to: tuple[str, int]):
@@ -299,6 +327,7 @@ class BusRun:
     step_us_144hz: np.ndarray = field(default_factory=lambda: np.array([]))
     recorder_lag_ms: dict[str, float] = field(default_factory=dict)
     stages: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # per rate label (latency_stages.py)
+    cpu: dict[str, dict] = field(default_factory=dict)  # per rate label (latency_cpu.py)
 
 
 def measure(
@@ -329,6 +358,7 @@ def measure(
         )
         mcap = run_dir / "latency.mcap"
         phases: list[dict] = []
+        cpu: dict[str, dict] = {}
         t_setup = time.monotonic()
         with (
             Lifecycle(on_signal=stop_announcer(_log)) as life,
@@ -339,9 +369,15 @@ def measure(
             up_s = time.monotonic() - t_setup
             collector = _Collector(observer, cell)
             _log(f"pipeline up in {up_s:.1f} s on bus {pipeline.endpoint} (logins: {bus_auth})")
+            pids = {n: c.proc.pid for n, c in pipeline.children.items() if c.proc is not None and c.running}
+            pids[BENCH] = os.getpid()
+            idle_start = snapshot(pids)
+            time.sleep(IDLE_WINDOW_S)
+            idle = window(idle_start, snapshot(pids))
             first_seq = 0
             for rate in rates_hz:
-                phase = _run_phase(run_dir, rate, seconds, first_seq, udp_port, cell, pipeline.pairing)
+                phase = _run_phase(run_dir, rate, seconds, first_seq, udp_port, cell, pipeline.pairing, pids)
+                cpu[rate_label(rate)] = cpu_phase_figures(phase.pop("cpu"), idle, len(phase["packets"]))
                 # 0.1 s later than the last packet: a report stamped then has counted it (the bridge
                 # reports once a second, between reads of its socket)
                 accepted, superseded = collector.bridge_counts_after(phase["end_ns"] + 100_000_000, timeout_s=5.0)
@@ -396,8 +432,10 @@ def measure(
                     command_stamp[c.target_seq], step_of[c.target_seq] = c.header.stamp_ns, c.step
         arms = {a for _, a in first_rx}
         step_rx: dict[int, int] = {}
+        step_first_rx: dict[int, int] = {}
         for (seq, _arm), rx in first_rx.items():
             step_rx[seq] = max(step_rx.get(seq, 0), rx)
+            step_first_rx[seq] = min(step_first_rx.get(seq, rx), rx)
         complete = {s: rx for s, rx in step_rx.items() if all((s, a) in first_rx for a in arms)}
         frame_time_by_step = {
             d.step: d.frame_time_us for d in log.by_topic_as("planner_diagnostics", PlannerDiagnostics)
@@ -421,9 +459,9 @@ def measure(
         sent_ns = {ns for _, ns, _ in packets}
         mine = [s for s in complete if seen.get(s) in sent_ns]
         stages[rate_label(phase["rate_hz"])] = stage_samples(
-            mine, seen, target_stamp, command_stamp, frame_us, complete, target_rx
+            mine, seen, target_stamp, command_stamp, frame_us, complete, target_rx, step_first_rx
         )
-    return BusRun(bus_auth, samples, hop, up_s, floor, step_us, lag, stages)
+    return BusRun(bus_auth, samples, hop, up_s, floor, step_us, lag, stages, cpu)
 
 
 def floor_count(phases: list[dict]) -> int:
@@ -466,6 +504,9 @@ def bus_figures(runs: list[BusRun]) -> dict:
         )
     out["stages"] = {
         label: stage_figures([r.stages[label] for r in runs if label in r.stages]) for label in runs[0].phases
+    }
+    out["cpu_per_packet"] = {
+        label: pooled([r.cpu[label] for r in runs if label in r.cpu]) for label in runs[0].phases if runs[0].cpu
     }
     out["zenoh_hop"] = hop_figures([r.hop for r in runs], HOP_PAYLOAD_BYTES, 1000.0)
     out["floor"] = floor_figures([r.floor for r in runs], [r.step_us_144hz for r in runs])
@@ -583,9 +624,18 @@ def _meets(result: dict) -> dict:
 
 
 def _run_phase(
-    run_dir: Path, rate: float, seconds: float, first_seq: int, udp_port: int, cell: str, pairing: dict[str, str]
+    run_dir: Path,
+    rate: float,
+    seconds: float,
+    first_seq: int,
+    udp_port: int,
+    cell: str,
+    pairing: dict[str, str],
+    pids: dict[str, int],
 ) -> dict:
+    """One sender's phase; its packets, and every process's counters over it (``cpu``, latency_cpu.window)."""
     out = run_dir / f"sender_{rate_label(rate)}.json"
+    go = run_dir / f"sender_{rate_label(rate)}.go"
     proc = _python(
         [
             "send",
@@ -601,12 +651,20 @@ def _run_phase(
             cell,
             "--result",
             str(out),
+            "--go",
+            str(go),
         ],
         run_dir / f"sender_{rate_label(rate)}.log",
         pairing,
     )
     try:
-        rc = proc.wait(timeout=60 + 2 * seconds)
+        deadline = time.monotonic() + 60
+        while not Path(f"{go}.ready").exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        before = snapshot(pids)
+        go.write_text("go")
+        rc = proc.wait(timeout=60 + 2 * seconds)  # it writes its result and exits right after its last packet
+        after = snapshot(pids)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -616,6 +674,9 @@ def _run_phase(
             f"the {rate_label(rate)} sender failed (exit {rc}); see {run_dir / f'sender_{rate_label(rate)}.log'}"
         )
     phase = json.loads(out.read_text())
+    phase["cpu"] = window(before, after)
+    if phase.get("counters"):
+        phase["cpu"]["by_process"][SENDER] = Counters(**phase.pop("counters"))
     phase["end_ns"] = phase["packets"][-1][1] if phase["packets"] else time.time_ns()
     return phase
 
@@ -659,6 +720,17 @@ def table(latency: dict) -> str:
             + ", ".join(f"{k} {f(st[k]['p50'])}" for k in (*STAGES, *REFERENCE))
             + f"; sum {f(st['sum_of_p50'])}"
         )
+    for label, cpu in latency.get("cpu_per_packet", {}).items():
+        med = cpu["median_of_rounds"]
+        for key, what in (
+            ("cpu_us_over_idle", "CPU us"),
+            ("wait_us", "run-queue wait us"),
+            ("wakeups_over_idle", "wake-ups"),
+        ):
+            rows.append(
+                f"{label} {what} a packet (median of {cpu['rounds']} rounds): "
+                + ", ".join(f"{n} {f(v.get(key))}" for n, v in med.items())
+            )
     lag = latency.get("recorder_lag", {})
     if "p99" in lag:
         rows.append(
@@ -724,6 +796,7 @@ def main(argv: list[str] | None = None) -> int:
     send.add_argument("--first-seq", type=ranged(SequenceNumber), default=0)
     send.add_argument("--cell", default=CELL)
     send.add_argument("--result", type=Path, required=True)
+    send.add_argument("--go", type=Path, help="wait for this file before sending (see send_phase)")
     relay = sub.add_parser("floor-relay", help=argparse.SUPPRESS)
     relay.add_argument("--kind", choices=("udp", "zenoh"), required=True)
     relay.add_argument("--ready", type=Path, required=True)
@@ -739,7 +812,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "send":
         host, _, port = args.to.rpartition(":")
-        result = send_phase((host, int(port)), args.rate, args.seconds, args.first_seq, args.cell)
+        result = send_phase((host, int(port)), args.rate, args.seconds, args.first_seq, args.cell, args.go)
         args.result.write_text(json.dumps(result))
         return 0
     if args.command == "floor-relay":

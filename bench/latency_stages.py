@@ -10,7 +10,9 @@ the bench, so the recorded bytes are the live ones): per followed target,
 - ``to_command``: the command stamp -> the step's last arm command here (the limiter, the velocity guard, the
   three commands built and put, their hop);
 - ``target_hop``: beside them, the target's header stamp -> its arrival at this process's subscriber: a put and
-  a hop as the planner gets it, without the planner.
+  a hop as the planner gets it, without the planner;
+- ``first_command``: the command stamp -> the step's first arm command here (the limiter, the guard, one command
+  built and put, its hop): ``to_command`` less it is what the other arms' commands add.
 
 The medians of the stages do not add up to the median of their sum exactly; ``sum_of_p50`` says how close.
 """
@@ -22,7 +24,7 @@ from collections.abc import Iterable
 import numpy as np
 
 STAGES = ("bridge", "to_planner", "planner_step", "to_command")
-REFERENCE = ("target_hop",)
+REFERENCE = ("target_hop", "first_command")
 
 
 def stage_samples(
@@ -33,11 +35,13 @@ def stage_samples(
     frame_us: dict[int, float],
     command_rx: dict[int, int],
     target_rx: dict[int, int],
+    first_command_rx: dict[int, int] | None = None,
 ) -> dict[str, np.ndarray]:
     """Each stage's durations [ns] over the target ``seqs`` that have every stamp. ``origin``: target seq -> its
     packet's send stamp; ``target_stamp``: -> its header stamp; ``command_stamp``: -> the header stamp of the
     first command of its step; ``frame_us``: -> that step's frame time [us]; ``command_rx``: -> the receive time
-    of the step's last arm command here; ``target_rx``: -> the target's receive time here."""
+    of the step's last arm command here; ``target_rx``: -> the target's receive time here;
+    ``first_command_rx``: -> the receive time of the step's first arm command here."""
     out: dict[str, list[float]] = {k: [] for k in STAGES + REFERENCE}
     for s in seqs:
         if not all(s in d for d in (origin, target_stamp, command_stamp, frame_us, command_rx)):
@@ -49,6 +53,8 @@ def stage_samples(
         out["to_command"].append(command_rx[s] - command_stamp[s])
         if s in target_rx:
             out["target_hop"].append(target_rx[s] - target_stamp[s])
+        if first_command_rx and s in first_command_rx:
+            out["first_command"].append(first_command_rx[s] - command_stamp[s])
     return {k: np.array(v, dtype=float) for k, v in out.items()}
 
 

@@ -5,11 +5,15 @@ Structure only: timing is never pass/fail here, the machine is shared.
 """
 
 import json
+import os
+import time
 
 import numpy as np
 import pytest
 
 from bench.latency import _meets, grabbed_mask, phase_figures, rate_label
+from bench.latency_cpu import Counters, pooled, read_counters
+from bench.latency_cpu import phase_figures as cpu_phase_figures
 from bench.latency_floor import floor_figures
 from bench.latency_stages import stage_figures, stage_samples
 from bench.latency_stats import PhaseSamples, auth_cost, figures, hop_figures, phase_samples
@@ -165,6 +169,13 @@ def test_bench_run_with_latency_writes_the_latency_key_and_keeps_the_others(tmp_
         st = lat["stages"][label]
         assert st["bridge"]["samples"] == st["to_command"]["samples"] > 0
         assert st["planner_step"]["p50"] > 0 and st["sum_of_p50"] is not None
+    for label in ("144hz", "1khz"):  # every process's CPU per packet, the sender's and the bench's beside them
+        cpu = lat["cpu_per_packet"][label]["median_of_rounds"]
+        assert {"router", "recorder", "simulator", "planner", "input_bridge", "bench", "sender"} <= set(cpu)
+        assert cpu["input_bridge"]["cpu_us"] > 0 and cpu["sender"]["wakeups"] > 0
+        assert cpu["pipeline"]["cpu_us"] == pytest.approx(
+            sum(cpu[n]["cpu_us"] for n in ("router", "recorder", "simulator", "planner", "input_bridge"))
+        )
 
 
 def test_the_stages_split_each_followed_target_at_its_messages_stamps():
@@ -174,12 +185,14 @@ def test_the_stages_split_each_followed_target_at_its_messages_stamps():
     frame_us = {1: 300.0, 2: 300.0, 3: 300.0}
     command_rx = {1: 2_000_000, 2: 12_100_000, 3: 21_000_000}
     target_rx = {1: 600_000}
-    st = stage_samples([1, 2, 3], origin, target_stamp, command_stamp, frame_us, command_rx, target_rx)
+    first_rx = {1: 1_700_000, 2: 11_600_000}
+    st = stage_samples([1, 2, 3], origin, target_stamp, command_stamp, frame_us, command_rx, target_rx, first_rx)
     assert st["bridge"].tolist() == [400_000, 500_000]
     assert st["to_planner"].tolist() == [700_000, 500_000]
     assert st["planner_step"].tolist() == [300_000, 300_000]
     assert st["to_command"].tolist() == [600_000, 800_000]
     assert st["target_hop"].tolist() == [200_000]
+    assert st["first_command"].tolist() == [300_000, 300_000]
     # each target's stages add up to its packet -> command time
     total = np.array([command_rx[s] - origin[s] for s in (1, 2)])
     assert np.array_equal(sum(st[k] for k in ("bridge", "to_planner", "planner_step", "to_command")), total)
@@ -234,3 +247,34 @@ def test_the_targets_are_judged_on_one_run_and_unknown_when_not_measured():
     result["packet_to_command"]["144hz"]["p99"] = 4.0  # 15 / 4 > 3
     assert _meets(result)["packet_to_command_1khz_p99_over_144hz_p99"] is False
     assert set(_meets({"packet_to_command": {}}).values()) == {None}
+
+
+def test_cpu_counters_count_this_process_s_own_work_and_its_wake_ups():
+    before = read_counters(os.getpid())
+    t0 = time.process_time()
+    while time.process_time() - t0 < 0.05:  # work on a CPU
+        pass
+    for _ in range(5):
+        time.sleep(0.001)  # blocks and is woken: a voluntary switch each
+    after = read_counters(os.getpid())
+    assert before is not None and after is not None
+    d = after - before
+    assert d.cpu_ns >= 0.04e9 and d.wakeups >= 5 and d.wait_ns >= 0
+    assert read_counters(2**22 + 12345) is None  # no such process
+
+
+def test_cpu_per_packet_takes_the_idle_rate_off_and_the_pipeline_leaves_the_bench_out():
+    idle = {"seconds": 1.0, "by_process": {"planner": Counters(1_000_000, 0, 100), "bench": Counters(0, 0, 0)}}
+    phase = {
+        "seconds": 2.0,
+        "by_process": {"planner": Counters(12_000_000, 4_000_000, 1200), "bench": Counters(5_000_000, 0, 50)},
+    }
+    fig = cpu_phase_figures(phase, idle, packets=100)
+    planner = fig["by_process"]["planner"]
+    assert planner["cpu_us"] == pytest.approx(120.0) and planner["cpu_us_over_idle"] == pytest.approx(100.0)
+    assert planner["wakeups"] == pytest.approx(12.0) and planner["wakeups_over_idle"] == pytest.approx(10.0)
+    assert planner["wait_us"] == pytest.approx(40.0) and planner["cpu_share"] == pytest.approx(0.006)
+    assert fig["pipeline"]["cpu_us"] == pytest.approx(120.0)  # the bench's own 50 us are beside it
+    pooled_figs = pooled([fig, cpu_phase_figures(phase, None, packets=50)])
+    assert pooled_figs["median_of_rounds"]["planner"]["cpu_us"] == pytest.approx(180.0)  # of 120 and 240
+    assert pooled_figs["median_of_rounds"]["planner"]["cpu_us_over_idle"] == pytest.approx(100.0)  # one round has it
