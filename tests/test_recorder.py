@@ -184,6 +184,26 @@ def test_close_writes_what_is_queued_even_without_a_flush(tmp_path):
     assert read_log(rec.path).by_topic("payload_target") == sent
 
 
+def test_a_burst_is_taken_as_one_batch_after_the_linger_and_every_message_is_written(tmp_path):
+    cfg = bus()
+    with (
+        Recorder(RecorderConfig(cell=CELL, out=tmp_path / "r.mcap", bus=cfg, receive_linger_s=0.05)) as rec,
+        open_session(cfg) as session,
+    ):
+        warm_up(session, rec)
+        batches = rec.stats.batches
+        with TypedPublisher(session, "payload_target", CELL, **NO_DROP) as pub:
+            sent = [PayloadTarget(header=pub.next_header(), pose=Pose(), source="t") for _ in range(30)]
+            for msg in sent:  # a burst, well within the 50 ms linger (a few stalls of the machine allowed)
+                pub.put(msg)
+            assert until(lambda: rec.counts[pub.key] == len(sent))
+        assert rec.stats.batches - batches <= 5  # a straggling warm-up's batch included; without a linger up to 30
+    log = read_log(rec.path)
+    assert log.by_topic("payload_target") == sent
+    times = log.log_times("payload_target")
+    assert times == sorted(times)
+
+
 def _recorded_so_far(path: Path) -> set[tuple[str, int]]:
     """(key, seq) of the registry's messages a running recorder's file holds so far (its flushed chunks)."""
     try:

@@ -3,8 +3,10 @@
     python -m services.recorder.service --cell ur5_trio --out logs/run.mcap   (or --out logs/ for a dated name)
 
 One wildcard subscriber takes ``teleop/<cell>/**`` into a zenoh FIFO channel (in zenoh, no Python per sample):
-a receive thread wakes when samples are there, stamps each with the receive time and hands them over in one
-batch, however many came (so the GIL changes hands once a batch, not once a message); one writer thread checks
+a receive thread wakes when a sample is there, lets the burst it starts come in (``receive_linger_s``), stamps
+each with the time it takes it (the receive time: the first sample's exactly, the others' at most the linger
+late) and hands them over in one batch, however many came (so the GIL changes hands once a batch, not once a
+message, and the writer works on a burst after it, not amid it); one writer thread checks
 each against the topic registry's model and writes the bytes as received (log time = receive time). Keys outside
 the registry and payloads that do not decode into their model are counted and skipped. Chunks are flushed at
 least every ``flush_period_s``, so a killed recorder leaves a file whose flushed chunks ``read_log`` recovers;
@@ -62,6 +64,12 @@ MAX_PAYLOAD_BYTES = max(t.max_bytes for t in TOPICS.values())
 CHANNEL_CAPACITY = 65536
 # The 3D channels draw at most one planner step and one payload target in this much of their stamps' time.
 FOXGLOVE_PERIOD_NS = 5_000_000
+# After a batch's first sample the receive thread waits this long before it takes what else came. A burst (a
+# planner step's seven messages, a state tick's three, a headset packet's two) is then one batch and one writer
+# wake-up, written after the burst instead of amid it, while the control path's processes (bridge, router,
+# planner) want the cores for the same burst: on the 2-core bench machine the recorder woke about 9 times per
+# 144 Hz packet. The later samples' receive stamps are up to this much late.
+RECEIVE_LINGER_S = 0.003
 # Messages of a batch whose receive-to-write lag is taken with one write time (the slice's end).
 LAG_SLICE = 64
 # Receive-to-write lag histogram: 0.1 ms bins up to 10 s (one more for anything later).
@@ -81,6 +89,9 @@ class RecorderConfig(BaseModel):
     overwrite: bool = False
     run_meta: dict[str, str] = Field(default_factory=dict, description="extra run metadata, e.g. trajectory=teleop")
     foxglove: bool = Field(True, description="also write the Foxglove 3D channels (foxglove_scene/)")
+    receive_linger_s: float = Field(
+        RECEIVE_LINGER_S, ge=0, le=0.1, description="after a batch's first sample, wait this long for the rest"
+    )
 
 
 class LagHistogram:
@@ -129,6 +140,7 @@ class RecorderStats:
     foxglove_errors: int = 0
     deletes: int = 0
     flushes: int = 0
+    batches: int = 0  # what the receive thread handed over: one per wake-up of the writer at most
     max_queue: int = 0  # messages received and not yet recorded, the most seen at a flush
     foxglove_steps_skipped: int = 0  # planner steps the 3D channels left out (foxglove_rate.py)
     foxglove_targets_skipped: int = 0  # payload targets the same
@@ -228,13 +240,17 @@ class Recorder:
         """The receive thread: wait (GIL released) until zenoh holds samples, then take all it holds, each
         stamped with the time it was taken (the receive time, to within this thread's wake-up), as one batch."""
         now = time.time_ns
+        linger = self.config.receive_linger_s
         try:
             while True:
                 sample = channel.recv()
                 batch = [(now(), sample)]
+                if linger > 0:
+                    time.sleep(linger)
                 while (sample := channel.try_recv()) is not None:
                     batch.append((now(), sample))
                 self._taken += len(batch)
+                self.stats.batches += 1
                 self._queue.put(batch)
         except zenoh.ZError:  # undeclared: the channel is closed and empty
             return
@@ -485,6 +501,12 @@ def _parse_args(argv=None) -> tuple[RecorderConfig, argparse.Namespace]:
     )
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="MCAP chunk size [bytes]")
     parser.add_argument(
+        "--receive-linger",
+        type=float,
+        default=RECEIVE_LINGER_S,
+        help="seconds the receive thread waits after a batch's first sample for the rest of its burst (0: none)",
+    )
+    parser.add_argument(
         "--no-foxglove", action="store_true", help="leave out the Foxglove 3D channels (/foxglove/...) of the log"
     )
     add_run_arguments(parser)
@@ -501,6 +523,7 @@ def _parse_args(argv=None) -> tuple[RecorderConfig, argparse.Namespace]:
             overwrite=args.overwrite,
             run_meta=_parse_meta(args.meta, parser),
             foxglove=not args.no_foxglove,
+            receive_linger_s=args.receive_linger,
         ),
     )
     return config, args
