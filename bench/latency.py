@@ -55,7 +55,7 @@ from services.launch.config import BusAuth
 from services.launch.pipeline import stop_announcer
 from services.runtime.argtypes import ranged
 from services.runtime.bus import BusConfig, add_bus_arguments, bus_config_from_args, open_session
-from services.runtime.lifecycle import Lifecycle
+from services.runtime.lifecycle import Lifecycle, freeze_heap
 
 from .common import free_port
 from .latency_cpu import BENCH, SENDER, Counters, pooled, read_counters, snapshot, window
@@ -147,6 +147,7 @@ def send_phase(
     packets, seq, last_ns = [], first_seq, 0
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         session = _session(sock, to)
+        freeze_heap()  # a full collection amid the phase would hold the packets back (lifecycle.freeze_heap)
         if go is not None:
             _wait_for_go(go)
         counters_before = read_counters(os.getpid())
@@ -205,6 +206,7 @@ def hop_sink(bus: BusConfig, key: str, count: int, timeout_s: float, out: Path) 
     """Another process's end of the hop: one-way latency of every sample (send stamp in its first field)."""
     latencies: list[int] = []
     with open_session(bus) as session:
+        freeze_heap()
 
         def on_sample(sample) -> None:
             t = time.time_ns()
@@ -371,6 +373,7 @@ def measure(
             _log(f"pipeline up in {up_s:.1f} s on bus {pipeline.endpoint} (logins: {bus_auth})")
             pids = {n: c.proc.pid for n, c in pipeline.children.items() if c.proc is not None and c.running}
             pids[BENCH] = os.getpid()
+            freeze_heap()  # this process stamps what arrives: no full collection of its imports amid a phase
             idle_start = snapshot(pids)
             time.sleep(IDLE_WINDOW_S)
             idle = window(idle_start, snapshot(pids))

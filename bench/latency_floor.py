@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from services.runtime.bus import BusConfig, open_session
+from services.runtime.lifecycle import freeze_heap
 
 FLOOR_CELL = "latency_floor"  # a cell of its own: no service of the pipeline subscribes to its keys
 FLOOR_TARGET = f"teleop/{FLOOR_CELL}/payload/target"  # what the input bridge's login may put
@@ -42,6 +43,7 @@ def udp_relay(bus: BusConfig, ready: Path, seconds: float) -> None:
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(0.1)
         _wait_matching(pub, 30)
+        freeze_heap()  # as the services do (lifecycle.freeze_heap): no full collection amid the floor
         ready.write_text(str(sock.getsockname()[1]))
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
@@ -69,6 +71,7 @@ def zenoh_relay(bus: BusConfig, ready: Path, seconds: float) -> None:
 
         sub = session.declare_subscriber(FLOOR_TARGET, forward)
         _wait_matching(pub, 30)
+        freeze_heap()
         ready.write_text("ready")
         done.wait(seconds)
         sub.undeclare()

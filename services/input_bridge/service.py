@@ -39,7 +39,7 @@ from schemas.ranges import AngleDeg, CoordinateM
 from schemas.topics import topic
 from services.runtime.argtypes import ranged
 from services.runtime.bus import TypedPublisher, add_bus_arguments, bus_config_from_args, declare_health, open_session
-from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
+from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, freeze_heap, setup_logging
 
 from .certs import Certificate, CertificateError, ensure_certificate
 from .config import DEFAULT_HTTP_PORT, DEFAULT_HTTPS_PORT, BridgeConfig, WebConfig
@@ -411,6 +411,7 @@ def main(
     was gone before they could be published)."""
     with Lifecycle(duration_s) as life, InputBridge(config, pairing=pairing) as bridge:
         announce(bridge)
+        freeze_heap()
         bridge.serve(life)
     return bridge.last_diagnostics
 

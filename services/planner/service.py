@@ -83,7 +83,7 @@ from services.runtime.bus import (
     health_key,
     open_session,
 )
-from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
+from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, freeze_heap, setup_logging
 
 from .catch_up import catch_up_in
 from .core.limiter import JointLimiter, LimiterError
@@ -762,6 +762,7 @@ class PlannerService:
 def main(config: PlannerServiceConfig, *, duration_s: float | None = None) -> PlannerService:
     """Run the planner until SIGINT/SIGTERM or ``duration_s``."""
     with Lifecycle(duration_s) as life, PlannerService(config) as svc:
+        freeze_heap()
         svc.serve(life)
     return svc
 

@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -46,7 +46,7 @@ from schemas.ranges import Bytes, PeriodS
 from schemas.topics import NAMESPACE, TOPICS, Topic, resolve
 from schemas.validation import first_error
 from services.runtime.bus import BusConfig, add_bus_arguments, bus_config_from_args, declare_health, open_session
-from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
+from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, freeze_heap, setup_logging
 from services.runtime.mcap_log import DEFAULT_CHUNK_SIZE, LogWriter
 
 from .foxglove_rate import FoxgloveRate
@@ -175,8 +175,16 @@ def log_path_for(out: str | Path, cell: str, now: datetime | None = None) -> Pat
 class Recorder:
     """``with Recorder(config) as rec: ...`` records until the block ends. Pass ``session`` to share an open one."""
 
-    def __init__(self, config: RecorderConfig, session: zenoh.Session | None = None):
+    def __init__(
+        self,
+        config: RecorderConfig,
+        session: zenoh.Session | None = None,
+        before_subscribing: Callable[[], object] | None = None,
+    ):
         self.config = config
+        # called once everything is built, before the first sample can arrive (the service's freeze_heap: its
+        # one long collection then delays no message)
+        self._before_subscribing = before_subscribing
         self.session = session
         self._own_session = session is None
         self.stats = RecorderStats()
@@ -221,6 +229,8 @@ class Recorder:
                 self._start_foxglove(writer, cell, start_ns)
             self._thread = threading.Thread(target=self._drain, args=(writer,), name="recorder-writer", daemon=True)
             self._thread.start()
+            if self._before_subscribing is not None:
+                self._before_subscribing()
             self._sub = session.declare_subscriber(self.key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
             self._receiver = threading.Thread(
                 target=self._receive, args=(self._sub.handler,), name="recorder-receive", daemon=True
@@ -446,7 +456,7 @@ class Recorder:
 
 def main(config: RecorderConfig, *, duration_s: float | None = None, status_period_s: float = 10.0) -> Recorder:
     """Record until SIGINT/SIGTERM, ``duration_s`` or a failing disk; returns the closed recorder."""
-    with Lifecycle(duration_s) as life, Recorder(config) as rec:
+    with Lifecycle(duration_s) as life, Recorder(config, before_subscribing=freeze_heap) as rec:
         print(f"recorder: recording {rec.key_expr} into {rec.path}", flush=True)
         next_status = time.monotonic() + status_period_s
         while life.wait(0.2):

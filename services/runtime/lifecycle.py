@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import threading
@@ -102,6 +103,16 @@ class Lifecycle:
             timeout = remaining if timeout is None else min(timeout, remaining)
         self._stop.wait(timeout)
         return self.running
+
+
+def freeze_heap() -> None:
+    """Once a service has built what it serves with (its imports, models, compiled kernels: 45-135k objects),
+    collect once and move every object alive to the permanent generation (``gc.freeze``), so the cyclic garbage
+    collector never scans them again. Without it a full collection scanned them all every so often while serving
+    and held the GIL meanwhile: 67-371 ms in the latency bench (the input bridge read no packet for 371 ms in its
+    1 kHz phase). Collections of what is made afterwards stay short; refcounting frees as before."""
+    gc.collect()
+    gc.freeze()
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:

@@ -33,7 +33,7 @@ from services.runtime.bus import (
     declare_health,
     open_session,
 )
-from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, setup_logging
+from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, freeze_heap, setup_logging
 
 from .config import DEFAULT_RATE_HZ, DEFAULT_STATE_RATE_HZ, SimulatorConfig
 from .world import Gains, World, WorldError
@@ -316,6 +316,7 @@ class Simulator:
 def main(config: SimulatorConfig, *, duration_s: float | None = None) -> SimStats:
     """Run the simulator until SIGINT/SIGTERM or ``duration_s``; returns its counters."""
     with Lifecycle(duration_s) as life, Simulator(config) as sim:
+        freeze_heap()
         sim.serve(life)
     return sim.stats
 
