@@ -45,6 +45,7 @@ from services.planner.service import (
     control_key,
     measured_configuration,
 )
+from services.planner.step_rate import BURST
 from services.planner.velocity_guard import VelocityGuard, VelocityLimitExceeded
 from services.runtime.bus import BusConfig, HealthWatch, TypedPublisher, TypedSubscriber, open_session
 from services.runtime.lifecycle import Lifecycle
@@ -697,7 +698,8 @@ def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(
 
 
 def test_targets_faster_than_the_step_rate_are_stepped_at_that_rate_on_the_newest(ur5):
-    """max_step_rate_hz: a 1 kHz stream to a planner allowed 20 steps a second is stepped at most that often (a
+    """max_step_rate_hz: a 1 kHz stream to a planner allowed 20 steps a second is stepped at most that often, two
+    at once aside (a
     loaded machine steps less, never more), each step on a newer target than the last, and the stream's last
     target is stepped once it has waited out the rest of its interval."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -718,7 +720,7 @@ def test_targets_faster_than_the_step_rate_are_stepped_at_that_rate_on_the_newes
             assert until(lambda: svc.target_seq == last, timeout=10)
             elapsed = time.monotonic() - t0
             stepped = svc.step_index - steps
-            assert 2 <= stepped <= 20 * elapsed + 1, (stepped, elapsed)
+            assert 2 <= stepped <= 20 * elapsed + BURST, (stepped, elapsed)  # a pair at once, then 20 a second
             assert svc.targets_taken - taken == stepped
             assert until(lambda: any(c.target_seq == last for c in obs.commands), timeout=10)
             followed = {}

@@ -90,6 +90,7 @@ from .core.limiter import JointLimiter, LimiterError
 from .core.planner import NOMINAL_FRAME_S, RESEED_AFTER, SEED_TOLERANCE, Planner, PlannerStepError, StepOutput
 from .core.targets import TargetCheck, TargetRefused
 from .pose_conversions import arm_diagnostics, pose_of
+from .step_rate import StepRate
 from .velocity_guard import GuardStep, VelocityGuard, VelocityLimitExceeded
 
 log = logging.getLogger("planner")
@@ -135,8 +136,8 @@ class PlannerServiceConfig(BaseModel):
     )
     max_step_rate_hz: RateHz | None = Field(
         MAX_STEP_RATE_HZ,
-        description="a target that comes sooner than 1/rate after the last step began waits out the rest, and the "
-        "newest one then is stepped; None: step every target taken",
+        description="at most this many steps a second on average, two at once (step_rate.py): a target that comes "
+        "when none is allowed waits, and the newest one then is stepped; None: step every target taken",
     )
     start_payload: Pose | None = Field(
         None, description="the payload pose to settle at (a restart: the last target); None: the cell's home"
@@ -269,9 +270,7 @@ class PlannerService:
         self._failure: BaseException | None = None  # what a step raised, for the serving loop to raise
         self._stepped = threading.Event()
         self.targets_taken = 0
-        rate = config.max_step_rate_hz
-        self._min_step_s = 0.0 if rate is None else 1.0 / rate
-        self._step_due = 0.0  # monotonic time before which a target waits (max_step_rate_hz)
+        self._step_rate = StepRate(config.max_step_rate_hz)  # when a target may be stepped (step_rate.py)
         # the walk going on (its cause, distance, start time and the guard's command count then); None: following
         self._walk: tuple[WalkCause, float, float, int] | None = None
         self._status: tuple[PlannerStatus, float] | None = None  # the last status sent, and when (monotonic)
@@ -566,9 +565,9 @@ class PlannerService:
 
     def _on_target_message(self, target: PayloadTarget) -> None:
         """The target subscriber's thread, for every target it takes (the newest; it keeps no other). Sooner than
-        ``max_step_rate_hz`` allows after the last step began, it waits out the rest and steps the newest target
+        ``max_step_rate_hz`` allows (step_rate.py: on average, a pair at once), it waits and steps the newest target
         then (the ring keeps it meanwhile)."""
-        wait_s = self._step_due - time.monotonic()
+        wait_s = self._step_rate.wait_s(time.monotonic_ns())
         if wait_s > 0:
             time.sleep(wait_s)
             target = self.sub_target.newest(target)
@@ -576,7 +575,7 @@ class PlannerService:
             if not self._stepping or self._failure is not None or self.driver_back.is_set():
                 self._pending = target  # stepped after the resync, from the arms' measured state
             else:
-                self._step_due = time.monotonic() + self._min_step_s
+                self._step_rate.took(time.monotonic_ns())
                 self._step(target)
         self._stepped.set()
 
