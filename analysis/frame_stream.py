@@ -17,13 +17,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ValidationError
 
-from services.runtime.mcap_log import LogMessage
+from schemas.validation import first_error
+from services.runtime.mcap_log import LogMessage, MessageBatch
+
+from . import frame_decode
 
 HORIZON_STEPS = 1024  # 7 s at 144 Hz: far beyond the recorder's reordering
 FLUSH_MESSAGES = 1 << 16
 MAX_STARTS = 100_000  # planner (re)starts a log may claim; each is a few bytes
 MAX_DISTINCT = 1024  # joint-name lists the commands may name (a cell has one per arm)
+_FAST = {"command": "_fast_commands", "handle_target": "_fast_targets", "planner_diagnostics": "_fast_diagnostics"}
 
 
 class SinkFailed(Exception):
@@ -95,6 +100,7 @@ class FrameStream:
         self.names: list[tuple[str, ...]] = []
         self._names: dict[tuple[str, ...], int] = {}
         self.scenarios: list[str] = []
+        self._scenario: dict[str, int] = {}
         self._pending = 0
         self.starts: list[int] = []  # sorted start stamps (commands with header seq 0)
         self._start_set: set[int] = set()
@@ -108,33 +114,130 @@ class FrameStream:
     # --- per message ---------------------------------------------------------------------------------------
 
     def __call__(self, m: LogMessage) -> None:
+        if self._add(m):
+            self._pending += 1
+            self._maybe_flush()
+
+    def batches(self, batches: list[MessageBatch]) -> list[tuple[int, str]]:
+        """A chunk's messages, a channel at a time (read_log's batch sink): each batch decoded by
+        :mod:`analysis.frame_decode` or, where it does not take it, message by message through the models.
+        Returns the messages that did not decode; settles only after the whole chunk (its channels' messages
+        are not interleaved, so settling between them could leave a later channel's messages behind)."""
+        errors: list[tuple[int, str]] = []
+        try:
+            for i, b in enumerate(batches):
+                name = b.topic.name
+                try:
+                    # a per-arm message on a channel of no arm names its own: through the models, as it comes
+                    if name not in _FAST or (b.arm is None and name != "planner_diagnostics"):
+                        raise frame_decode.NotFast
+                    self._pending += getattr(self, _FAST[name])(b)
+                except frame_decode.NotFast:
+                    for t, data in zip(b.log_times, b.data):
+                        try:
+                            msg = b.topic.model.model_validate_json(data)
+                        except ValidationError as e:
+                            errors.append((i, first_error(e)))
+                            continue
+                        except ValueError as e:
+                            errors.append((i, str(e)))
+                            continue
+                        self._pending += self._add(LogMessage(b.key, name, b.arm, t, msg))
+        except SinkFailed:
+            raise
+        except Exception as e:  # a ValueError would pass for a damaged record in read_log
+            raise SinkFailed(e) from e
+        self._maybe_flush()
+        return errors
+
+    def _maybe_flush(self) -> None:
+        if self._pending >= self.flush_messages:
+            try:
+                self._flush(final=False)
+            except SinkFailed:
+                raise
+            except Exception as e:  # a ValueError would pass for a damaged record in read_log
+                raise SinkFailed(e) from e
+
+    def _name_id(self, names: tuple[str, ...]) -> int:
+        i = self._names.get(names)
+        if i is None:
+            if len(self.names) >= MAX_DISTINCT:
+                raise SinkFailed(ValueError(f"commands name more than {MAX_DISTINCT} different joint lists"))
+            i = self._names[names] = len(self.names)
+            self.names.append(names)
+        return i
+
+    def _scenario_id(self, sc: str) -> int:
+        i = self._scenario.get(sc)
+        if i is None:
+            i = self._scenario[sc] = len(self.scenarios)
+            self.scenarios.append(sc)
+        return i
+
+    def _fast_commands(self, b: MessageBatch) -> int:
+        step, stamp, seq, joint_names, sc, q, flat = frame_decode.commands(b.data)
+        a = self._arm.get(b.arm, -1)  # type: ignore[arg-type]
+        ids = [self._name_id(n) for n in joint_names]
+        k, n_msgs = self._cmd, len(step)
+        k.new["step"].extend(step)
+        k.new["stamp"].extend(stamp)
+        k.new["arm"].extend([a] * n_msgs)
+        k.new["seq0"].extend([s == 0 for s in seq])
+        k.new["names"].extend(ids)
+        k.new["scenario"].extend([self._scenario_id(s) for s in sc])
+        if a >= 0:
+            widths = set(map(len, q))
+            if self.q_width[a] == 0:
+                self.q_width[a] = len(q[0])
+            if widths == {self.q_width[a]}:
+                self._cmd_q[a].extend(flat.tolist())
+            else:
+                for row in q:
+                    self._cmd_q_row(a, row)
+        return n_msgs
+
+    def _fast_targets(self, b: MessageBatch) -> int:
+        step, stamp, xyz = frame_decode.targets(b.data)
+        k = self._tgt
+        k.new["step"].extend(step)
+        k.new["stamp"].extend(stamp)
+        k.new["arm"].extend([self._arm.get(b.arm, -1)] * len(step))  # type: ignore[arg-type]
+        k.new["xyz"].extend(xyz.tolist())
+        return len(step)
+
+    def _fast_diagnostics(self, b: MessageBatch) -> int:
+        step, stamp, frame_time, m, fired = frame_decode.diagnostics(b.data, self._arm, len(self.arms))
+        k = self._diag
+        k.new["step"].extend(step)
+        k.new["stamp"].extend(stamp)
+        k.new["arm"].extend([-1] * len(step))
+        k.new["frame_time"].extend(frame_time.tolist())
+        k.new["m"].extend(m.ravel().tolist())
+        k.new["fired"].extend(fired.ravel().tolist())
+        return len(step)
+
+    def _cmd_q_row(self, a: int, q) -> None:
+        if self.q_width[a] == 0:
+            self.q_width[a] = len(q)
+        if len(q) != self.q_width[a]:
+            w = self.q_width[a]
+            self.ragged = self.ragged or f"arm {self.arms[a]!r}: commands of {w} and {len(q)} joints"
+            q = (list(q) + [np.nan] * w)[:w]
+        self._cmd_q[a].extend(q)
+
+    def _add(self, m: LogMessage) -> bool:
+        """The message's numbers into the pending columns; False for a topic the frames do not use."""
         t, msg = m.topic_name, m.msg
         if t == "command":
             a = self._arm.get(m.arm or msg.arm, -1)  # type: ignore[attr-defined]
             k = self._cmd
             self._common(k, msg, a)
             k.new["seq0"].append(msg.header.seq == 0)  # type: ignore[attr-defined]
-            names = tuple(msg.names)  # type: ignore[attr-defined]
-            i = self._names.get(names)
-            if i is None:
-                if len(self.names) >= MAX_DISTINCT:
-                    raise SinkFailed(ValueError(f"commands name more than {MAX_DISTINCT} different joint lists"))
-                i = self._names[names] = len(self.names)
-                self.names.append(names)
-            k.new["names"].append(i)
-            sc = msg.scenario  # type: ignore[attr-defined]
-            if sc not in self.scenarios:
-                self.scenarios.append(sc)
-            k.new["scenario"].append(self.scenarios.index(sc))
+            k.new["names"].append(self._name_id(tuple(msg.names)))  # type: ignore[attr-defined]
+            k.new["scenario"].append(self._scenario_id(msg.scenario))  # type: ignore[attr-defined]
             if a >= 0:
-                q = msg.q  # type: ignore[attr-defined]
-                if self.q_width[a] == 0:
-                    self.q_width[a] = len(q)
-                if len(q) != self.q_width[a]:
-                    w = self.q_width[a]
-                    self.ragged = self.ragged or f"arm {self.arms[a]!r}: commands of {w} and {len(q)} joints"
-                    q = (list(q) + [np.nan] * w)[:w]
-                self._cmd_q[a].extend(q)
+                self._cmd_q_row(a, msg.q)  # type: ignore[attr-defined]
         elif t == "handle_target":
             a = self._arm.get(m.arm or msg.arm, -1)  # type: ignore[attr-defined]
             self._common(self._tgt, msg, a)
@@ -153,15 +256,8 @@ class FrameStream:
             k.new["m"].extend(m_row)
             k.new["fired"].extend(fired_row)
         else:
-            return
-        self._pending += 1
-        if self._pending >= self.flush_messages:
-            try:
-                self._flush(final=False)
-            except SinkFailed:
-                raise
-            except Exception as e:  # a ValueError would pass for a damaged record in read_log
-                raise SinkFailed(e) from e
+            return False
+        return True
 
     def _common(self, k: _Kind, msg, arm: int) -> None:
         k.new["step"].append(msg.step)

@@ -46,7 +46,7 @@ def analyze_streamed(
 
     stream = FrameStream([a.name for a in cell.arms], add, flush_messages, horizon)
     try:
-        data, notes = stream_run(path, PLANNER_TOPICS, stream)
+        data, notes = stream_run(path, PLANNER_TOPICS, batch_sink=stream.batches)
         stream.finish()
     except SinkFailed as e:
         raise e.args[0] from None

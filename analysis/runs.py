@@ -320,7 +320,7 @@ def kinematics_of(cell: CellModel, q_arms: list[np.ndarray]) -> tuple[np.ndarray
     for lo in range(0, n, FK_BLOCK):
         hi = min(n, lo + FK_BLOCK)
         q = cell_configurations(cell, cell.arms, [qa[lo:hi] for qa in q_arms])
-        fk = batch_fk(cell, q, frames=[a.tool_frame for a in cell.arms], jacobian_arms=cell.arms)
+        fk = batch_fk(cell, q, frames=[a.tool_frame for a in cell.arms], jacobian_arms=cell.arms, rotations=False)
         xyz[lo:hi] = fk.frame_xyz
         m[lo:hi] = np.stack(
             [metrics.manipulability(j[:, :, a.n_base :]) for j, a in zip(fk.jacobians, cell.arms)], axis=1

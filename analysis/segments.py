@@ -9,7 +9,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from services.runtime.mcap_log import LogData, LogMessage, read_log, read_log_metadata
+from services.runtime.mcap_log import BatchSink, LogData, LogMessage, MessageBatch, read_log, read_log_metadata
 from services.runtime.segments import RUN_ID_KEY, first_segment, later_segments, segment_number
 
 
@@ -55,25 +55,40 @@ def read_run(path: str | Path, topics: Iterable[str] | None = None) -> tuple[Log
 
 
 def stream_run(
-    path: str | Path, topics: Iterable[str] | None, sink: Callable[[LogMessage], None]
+    path: str | Path,
+    topics: Iterable[str] | None,
+    sink: Callable[[LogMessage], None] | None = None,
+    batch_sink: BatchSink | None = None,
 ) -> tuple[LogData, list[str]]:
     """As :func:`read_run`, but each decoded message goes to ``sink`` as it is read (segment after segment, each
-    in file order) and none is kept: the returned LogData holds the run's metadata, counts and truncation."""
+    in file order) and none is kept: the returned LogData holds the run's metadata, counts and truncation.
+    ``batch_sink``: instead, the messages undecoded a chunk at a time (``read_log``'s)."""
     path = Path(path)
     span: list[list[int]] = []
 
-    def timed(m: LogMessage) -> None:
+    def _extend(lo: int, hi: int) -> None:
         s = span[-1]
         if not s:
-            s.extend((m.log_time_ns, m.log_time_ns))
-        elif m.log_time_ns < s[0]:
-            s[0] = m.log_time_ns
-        elif m.log_time_ns > s[1]:
-            s[1] = m.log_time_ns
-        sink(m)
+            s.extend((lo, hi))
+        else:
+            s[0], s[1] = min(s[0], lo), max(s[1], hi)
+
+    def timed(m: LogMessage) -> None:
+        _extend(m.log_time_ns, m.log_time_ns)
+        sink(m)  # type: ignore[misc]
+
+    def timed_batches(batches: list[MessageBatch]) -> list[tuple[int, str]]:
+        for b in batches:
+            _extend(min(b.log_times), max(b.log_times))
+        return batch_sink(batches)  # type: ignore[misc]
+
+    def read(p: Path) -> LogData:
+        if batch_sink is not None:
+            return read_log(p, topics, batch_sink=timed_batches)
+        return read_log(p, topics, sink=timed)
 
     span.append([])
-    first = read_log(path, topics, sink=timed)
+    first = read(path)
     run_id = first.run_meta.get(RUN_ID_KEY)
     segments, spans, notes = [first], [span[-1]], []
     for p in later_segments(path) if segment_number(path) == 1 else []:
@@ -82,7 +97,7 @@ def stream_run(
             notes.append(f"{p.name} is named as a later segment of this log but is not of its run: left out")
             continue
         span.append([])
-        segments.append(read_log(p, topics, sink=timed))
+        segments.append(read(p))
         spans.append(span[-1])
     if len(segments) == 1:
         return first, notes

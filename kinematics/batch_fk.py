@@ -58,23 +58,36 @@ def batch_fk(
     frames: Sequence[int] = (),
     joints: Sequence[int] = (),
     jacobian_arms: Sequence[Arm] = (),
+    rotations: bool = True,
 ) -> FKSamples:
-    """Frame placements, joint origins and tool Jacobians at every configuration of ``q`` (N, nq)."""
+    """Frame placements, joint origins and tool Jacobians at every configuration of ``q`` (N, nq).
+    ``rotations=False``: no frame rotations (``frame_rot`` is empty): the report's FK needs positions only, and
+    each value taken out of Pinocchio per sample costs about a microsecond."""
     model, data = cell.model, cell.model.createData()
     n = len(q)
     frame_xyz = np.empty((n, len(frames), 3))
-    frame_rot = np.empty((n, len(frames), 3, 3))
+    frame_rot = np.empty((n, len(frames), 3, 3) if rotations else (0, len(frames), 3, 3))
     joint_xyz = np.empty((n, len(joints), 3))
-    jacobians = [np.empty((n, 6, arm.nq)) for arm in jacobian_arms]
+    full = [np.empty((n, 6, model.nv)) for _ in jacobian_arms]  # every column; each arm's own taken after
+    compute, update, jacobian, oMf, oMi = (
+        pin.computeJointJacobians,
+        pin.updateFramePlacements,
+        pin.getFrameJacobian,
+        data.oMf,
+        data.oMi,
+    )
+    tools = [arm.tool_frame for arm in jacobian_arms]
     for k in range(n):
-        pin.computeJointJacobians(model, data, q[k])
-        pin.updateFramePlacements(model, data)
+        compute(model, data, q[k])
+        update(model, data)
         for i, f in enumerate(frames):
-            placement = data.oMf[f]
+            placement = oMf[f]
             frame_xyz[k, i] = placement.translation
-            frame_rot[k, i] = placement.rotation
+            if rotations:
+                frame_rot[k, i] = placement.rotation
         for i, j in enumerate(joints):
-            joint_xyz[k, i] = data.oMi[j].translation
-        for jac, arm in zip(jacobians, jacobian_arms):
-            jac[k] = pin.getFrameJacobian(model, data, arm.tool_frame, LOCAL)[:, arm.q_idx]
+            joint_xyz[k, i] = oMi[j].translation
+        for jac, tool in zip(full, tools):
+            jac[k] = jacobian(model, data, tool, LOCAL)
+    jacobians = [jac[:, :, arm.q_idx] for jac, arm in zip(full, jacobian_arms)]
     return FKSamples(frame_xyz, frame_rot, joint_xyz, jacobians)

@@ -42,7 +42,7 @@ from schemas.topics import topic as lookup_topic
 from schemas.validation import first_error
 
 from .mcap_append import MessageAppender
-from .mcap_chunks import ChunkMessage, LogStreamReader, chunk_records
+from .mcap_chunks import ChunkMessage, LogStreamReader, chunk_batches, chunk_records
 
 FORMAT_VERSION = "1"
 LIBRARY_NAME = "multiarm-teleop log"
@@ -361,8 +361,26 @@ def is_mcap(path: str | Path) -> bool:
         return False
 
 
+class MessageBatch(NamedTuple):
+    """One channel's messages of a chunk, undecoded: what a reader that decodes for itself gets."""
+
+    key: str
+    topic: Topic
+    arm: str | None
+    log_times: list[int]
+    data: list[bytes]
+
+
+# A batch sink: one call per chunk with its wanted channels' messages; returns the (index into the list of
+# batches, reason) of each message it could not decode, which read_log counts as the decoder's own errors.
+BatchSink = Callable[[list[MessageBatch]], list[tuple[int, str]]]
+
+
 def read_log(
-    path: str | Path, topics: Iterable[str] | None = None, sink: Callable[[LogMessage], None] | None = None
+    path: str | Path,
+    topics: Iterable[str] | None = None,
+    sink: Callable[[LogMessage], None] | None = None,
+    batch_sink: BatchSink | None = None,
 ) -> LogData:
     """Read a log written by :class:`LogWriter` (or any MCAP with registry keys and a ``cell`` record).
 
@@ -371,7 +389,11 @@ def read_log(
     (``truncated`` tells). Messages that do not decode into their registry model are counted, not raised.
     ``sink``: each decoded message is handed to it as it is read, in file order, and none is kept (the
     returned LogData has no messages): a reader of an hour-long log holds what the sink keeps, not the log.
+    ``batch_sink``: instead of ``sink``, the wanted messages undecoded, a chunk at a time grouped by channel
+    (each channel's in file order); the sink decodes them and names those that do not decode.
     """
+    if sink is not None and batch_sink is not None:
+        raise ValueError("read_log: give sink or batch_sink, not both")
     path = Path(path)
     wanted = None if topics is None else {lookup_topic(n).name for n in topics}
     if not path.is_file():
@@ -394,12 +416,16 @@ def read_log(
     truncated = True
     reason: str | None = "no footer"
     ours = False
+    batched = [False]  # a batch sink was handed a message
 
     with open(path, "rb") as f:
         records = LogStreamReader(f, emit_chunks=True).records
         try:
             for record in records:
-                if isinstance(record, Chunk):
+                if isinstance(record, Chunk) and batch_sink is not None:
+                    _read_batch(record, channels, schemas, wanted, counts, extra, errors, counted_only, batch_sink)
+                    batched[0] = True
+                elif isinstance(record, Chunk):
                     for r in chunk_records(record):
                         if isinstance(r, ChunkMessage):
                             key = counted_only.get(r.channel_id)
@@ -411,6 +437,19 @@ def read_log(
                             _add_channel(r, channels, wanted, counted_only)
                         else:
                             schemas[r.id] = r
+                elif isinstance(record, Message) and batch_sink is not None:
+                    one = ChunkMessage(record.channel_id, record.log_time, bytes(record.data))
+                    _batch_messages(
+                        {},
+                        {one.channel_id: ([one.log_time], [one.data])},
+                        channels,
+                        wanted,
+                        counts,
+                        extra,
+                        errors,
+                        batch_sink,
+                    )
+                    batched[0] = True
                 elif isinstance(record, Message):
                     _decode(record, channels, wanted, counts, extra, errors, out)
                 elif isinstance(record, Channel):
@@ -436,7 +475,7 @@ def read_log(
             truncated = True
             detail = f": {e}" if str(e) else ""
             reason = f"stopped at an incomplete or damaged record ({type(e).__name__}{detail})"
-        if truncated and not decoded and not metadata and not (sink is not None and out):
+        if truncated and not decoded and not metadata and not (sink is not None and out) and not batched[0]:
             raise LogReadError(f"{path}: an MCAP file with nothing readable ({reason})")
 
     cell_record = metadata.get("cell")
@@ -538,6 +577,48 @@ def _channel_topic(channel: Channel) -> tuple[Topic | None, str | None, str | No
     return t, arm, None
 
 
+def _read_batch(chunk: Chunk, channels, schemas, wanted, counts, extra, errors, counted_only, batch_sink) -> None:
+    batch = chunk_batches(chunk, channels, counted_only)
+    for r in batch.records:
+        if isinstance(r, Channel):
+            _add_channel(r, channels, wanted, counted_only)
+        else:
+            schemas[r.id] = r
+    for channel_id, n in batch.orphans.items():
+        errors[(f"channel {channel_id}", "message before its channel record")] += n
+    for channel_id, n in batch.counted.items():
+        counts[counted_only[channel_id]] += n
+    _batch_messages(counted_only, batch.messages, channels, wanted, counts, extra, errors, batch_sink)
+
+
+def _batch_messages(counted_only, messages, channels, wanted, counts, extra, errors, batch_sink) -> None:
+    """What _decode does a message at a time, a chunk's channels at a time: count, sort out, hand on."""
+    out: list[MessageBatch] = []
+    for channel_id, (times, datas) in messages.items():
+        key = counted_only.get(channel_id)
+        if key is not None:  # a channel the chunk itself defined, of a topic not asked for
+            counts[key] += len(times)
+            continue
+        entry = channels.get(channel_id)
+        if entry is None:
+            errors[(f"channel {channel_id}", "message before its channel record")] += len(times)
+            continue
+        channel, t, arm, why = entry
+        if channel.topic.startswith(EXTRA_TOPIC_PREFIX):
+            extra[channel.topic] += len(times)
+            continue
+        counts[channel.topic] += len(times)
+        if t is None:
+            errors[(channel.topic, why)] += len(times)
+            continue
+        if wanted is not None and t.name not in wanted:
+            continue
+        out.append(MessageBatch(channel.topic, t, arm, times, datas))
+    if out:
+        for i, why in batch_sink(out):
+            errors[(out[i].key, why)] += 1
+
+
 def _decode(record: Message | ChunkMessage, channels, wanted, counts, extra, errors, out: list[LogMessage]) -> None:
     entry = channels.get(record.channel_id)
     if entry is None:
@@ -572,6 +653,7 @@ __all__ = [
     "LogReadError",
     "LogWriteError",
     "LogWriter",
+    "MessageBatch",
     "is_mcap",
     "read_log",
     "read_log_head",
