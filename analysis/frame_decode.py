@@ -130,14 +130,18 @@ def diagnostics(datas: list[bytes], arm_index: dict[str, int], n_arms: int):
         kinds = [e.get("manip_step", "none") for e in entries]
         if not set(kinds) <= MANIP_STEPS:
             raise NotFast
-        j = 0
-        for i, row in enumerate(arms):
-            for e in row:
-                a = arm_index.get(name(e["arm"]), -1)
-                if a >= 0:  # an arm named twice: its last entry, as a dict of the message's arms keeps it
-                    m[i, a] = m_all[j]
-                    fired[i, a] = kinds[j] != "none"
-                j += 1
+        if entries:
+            arm_names = [e["arm"] for e in entries]
+            if set(map(type, arm_names)) != {str} or max(map(len, arm_names)) > MAX_NAME_LENGTH:
+                raise NotFast
+            col = np.array([arm_index.get(a, -1) for a in arm_names])
+            row = np.repeat(np.arange(len(ds)), [len(r) for r in arms])
+            sel = np.flatnonzero(col >= 0)
+            key = row[sel] * n_arms + col[sel]
+            if len(np.unique(key)) != len(key):  # an arm named twice in a message: its last entry, as the models'
+                raise NotFast
+            m[row[sel], col[sel]] = m_all[sel]
+            fired[row[sel], col[sel]] = np.array(kinds)[sel] != "none"
     except (KeyError, TypeError, AttributeError):
         raise NotFast from None
     return step, stamp, frame_time, m, fired

@@ -58,19 +58,31 @@ class _Kind:
     def __init__(self, columns: dict[str, tuple[str, int]]):
         self.spec = {"step": ("q", 1), "stamp": ("q", 1), "arm": ("q", 1)} | columns
         self.new: dict[str, array] = {k: array(code) for k, (code, _) in self.spec.items()}
+        self.blocks: dict[str, list[np.ndarray]] = {k: [] for k in self.spec}  # a decoded batch's, before new
         self.old = {k: np.zeros((0, w), dtype=_DTYPE[code]) for k, (code, w) in self.spec.items()}
+
+    def add(self, k: str, values) -> None:
+        """A batch's values of column ``k`` (n * width of them), after the messages pending before it."""
+        code, w = self.spec[k]
+        if len(self.new[k]):
+            self.blocks[k].append(np.frombuffer(self.new[k], dtype=_DTYPE[code]).reshape(-1, w))
+            self.new[k] = array(code)
+        self.blocks[k].append(np.asarray(values, dtype=_DTYPE[code]).reshape(-1, w))
 
     def columns(self) -> dict[str, np.ndarray]:
         out = {}
         for k, (code, w) in self.spec.items():
             a = self.new[k]
-            fresh = np.frombuffer(a, dtype=_DTYPE[code]).reshape(-1, w) if len(a) else np.zeros((0, w), _DTYPE[code])
-            out[k] = np.concatenate([self.old[k], fresh]) if len(self.old[k]) else fresh
+            parts = [p for p in (self.old[k], *self.blocks[k]) if len(p)]
+            if len(a):
+                parts.append(np.frombuffer(a, dtype=_DTYPE[code]).reshape(-1, w))
+            out[k] = np.concatenate(parts) if len(parts) > 1 else parts[0] if parts else np.zeros((0, w), _DTYPE[code])
         return out
 
     def keep(self, cols: dict[str, np.ndarray], rows: np.ndarray) -> None:
         self.old = {k: v[rows] for k, v in cols.items()}
         self.new = {k: array(code) for k, (code, _) in self.spec.items()}
+        self.blocks = {k: [] for k in self.spec}
 
 
 _DTYPE = {"q": np.int64, "d": np.float64}
@@ -94,6 +106,7 @@ class FrameStream:
         self.ragged: str | None = None
         self._cmd = _Kind({"names": ("q", 1), "scenario": ("q", 1), "seq0": ("q", 1)})
         self._cmd_q: list[array] = [array("d") for _ in self.arms]  # per cell arm: its commands' q, widths differ
+        self._cmd_q_blocks: list[list[np.ndarray]] = [[] for _ in self.arms]  # decoded batches', before _cmd_q
         self._cmd_q_old: list[np.ndarray] = [np.zeros((0, 1)) for _ in self.arms]
         self._tgt = _Kind({"xyz": ("d", 3)})
         self._diag = _Kind({"frame_time": ("d", 1), "m": ("d", len(self.arms)), "fired": ("q", len(self.arms))})
@@ -180,18 +193,21 @@ class FrameStream:
         a = self._arm.get(b.arm, -1)  # type: ignore[arg-type]
         ids = [self._name_id(n) for n in joint_names]
         k, n_msgs = self._cmd, len(step)
-        k.new["step"].extend(step)
-        k.new["stamp"].extend(stamp)
-        k.new["arm"].extend([a] * n_msgs)
-        k.new["seq0"].extend([s == 0 for s in seq])
-        k.new["names"].extend(ids)
-        k.new["scenario"].extend([self._scenario_id(s) for s in sc])
+        k.add("step", step)
+        k.add("stamp", stamp)
+        k.add("arm", np.full(n_msgs, a))
+        k.add("seq0", np.asarray(seq) == 0)
+        k.add("names", ids)
+        k.add("scenario", [self._scenario_id(s) for s in sc])
         if a >= 0:
             widths = set(map(len, q))
             if self.q_width[a] == 0:
                 self.q_width[a] = len(q[0])
             if widths == {self.q_width[a]}:
-                self._cmd_q[a].extend(flat.tolist())
+                if len(self._cmd_q[a]):
+                    self._cmd_q_blocks[a].append(np.frombuffer(self._cmd_q[a], dtype=np.float64))
+                    self._cmd_q[a] = array("d")
+                self._cmd_q_blocks[a].append(flat)
             else:
                 for row in q:
                     self._cmd_q_row(a, row)
@@ -200,21 +216,21 @@ class FrameStream:
     def _fast_targets(self, b: MessageBatch) -> int:
         step, stamp, xyz = frame_decode.targets(b.data)
         k = self._tgt
-        k.new["step"].extend(step)
-        k.new["stamp"].extend(stamp)
-        k.new["arm"].extend([self._arm.get(b.arm, -1)] * len(step))  # type: ignore[arg-type]
-        k.new["xyz"].extend(xyz.tolist())
+        k.add("step", step)
+        k.add("stamp", stamp)
+        k.add("arm", np.full(len(step), self._arm.get(b.arm, -1)))  # type: ignore[arg-type]
+        k.add("xyz", xyz)
         return len(step)
 
     def _fast_diagnostics(self, b: MessageBatch) -> int:
         step, stamp, frame_time, m, fired = frame_decode.diagnostics(b.data, self._arm, len(self.arms))
         k = self._diag
-        k.new["step"].extend(step)
-        k.new["stamp"].extend(stamp)
-        k.new["arm"].extend([-1] * len(step))
-        k.new["frame_time"].extend(frame_time.tolist())
-        k.new["m"].extend(m.ravel().tolist())
-        k.new["fired"].extend(fired.ravel().tolist())
+        k.add("step", step)
+        k.add("stamp", stamp)
+        k.add("arm", np.full(len(step), -1))
+        k.add("frame_time", frame_time)
+        k.add("m", m)
+        k.add("fired", fired)
         return len(step)
 
     def _cmd_q_row(self, a: int, q) -> None:
@@ -303,6 +319,7 @@ class FrameStream:
         for a in range(len(self.arms)):
             self._cmd_q_old[a] = q_rows[a][kept[cmd_arm == a]]
             self._cmd_q[a] = array("d")
+            self._cmd_q_blocks[a] = []
 
     def _keys(self, step: np.ndarray, stamp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each message's step key across restarts (its instance by its stamp, as the in-memory reading), whether
@@ -328,7 +345,8 @@ class FrameStream:
         out = []
         for a, new in enumerate(self._cmd_q):
             w = max(self.q_width[a], 1)
-            fresh = np.frombuffer(new, dtype=np.float64).reshape(-1, w) if len(new) else np.zeros((0, w))
+            flat = [*self._cmd_q_blocks[a], np.frombuffer(new, dtype=np.float64)] if len(new) else self._cmd_q_blocks[a]
+            fresh = (np.concatenate(flat) if len(flat) > 1 else flat[0]).reshape(-1, w) if flat else np.zeros((0, w))
             old = self._cmd_q_old[a]
             out.append(np.concatenate([old, fresh]) if len(old) else fresh)
         return out
