@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from services.runtime.mcap_log import LogReadError
 
-from . import claims, d_report, markdown, paper_values, plots, selection
+from . import claims, d_report, markdown, paper_values, selection
 from .run_streamed import analyze_streamed
 from .runs import RunAnalysisError, RunResult
 from .segments import runs_of
@@ -84,6 +84,8 @@ def plot_plan(runs: list[RunResult], out_dir: Path) -> list[tuple[tuple[str, str
     """Every figure the runs give, as (link key, file, draw): B against C (D and pink beside them) where both ran,
     A's error and m(q). Runs that give none of these (a lone B, C, D or pink log) get their own m(q) figure, so
     --plots never writes nothing."""
+    from . import plots  # matplotlib: a third of the report's start-up, for --plots only
+
     sel = Selection(runs)
     plan: list[tuple[tuple[str, str, str, str], Path, Callable]] = []
     lone: list[tuple[tuple[str, str, str, str], Path, Callable]] = []

@@ -58,7 +58,9 @@ def _source(cell: str, tmp: Path) -> tuple[dict, list[dict]]:
     return _SOURCES[cell]
 
 
-def write_long_log(out: Path, minutes: float, cell_name: str = "ur5_trio", log=print) -> dict:
+def write_long_log(
+    out: Path, minutes: float, cell_name: str = "ur5_trio", log=print, progress_every_min: int = 1
+) -> dict:
     cell = CellModel.load(cell_name)
     with tempfile.TemporaryDirectory(prefix="long_log_") as tmp:
         meta, frames = _source(cell_name, Path(tmp))
@@ -113,7 +115,7 @@ def write_long_log(out: Path, minutes: float, cell_name: str = "ur5_trio", log=p
                 w.write_json(keys["command"][i], to_json(command), stamp)
                 q_prev[i] = q
             w.write_json(diag_key, to_json(f["diag"] | {"header": header, "step": k}), stamp)
-            if k and k % (60 * int(RATE_HZ)) == 0:
+            if k and k % (progress_every_min * 60 * int(RATE_HZ)) == 0:
                 log(f"long log: {k / RATE_HZ / 60:.0f} of {minutes:g} min ({time.perf_counter() - t0:.0f} s)")
         messages = sum(w.counts.values())
     return {

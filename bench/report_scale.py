@@ -1,15 +1,19 @@
 """``python -m bench.report_scale``: ``teleop-report``'s time and peak memory on generated session logs of two
-lengths (``bench/long_log.py``: the teleop trajectory back and forth with joint states at 250 Hz).
+lengths (``bench/long_log.py``: the teleop trajectory back and forth with joint states at 250 Hz), by default
+6 min and the real hour.
 
-Each report runs as its own process (``python -m analysis.report LOG --json --md``), timed by the wall clock
-and measured by its peak resident set (its VmHWM); the figures are those of the median of
-``rounds`` runs per length. Time per logged minute at both lengths says whether the time grows linearly; the
-hour's figures are measured with ``--minutes 6 60`` and otherwise extrapolated from the longer log (say so): the time
-along the line through both lengths, the peak RSS as the longer log's plus all the report's caps allow.
-Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS, and its memory bounded by the cell, not the
-log: the longer log's peak RSS within ``RSS_BOUND`` times the shorter's (the report keeps at most a fixed number of
-samples per metric and of frames for the plots, analysis/quantiles.py and analysis/run_accumulator.py). Writes the
-``report_scale`` key of bench.json.
+Each log is generated, reported by its own process (``python -m analysis.report LOG --json --md``), timed by the
+wall clock and by the process's CPU time, measured by its peak resident set (its VmHWM), and deleted; the figures
+are those of the median of ``rounds`` runs per length, with a progress line per step. The hour's figures are the
+60-min log's own; with a longer length below an hour (``--minutes 3 12``, a quick look) they are extrapolated
+from it (and say so): the time along the line through both lengths, the peak RSS as the longer log's plus all the
+report's caps allow. CPU time per logged minute at both lengths says whether the time grows linearly (on a shared
+machine the wall clock carries the other work's load as much as the report's).
+Targets (issue 10): the 1-hour report <= 60 s and <= 1 GB peak RSS, its time linear in the log's length (the
+longer log's CPU time per minute within ``LINEAR_BOUND`` times the shorter's) and its memory bounded by the
+cell, not the log: the longer log's peak RSS within ``RSS_BOUND`` times the shorter's (the report keeps at most a
+fixed number of samples per metric and of frames for the plots, analysis/quantiles.py and
+analysis/run_accumulator.py). Writes the ``report_scale`` key of bench.json.
 """
 
 from __future__ import annotations
@@ -26,9 +30,17 @@ from pathlib import Path
 from .long_log import write_long_log
 from .output import write_merged
 
-MINUTES = (3.0, 12.0)  # the default: a few minutes of CPU in make bench; --minutes 6 60 for the full hour
+MINUTES = (6.0, 60.0)  # the real hour and a tenth of it for the line (about 2 minutes of make bench)
 RSS_BOUND = 1.1
-TARGETS = {"hour_s": 60.0, "hour_peak_rss_mb": 1024.0, "rss_long_over_short": RSS_BOUND}
+LINEAR_BOUND = 1.2  # start-up makes the shorter log's time per minute the larger: a report slowing down with
+# the log's length (a structure growing with it) shows as the longer's above it
+TARGETS = {
+    "hour_s": 60.0,
+    "hour_peak_rss_mb": 1024.0,
+    "rss_long_over_short": RSS_BOUND,
+    "cpu_per_min_long_over_short": LINEAR_BOUND,
+}
+PROGRESS_EVERY_MIN = 10  # the generator's progress lines, in logged minutes
 
 
 # The report's main, then its own peak RSS: VmHWM of the process's memory after exec. (wait4's ru_maxrss would
@@ -83,7 +95,15 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
         tmp = Path(tmp_name)
         for m in minutes:
             path = tmp / f"long_{m:g}min.mcap"
-            made = write_long_log(path, m, log=lambda s: None)
+            log(f"report_scale: generating a {m:g} min log")
+            cpu0 = time.process_time()
+            made = write_long_log(path, m, log=log, progress_every_min=PROGRESS_EVERY_MIN)
+            gen_cpu = time.process_time() - cpu0  # the first length's includes the one teleop replay
+            log(
+                f"report_scale: {made['messages'] / 1e6:.2f} M messages, {made['bytes'] / 1e6:.0f} MB in "
+                f"{made['write_s']:.0f} s ({gen_cpu:.0f} s CPU); reporting it ({rounds} run(s), load "
+                f"{os.getloadavg()[0]:.1f})"
+            )
             runs = [_report(path, tmp) for _ in range(rounds)]
             wall = statistics.median(w for w, _, _ in runs)
             rss = statistics.median(r for _, r, _ in runs)
@@ -93,16 +113,19 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
                 "messages": made["messages"],
                 "bytes": made["bytes"],
                 "generate_s": made["write_s"],
+                "generate_cpu_s": gen_cpu,
                 "report_s": wall,
                 "report_s_per_min": wall / m,
                 "report_cpu_s": cpu,
+                "report_cpu_s_per_min": cpu / m,
                 "peak_rss_mb": rss,
                 "report_s_rounds": [w for w, _, _ in runs],
             }
             path.unlink()
             log(
                 f"report of a {m:g} min log ({made['messages'] / 1e6:.2f} M messages, {made['bytes'] / 1e6:.0f} MB): "
-                f"{wall:.1f} s ({cpu:.1f} s CPU), peak RSS {rss:.0f} MB"
+                f"{wall:.1f} s ({cpu:.1f} s CPU, {cpu / m:.2f} s a minute), peak RSS {rss:.0f} MB, "
+                f"load {os.getloadavg()[0]:.1f}"
             )
     short, long_ = (out[f"{m:g}min"] for m in (min(minutes), max(minutes)))
     # linear model through the two lengths: fixed start-up cost plus a cost per minute
@@ -110,6 +133,7 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
     fixed = short["report_s"] - per_min * short["minutes"]
     rss_per_min = (long_["peak_rss_mb"] - short["peak_rss_mb"]) / (long_["minutes"] - short["minutes"])
     rss_ratio = long_["peak_rss_mb"] / short["peak_rss_mb"]
+    linear_ratio = long_["report_cpu_s_per_min"] / short["report_cpu_s_per_min"]
     measured_hour = max(minutes) >= 60.0
     # a time that did not grow between the lengths (the load changed between them) says nothing about the hour:
     # then the longer log's time scaled in proportion, never less than it (a negative slope met the target before)
@@ -131,15 +155,23 @@ def run(minutes: tuple[float, ...] = MINUTES, rounds: int = 1, log=print) -> dic
         "load_avg_before": list(load_before),
         "load_avg_after": list(os.getloadavg()),
         "logs": out,
-        "fit": {"fixed_s": fixed, "s_per_min": per_min, "rss_mb_per_min": rss_per_min},
+        "fit": {
+            "fixed_s": fixed,
+            "s_per_min": per_min,
+            "cpu_fixed_s": cpu_fixed,
+            "cpu_s_per_min": cpu_per_min,
+            "rss_mb_per_min": rss_per_min,
+        },
         "cap_room_mb": cap_room,
         "rss_long_over_short": rss_ratio,
+        "cpu_per_min_long_over_short": linear_ratio,
         "hour": {"report_s": hour_s, "report_cpu_s": hour_cpu, "peak_rss_mb": hour_rss, "measured": measured_hour},
         "targets": TARGETS,
         "meets_targets": {
             "hour_s": bool(hour_s <= TARGETS["hour_s"]),
             "hour_peak_rss_mb": bool(hour_rss <= TARGETS["hour_peak_rss_mb"]),
             "rss_bounded": bool(rss_ratio <= RSS_BOUND),
+            "linear": bool(linear_ratio <= LINEAR_BOUND),
         },
     }
 
@@ -154,14 +186,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--minutes: two lengths in [0.5, 240], the shorter first")
     if not 1 <= args.rounds <= 5:
         ap.error("--rounds must be in [1, 5]")
-    r = run(tuple(args.minutes), args.rounds)
+    r = run(tuple(args.minutes), args.rounds, log=lambda s: print(s, flush=True))
     write_merged(args.out, {"report_scale": r})
     h = r["hour"]
     print(
         f"report: {r['fit']['s_per_min']:.2f} s a logged minute + {r['fit']['fixed_s']:.1f} s; one hour "
         f"{'measured' if h['measured'] else 'extrapolated'}: {h['report_s']:.0f} s ({h['report_cpu_s']:.0f} s CPU), "
         f"{h['peak_rss_mb']:.0f} MB peak; "
-        f"peak RSS {r['rss_long_over_short']:.2f}x from {args.minutes[0]:g} to {args.minutes[1]:g} min; "
+        f"peak RSS {r['rss_long_over_short']:.2f}x and CPU a minute {r['cpu_per_min_long_over_short']:.2f}x "
+        f"from {args.minutes[0]:g} to {args.minutes[1]:g} min; "
         f"meets targets: {r['meets_targets']}; wrote {args.out}"
     )
     return 0

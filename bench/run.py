@@ -269,8 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         nargs=2,
         metavar=("SHORT", "LONG"),
-        help="the two generated log lengths the report is timed on (bench/report_scale.py; default 3 12; "
-        "6 60 for the full hour, ~15 min more)",
+        help="the two generated log lengths the report is timed on (bench/report_scale.py; default 6 60: the "
+        "real hour; 3 12 for a quick look, the hour extrapolated)",
     )
     ap.add_argument(
         "--cell-scale",
@@ -376,9 +376,10 @@ def main(argv: list[str] | None = None) -> int:
     if "report_scale" in results:
         h = results["report_scale"]["hour"]
         print(
-            f"report: one hour {'measured' if h['measured'] else 'extrapolated'} {h['report_s']:.0f} s, "
-            f"{h['peak_rss_mb']:.0f} MB peak; peak RSS x{results['report_scale']['rss_long_over_short']:.2f} "
-            f"from the shorter log to the longer"
+            f"report: one hour {'measured' if h['measured'] else 'extrapolated'} {h['report_s']:.0f} s "
+            f"({h['report_cpu_s']:.0f} s CPU), {h['peak_rss_mb']:.0f} MB peak; from the shorter log to the longer "
+            f"peak RSS x{results['report_scale']['rss_long_over_short']:.2f}, CPU a minute "
+            f"x{results['report_scale']['cpu_per_min_long_over_short']:.2f}"
         )
     if "replay_speed" in results:
         rs = results["replay_speed"]
