@@ -91,3 +91,23 @@ def test_damaged_messages_are_skipped_or_read_as_their_models_would(replayed, tm
     assert 0 < got["frames"] < FRAMES
     want["notes"].append(f"{reference.decode_errors} message(s) did not decode and were skipped")
     assert json.dumps(got, sort_keys=True) == json.dumps(want, sort_keys=True)
+
+
+@pytest.mark.slow
+def test_a_batch_sink_sees_every_wanted_message_and_the_counts_are_read_logs(replayed):
+    path = replayed[1]
+    plain = read_log(path, topics=PLANNER_TOPICS)
+    got: dict[str, list[int]] = {}
+
+    def sink(batches):
+        for b in batches:
+            assert b.topic.name in PLANNER_TOPICS and len(b.log_times) == len(b.data)
+            got.setdefault(b.key, []).extend(b.log_times)
+        return []
+
+    batched = read_log(path, topics=PLANNER_TOPICS, batch_sink=sink)
+    assert batched.counts == plain.counts and batched.extra_counts == plain.extra_counts
+    assert plain.extra_counts  # the replay's Foxglove channels: counted, never handed on
+    assert batched.decode_errors == plain.decode_errors == 0 and not batched.truncated
+    for key in {m.key for m in plain.messages()}:
+        assert got[key] == [m.log_time_ns for m in plain.messages() if m.key == key]
