@@ -400,10 +400,13 @@ def measure(
 
         log = read_log(mcap, topics=["payload_target", "controller", "planner_diagnostics"])
         controllers = {c.sender_stamp_ns for c in log.by_topic_as("controller", ControllerState)}
-        lag = {
-            k[len("lag_ms_") :]: float(v)
-            for k, v in log.metadata.get("recorder", {}).items()
-            if k.startswith("lag_ms_")
+        recorder_meta = log.metadata.get("recorder", {})
+        lag = {k[len("lag_ms_") :]: float(v) for k, v in recorder_meta.items() if k.startswith("lag_ms_")}
+        # where a lag spike came from (services/recorder/service.py, RecorderStats)
+        lag |= {
+            f"{k[: -len('_us_max')]}_ms_max" if k.endswith("_us_max") else f"{k[: -len('_us')]}_ms": int(v) / 1e3
+            for k, v in recorder_meta.items()
+            if k in ("flush_us_max", "flush_cpu_us", "batch_us_max", "batch_cpu_us")
         }
         step_us = _step_times_us(log, phases, 144.0)
         targets = zip(log.by_topic_as("payload_target", PayloadTarget), log.log_times("payload_target"))
@@ -517,6 +520,11 @@ def bus_figures(runs: list[BusRun]) -> dict:
     out["recorder_lag"] = {
         "what": "receive to write, every message of the run (the recorder's metadata); the worst round's",
         **{k: max(lag[k] for lag in lags) for k in ("p50", "p99", "max") if all(k in lag for lag in lags) and lags},
+        # each round's: the writer's longest flush and longest batch (wall), each with its CPU time
+        "writer_rounds": [
+            {k: lag[k] for k in ("flush_ms_max", "flush_cpu_ms", "batch_ms_max", "batch_cpu_ms") if k in lag}
+            for lag in lags
+        ],
     }
     out["rounds"] = [
         {
@@ -732,13 +740,18 @@ def table(latency: dict) -> str:
         ):
             rows.append(
                 f"{label} {what} a packet (median of {cpu['rounds']} rounds): "
-                + ", ".join(f"{n} {f(v.get(key))}" for n, v in med.items())
+                + ", ".join(f"{n} {f(v.get(key, v.get(key.replace('_over_idle', ''))))}" for n, v in med.items())
             )
     lag = latency.get("recorder_lag", {})
     if "p99" in lag:
         rows.append(
             f"recorder lag (receive -> write, worst round): p50 {f(lag['p50'])} p99 {f(lag['p99'])} "
-            f"max {f(lag['max'])} ms"
+            f"max {f(lag['max'])} ms; the writer's longest flush / batch (wall, CPU) ms per round: "
+            + "; ".join(
+                f"{f(w.get('flush_ms_max'))}, {f(w.get('flush_cpu_ms'))} / {f(w.get('batch_ms_max'))}, "
+                f"{f(w.get('batch_cpu_ms'))}"
+                for w in lag.get("writer_rounds", [])
+            )
         )
     for label, r in latency["packet_to_command"].items():
         if r.get("superseded_by_bridge"):

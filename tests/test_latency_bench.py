@@ -148,6 +148,8 @@ def test_bench_run_with_latency_writes_the_latency_key_and_keeps_the_others(tmp_
     assert floor["three_hops"]["samples"] > 0 and floor["paced_step"]["samples"] > 0
     assert floor["p50"] == pytest.approx(floor["three_hops"]["p50"] + floor["paced_step"]["p50"])
     assert 0 <= lat["recorder_lag"]["p50"] <= lat["recorder_lag"]["p99"] <= lat["recorder_lag"]["max"]
+    (writer,) = lat["by_bus_auth"]["usrpwd"]["recorder_lag"]["writer_rounds"]  # one round: its writer's worst
+    assert writer["batch_ms_max"] > 0 and writer["flush_ms_max"] > 0 and writer["flush_cpu_ms"] >= 0
     for label, pk in lat["packets"].items():  # every accepted sample's controller state was recorded, or counted lost
         assert pk["controllers_recorded"] + lat["packet_to_recorder"][label]["lost"] >= pk["accepted"]
     assert all(v is None or isinstance(v, bool) for v in lat["meets_targets"].values())

@@ -141,6 +141,12 @@ class RecorderStats:
     deletes: int = 0
     flushes: int = 0
     batches: int = 0  # what the receive thread handed over: one per wake-up of the writer at most
+    # Where a lag spike comes from: the writer's longest flush and longest batch (wall time), each with the writer
+    # thread's CPU time over it; wall far over CPU is the thread blocked (the disk, a core) rather than working.
+    flush_us_max: int = 0
+    flush_cpu_us: int = 0
+    batch_us_max: int = 0
+    batch_cpu_us: int = 0
     max_queue: int = 0  # messages received and not yet recorded, the most seen at a flush
     foxglove_steps_skipped: int = 0  # planner steps the 3D channels left out (foxglove_rate.py)
     foxglove_targets_skipped: int = 0  # payload targets the same
@@ -294,6 +300,14 @@ class Recorder:
                 self._record_batch(writer, item)
 
     def _record_batch(self, writer: LogWriter, batch: list[tuple[int, zenoh.Sample]]) -> bool:
+        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+        wrote = self._record_slices(writer, batch)
+        wall = (time.perf_counter_ns() - t0) // 1000
+        if wall > self.stats.batch_us_max:
+            self.stats.batch_us_max, self.stats.batch_cpu_us = wall, (time.thread_time_ns() - c0) // 1000
+        return wrote
+
+    def _record_slices(self, writer: LogWriter, batch: list[tuple[int, zenoh.Sample]]) -> bool:
         wrote = False
         # the lag is taken per slice: a long batch's first message is written well before its last
         for start in range(0, len(batch), LAG_SLICE):
@@ -377,6 +391,7 @@ class Recorder:
                 self.failed = str(e)
 
     def _flush(self, writer: LogWriter) -> bool:
+        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
         try:
             writer.flush()
         except OSError as e:
@@ -384,6 +399,9 @@ class Recorder:
             self._error(f"flush failed: {e}")
             return False
         self.stats.flushes += 1
+        wall = (time.perf_counter_ns() - t0) // 1000
+        if wall > self.stats.flush_us_max:
+            self.stats.flush_us_max, self.stats.flush_cpu_us = wall, (time.thread_time_ns() - c0) // 1000
         return True
 
     def _topic(self, key: str) -> tuple[Topic, str | None] | None:
