@@ -199,7 +199,7 @@ def test_a_burst_is_taken_as_one_batch_after_the_linger_and_every_message_is_wri
             assert until(lambda: rec.counts[pub.key] == len(sent))
         assert rec.stats.batches - batches <= 5  # a straggling warm-up's batch included; without a linger up to 30
         # the longest batch so far, wall and the writer's CPU over it (one thread: never more CPU than wall)
-        assert 0 < rec.stats.batch_us_max and 0 <= rec.stats.batch_cpu_us <= rec.stats.batch_us_max + 1000
+        assert rec.stats.batch_us_max > 0 and 0 <= rec.stats.batch_cpu_us <= rec.stats.batch_us_max + 1000
     log = read_log(rec.path)
     assert log.by_topic("payload_target") == sent
     times = log.log_times("payload_target")
