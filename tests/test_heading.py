@@ -171,8 +171,9 @@ def test_for_cell_takes_the_rest_geometry_and_the_cell_files_bounds():
 
 
 @pytest.mark.parametrize("free", [False, True])
-def test_held_joints_get_no_step_and_the_compiled_system_matches_the_reference(rng, free):
-    cell = CellModel.load("ur5_trio_diffdrive")
+@pytest.mark.parametrize("name", ["ur5_trio_diffdrive", "yumi_pair_diffdrive"])  # one-arm blocks; a coupled one
+def test_held_joints_get_no_step_and_the_compiled_system_matches_the_reference(rng, free, name):
+    cell = CellModel.load(name)
     ik = CellIK(cell)
     ik.hold = cell.rest_q[ik.diff_q] + rng.normal(0, 0.1, ik.diff_q.shape)
     q = cell.rest_q + rng.normal(0, 0.05, cell.nq)

@@ -91,6 +91,8 @@ CASES = (
         ("ur5_trio_omni", "D", "teleop", 120),
         ("yumi_pair_omni", "B", "teleop", 120),
         ("ur5_trio_diffdrive", "C", "teleop", 120),
+        # a coupled block with its base held: the curvature and the Newton system skip the held columns
+        ("yumi_pair_diffdrive", "B", "teleop", 120),
     ]
 )
 

@@ -53,11 +53,13 @@ def _beta(theta):
 
 @nb.njit(cache=True)
 def residual_curvature(
-    err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, out
+    err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, held, out
 ):
     """``out``'s (nq, nq) entries of every block b with ``curved[b]``: 2 w_err sum over the block's arms and their
     residual rows (the free mode drops each arm's row 3, as the objective does) of r * d2r / dq dq. Entries of
-    other blocks are left as they are."""
+    other blocks are left as they are. A ``held`` joint's row and column stay zero: the Newton system gives it a
+    unit row and column whatever its curvature (a differential-drive base the heading planner drives: 3 of each
+    arm's 10 columns, whose pairs were half of this term's work)."""
     Jinv = np.empty((3, 3))
     e = np.empty(3)
     for b in range(block_start.shape[0]):
@@ -94,6 +96,8 @@ def residual_curvature(
             beta, gamma = _beta(theta)
             m = 0  # the arm's columns (its chain's joints), in q's order, which is the chain's
             for k in range(s0, s1):
+                if held[k]:
+                    continue
                 nz = False
                 for i in range(6):
                     if jac_local[a, i, k] != 0.0:

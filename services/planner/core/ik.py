@@ -305,6 +305,7 @@ class CellIK:
             self.blocks.arm_ptr,
             self.blocks.arms,
             self._curved,
+            self.held,
             self._curv,
         )
         return self._curv

@@ -99,7 +99,7 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
     ) = ns
     if any_curved:
         residual_curvature(
-            err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, curv
+            err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, held, curv
         )
     newton_system(
         err,

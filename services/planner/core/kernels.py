@@ -134,9 +134,12 @@ def newton_system(
             r0 = 6 * a
             if several:
                 # an arm of a shared block: its Jacobian is zero on the other arms' joints, whose products add
-                # nothing; only its own columns are summed (in the same order)
+                # nothing; only its own columns are summed (in the same order), and of those not the held ones,
+                # whose rows and columns are replaced below
                 nl = 0
                 for j in range(n):
+                    if held[s + j]:
+                        continue
                     for row in range(6):
                         if jac[r0 + row, s + j] != 0.0:
                             live[nl] = j
