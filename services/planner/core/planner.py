@@ -200,10 +200,10 @@ class Planner:
         )
         self._starting = False  # start() settles with the bases held where they are
         self._q_before2: np.ndarray | None = None  # the solution of the frame before self.q_before's
-        # (nq,) the joints of a one-arm block whose base the heading planner drives (see _start_point)
+        # (nq,) the joints of a block whose base the heading planner drives (see _start_point)
         held = np.zeros(self.blocks.n, dtype=bool)
         held[self.ik.block_of[self.ik.diff_q.ravel()]] = True
-        self._held_block = (held & (np.diff(self.blocks.arm_ptr) == 1))[self.ik.block_of]
+        self._held_block = held[self.ik.block_of]
         self._any_held_block, self._all_held_block = bool(self._held_block.any()), bool(self._held_block.all())
         # the last step's solve (targets, regularisation target, D's free-angle terms), for advance_bases
         self._objective: tuple[list[pin.SE3], np.ndarray, FreeAngleTerms | None] | None = None
@@ -725,9 +725,14 @@ class Planner:
         if self._q_before2 is not None and self._any_held_block:
             # an arm on a base the heading planner drives answers the base's motion, which accelerates and turns
             # (jerk-bounded): its last motion's change is carried on as well (ur5_trio_diffdrive's Newton
-            # iterations on circle 1.41 -> 0.98 a frame, ur5_trio's 0.93; errors as before to 1e-4 mm). Not on a
-            # YuMi's coupled block, whose solves stop short of convergence: there the second difference carries
-            # the solver's slack, and carried on it took carry C's p99 from 140 to 537 mm (square2m A's 47 to 57 mm)
+            # iterations on circle 1.41 -> 0.98 a frame, ur5_trio's 0.93; errors as before to 1e-4 mm). A YuMi's
+            # coupled block too: on circle its base turns at its rate bound (1.9 rad/s) 11 % of the frames, its
+            # arms answering at up to 1.3 rad/s, and the linear guess missed their solution by their second
+            # difference, 4e-4 rad a frame (the omni YuMi's, solved with its base: 2e-6), two Newton iterations
+            # to close at the cell's 1e-7 residual. Carried on, yumi_pair_diffdrive's iterations a frame
+            # on circle A-D 2.31 / 2.99 / 3.00 / 1.97 -> 1.36 / 1.97 / 1.98 / 1.15, carry and square2m's every
+            # handle's mean and p99 as before to 1e-3 mm (docs/mobile_bases.md). Left out while its arms lost the
+            # payload (before its right wrists' rest moved), where it took carry C's p99 from 140 to 537 mm.
             change = motion - (self.q_before - self._q_before2)
             motion += change if self._all_held_block else np.where(self._held_block, change, 0.0)
         jumped = np.maximum.reduceat(np.abs(motion), self.ik.block_start) > MAX_PREDICTED_STEP
