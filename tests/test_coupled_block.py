@@ -340,3 +340,22 @@ def test_the_residual_curvature_makes_the_newton_hessian_the_objectives(free):
         np.testing.assert_allclose(gauss_newton + term, fd, rtol=1e-5, atol=1e-5)
         if noise == 0.0:  # near the solution the sum is positive definite: the model is the objective's
             np.testing.assert_array_equal(with_term, gauss_newton + term)
+
+
+def test_d_leaves_the_residual_curvature_out_of_a_held_bases_block_only():
+    """The diff-drive YuMi's D solves with Gauss-Newton's Hessian on its held blocks (B and C keep the term); the
+    omni YuMi's D keeps it."""
+    diff, omni = CellModel.load("yumi_pair_diffdrive"), CellModel.load("yumi_pair_omni")
+    b, d = Planner(diff, "B"), Planner(diff, "D")
+    assert b.ik._curved.all() and Planner(diff, "C").ik._curved.all() and not d.ik._curved.any()
+    assert Planner(omni, "D").ik._curved.all()
+    q = b.start()  # at B's solution, where its Newton model takes the term
+    d.ik.hold = b.ik.hold
+    targets = diff.handle_targets(diff.home)
+    rot_T, pos_t = np.array([t.rotation.T for t in targets]), np.array([t.translation for t in targets])
+    evs = []
+    for ik in (b.ik, d.ik):
+        evs.append(ik.evaluate(q, rot_T, pos_t))
+        ik.objective_reference(evs[-1], diff.rest_q, True)
+    np.testing.assert_array_equal(evs[0].grad, evs[1].grad)
+    assert np.abs(evs[0].hess - evs[1].hess).max() > 1e-3

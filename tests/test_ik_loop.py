@@ -93,6 +93,7 @@ CASES = (
         ("ur5_trio_diffdrive", "C", "teleop", 120),
         # a coupled block with its base held: the curvature and the Newton system skip the held columns
         ("yumi_pair_diffdrive", "B", "teleop", 120),
+        ("yumi_pair_diffdrive", "D", "teleop", 120),  # D leaves the curvature out of a held base's block
     ]
 )
 

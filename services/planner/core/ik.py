@@ -109,9 +109,13 @@ class IKResult:
 
 
 class CellIK:
-    def __init__(self, cell: CellModel, params: IKParams | None = None, compiled: bool = True):
+    def __init__(
+        self, cell: CellModel, params: IKParams | None = None, compiled: bool = True, held_curvature: bool = True
+    ):
         """``compiled``: solve with ik_loop's compiled loop wherever it covers the model and the objective (the
-        same results to the bit); False: always the Python reference loop (the tests compare the two)."""
+        same results to the bit); False: always the Python reference loop (the tests compare the two).
+        ``held_curvature``: False leaves the residuals' curvature out of the blocks whose base the heading planner
+        drives (scenario D's: see ``_curved``)."""
         self.cell = cell
         self.params = params or IKParams.from_cell(cell)
         self.model = cell.model
@@ -157,7 +161,16 @@ class CellIK:
         # of before on circle, carry and square2m (A-D); joint jerk p99 moved both ways (docs/mobile_bases.md).
         # Left out before, while its arms lost the payload on carry, where they ended up moved with any change to
         # the solve (carry B p99 125 -> 153 mm).
+        # Not in D's solves on a held base's block: there the free angle's spring curves the direction B and C left
+        # to the regulariser, so each arm's 7 joints leave it one direction (a fixed YuMi arm's, which takes no such
+        # term), and the term was work at every evaluation for nothing (yumi_pair_diffdrive D, Newton iterations a
+        # frame on circle 1.15 with it, 1.06 without; square2m 1.14 both; every handle's error as before to
+        # 1e-4 mm). The omni YuMi's D keeps it (1.001 iterations either way; its results stay as they were).
         self._curved = np.diff(blocks.arm_ptr) > 1
+        if not held_curvature:
+            held_blocks = np.zeros(blocks.n, dtype=np.bool_)
+            held_blocks[blocks.of[self.diff_q.ravel()]] = True
+            self._curved &= ~held_blocks
         self._any_curved = bool(self._curved.any())
         self._curv = np.zeros((cell.nq, cell.nq))
         self._coupled = blocks.coupled

@@ -118,7 +118,7 @@ class Planner:
         self.warm_start = warm_start or cell.config.ik.warm_start
         if self.warm_start not in WARM_STARTS:
             raise ValueError(f"unknown warm start {self.warm_start!r}; choose one of {', '.join(WARM_STARTS)}")
-        self.ik = CellIK(cell, ik_params)
+        self.ik = CellIK(cell, ik_params, held_curvature=scenario != "D")
         mp = cell.config.manipulability
         self.blocks = self.ik.blocks
         self.manip = ManipulabilityStep(
