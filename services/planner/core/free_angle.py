@@ -39,7 +39,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 from kinematics.blocks import Blocks
 from schemas.cell import FreeAngleConfig
 
-from . import kernels, manip_gradient, steer_kernels
+from . import kernels, manip_gradient, rate_profile, steer_kernels
 
 
 @dataclass(frozen=True)
@@ -401,7 +401,8 @@ class FreeAngleController:
 
     def update(self, phi: np.ndarray, slope: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
         """The next frame's reference angle per arm, from the angle the IK reached and the slope of log m there;
-        ``rates``: ``wanted_rates(phi, slope)`` where the caller has computed it (the planner's compiled frame)."""
+        ``rates``: ``wanted_rates(phi, slope)`` where the caller has computed it (the planner's compiled frame;
+        the arms not switching then take ruckig's rate profile compiled, rate_profile.py, the same doubles)."""
         p = self.p
         if p.formulation == "objective":
             rate = np.zeros(self.n) if self._phi_last is None or dt <= 0 else (phi - self._phi_last) / dt
@@ -418,12 +419,22 @@ class FreeAngleController:
             return np.where(idle, phi, self.ref)
         self._phi_last = phi
         rate_max = p.max_rate
-        phis = phi.tolist()
-        rates_l = self.wanted_rates(phi, slope) if rates is None else rates.tolist()
-        # no arm switching: the arms' rate loops in one ruckig call; else one call an arm (a 3-arm problem with
-        # a switching arm's interface Position cost more than the three, measured)
+        # the compiled frame's caller: every arm not switching along its rate profile in one call (ruckig's own
+        # doubles, rate_profile.py), which says whether it covered them; the switching arms below, as before
+        compiled = rates is not None and rate_profile.rate_profiles(
+            self.omega, self.accel, rates, self.switching, dt, rate_max, p.max_accel, p.max_jerk
+        )
         switching = self.switching.tolist()
-        if any(switching) or not self._profile_all(phis, rates_l, dt):
+        phis = phi.tolist()
+        rates_l: list[float] = []
+        if compiled:
+            per_arm = any(switching)
+        else:
+            rates_l = self.wanted_rates(phi, slope) if rates is None else rates.tolist()
+            # no arm switching: the arms' rate loops in one ruckig call; else one call an arm (a 3-arm problem
+            # with a switching arm's interface Position cost more than the three, measured)
+            per_arm = any(switching) or not self._profile_all(phis, rates_l, dt)
+        if per_arm:
             omegas, accels, targets = self.omega.tolist(), self.accel.tolist(), self.target.tolist()
             for a in range(self.n):
                 phi_a = phis[a]
@@ -431,8 +442,8 @@ class FreeAngleController:
                     omegas[a], accels[a] = self._profile_one(phi_a, omegas[a], accels[a], dt, targets[a], 0.0)
                     if abs(targets[a] - phi_a) < p.arrive and abs(omegas[a]) < 0.05 * rate_max:
                         self.switching[a] = False
-                    continue
-                omegas[a], accels[a] = self._profile_one(phi_a, omegas[a], accels[a], dt, None, rates_l[a])
+                elif not compiled:
+                    omegas[a], accels[a] = self._profile_one(phi_a, omegas[a], accels[a], dt, None, rates_l[a])
             self.omega[:], self.accel[:] = omegas, accels
         # never further out than the bound or than the angle already reached (the IK's own bound may hold it
         # a little past the reference's: clipping it back in would be a jump)
