@@ -12,7 +12,12 @@ the payload at home turned by phi:
 - **continued** (``continued``): phi from 0 in 0.5 degree steps with r = 0.6 m - approach sin^2(phi), each solve
   started at the last one's solution, the first at the planner's settled start (the arms as a replay moves them,
   on the branch they start on): the relative
-  yaw at which an arm first leaves its handle by more than 1 mm, and the joints then within the IK's limit margin.
+  yaw at which an arm first leaves its handle by more than 1 mm, and the joints then within the IK's limit margin;
+- **continued beside** (``beside``): the same, with the base (heading still held) moved to the side of its handles
+  as well: the payload's centre at ``along = R_REST - r_h (1 - cos phi) - approach sin^2 phi`` ahead of it and
+  ``gain r_h sin phi`` to its side, ``r_h`` the centre's distance to the mean of the robot's two handles at home.
+  ``gain`` 1 and ``approach`` 0 is where the heading planner's reference (the handles' mean minus its rest offset)
+  puts a base that has not turned; larger gains put it further to its handles' side.
 
     python -m analysis.yumi_reach --out docs/results/mobile/reach [--scenarios A,B]
 
@@ -42,6 +47,8 @@ ROBOT = "yumi_a"
 R_GRID = np.round(np.arange(0.30, 0.701, 0.02), 3)
 PHI_GRID_DEG = np.arange(-90.0, 90.1, 5.0)
 APPROACHES = (0.0, 0.1, 0.18, 0.25)  # m nearer at a quarter turn
+GAINS = (1.0, 1.5, 2.0, 2.5, 3.0)  # beside: the base's offset to its handles' side over the handles' own swing
+BESIDE_APPROACHES = (0.0, 0.1, 0.2)  # m nearer at a quarter turn, beside the handles' swing
 LOST_MM = 1.0
 
 
@@ -59,14 +66,21 @@ class Reach:
         self.arm_q = np.concatenate([self.cell.arms[i].q_idx[3:] for i in self.base.arms])
         # where a replay's arms start: the planner's settled start at home (its multi-start IK, then the scenario's)
         self.start = Planner(self.cell, scenario).start()
+        # the payload's centre to the mean of the robot's handles at home [m]
+        targets = self.cell.handle_targets(self.cell.home)
+        mean = np.mean([targets[i].translation[:2] for i in self.base.arms], axis=0)
+        self.r_h = float(np.linalg.norm(mean - self.cell.home.translation[:2]))
 
-    def solve(self, r: float, phi: float, seeds: list[np.ndarray], iterations: int = 100) -> tuple[float, np.ndarray]:
-        """The worst of the two arms' position errors [m] and the solution, the best over ``seeds``."""
+    def solve(
+        self, r: float, phi: float, seeds: list[np.ndarray], iterations: int = 100, side: float = 0.0
+    ) -> tuple[float, np.ndarray]:
+        """The worst of the two arms' position errors [m] and the solution, the best over ``seeds``; the payload's
+        centre ``r`` ahead of the base and ``side`` to its left."""
         home = self.cell.home.translation
         payload = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, phi), home.copy())
         targets = self.cell.handle_targets(payload)
         hold = self.hold.copy()
-        hold[self.row] = (home[0] - r, home[1], 0.0)
+        hold[self.row] = (home[0] - r, home[1] - side, 0.0)
         self.ik.hold = hold
         best = (np.inf, self.rest)
         for s in seeds:
@@ -126,6 +140,32 @@ def continued(reach: Reach, approach: float, sign: float) -> dict:
     }
 
 
+def beside(reach: Reach, gain: float, approach: float, sign: float, step_deg: float = 0.5) -> dict:
+    """phi from 0 towards ``sign`` * 90 degrees in ``step_deg`` steps, each solve from the last, the base (not
+    turned) with the payload's centre ``R_REST - r_h (1 - cos phi) - approach sin^2 phi`` ahead of it and
+    ``gain r_h sin phi`` to its left (its handles' side): where an arm first leaves its handle by more than
+    LOST_MM, how many degrees of the way are over it, the worst error on the way and the error at 90."""
+    q, lost, worst, e, over = reach.start, None, 0.0, 0.0, 0
+    for deg in np.arange(0.0, 90.0 + 1e-9, step_deg):
+        phi = np.deg2rad(sign * deg)
+        along = R_REST - reach.r_h * (1.0 - np.cos(phi)) - approach * np.sin(phi) ** 2
+        e, q = reach.solve(along, phi, [q], side=gain * reach.r_h * np.sin(phi))
+        e *= 1e3
+        worst = max(worst, e)
+        over += e > LOST_MM
+        if lost is None and e > LOST_MM:
+            lost = sign * deg
+    return {
+        "gain": gain,
+        "approach_m": approach,
+        "direction": sign,
+        "lost_at_deg": lost,
+        "over_deg": over * step_deg,
+        "worst_mm": worst,
+        "err_at_90_mm": e,
+    }
+
+
 def plot(results: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -161,17 +201,19 @@ def main(argv: list[str] | None = None) -> int:
         reach = Reach(cast(Scenario, s))
         err = grid(reach)
         cont = [continued(reach, a, sign) for sign in (1.0, -1.0) for a in APPROACHES]
+        side = [beside(reach, g, a, sign) for sign in (1.0, -1.0) for g in GAINS for a in BESIDE_APPROACHES]
         best = np.nanmin(err, axis=0)
         results[s] = {
             "grid_mm": err.round(4).tolist(),
             "best_over_r_mm": dict(zip(PHI_GRID_DEG.tolist(), best.round(4).tolist())),
             "continued": cont,
+            "beside": side,
         }
-        for c in cont:
+        for c in cont + side:
             print(s, c)
         print(s, "pose by pose, best over r [mm]:", {int(p): round(float(b), 3) for p, b in zip(PHI_GRID_DEG, best)})
     args.out.mkdir(parents=True, exist_ok=True)
-    meta = {"cell": CELL, "robot": ROBOT, "r_m": R_GRID.tolist(), "phi_deg": PHI_GRID_DEG.tolist()}
+    meta = {"cell": CELL, "robot": ROBOT, "r_m": R_GRID.tolist(), "phi_deg": PHI_GRID_DEG.tolist(), "r_h_m": reach.r_h}
     (args.out / "yumi_reach.json").write_text(json.dumps(meta | {"scenarios": results}, indent=1) + "\n")
     plot(results, args.out / "yumi_reach.png")
     return 0

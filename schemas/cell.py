@@ -65,6 +65,20 @@ BaseKind = Literal["omni", "diff_drive"]
 BASE_JERK_RISE_S = 0.05
 
 
+class FollowTurn(Strict):
+    """diff_drive, heading planner: where the base stands while the payload turns relative to its start. The
+    base's reference is its handles' mean minus its rest offset (the handles' swing about the payload's centre
+    followed as it is); with this, ``gain`` times that swing's sideways part and ``approach`` sin^2(yaw) nearer
+    the payload's centre, the offset moving no more than tan(``slope_deg``) times the handles' planar travel a frame
+    (the reference's own heading swing), and while the payload is turned the base's heading within ``window_deg`` of
+    the payload's yaw relative to its start (services/planner/core/heading.py; measured: docs/mobile_bases.md)."""
+
+    gain: float = Field(ge=1, le=5, description="the sideways part of the handles' swing is followed this many times")
+    approach: float = Field(ge=0, le=0.5, description="m nearer the payload's centre at a quarter turn")
+    slope_deg: float = Field(gt=0, le=45, description="the offset's change over the handles' travel, at most [deg]")
+    window_deg: float = Field(gt=0, le=180, description="the payload's yaw relative to the base, at most [deg]")
+
+
 class MobileBaseConfig(Strict):
     """A planar mobile base under a robot: its x, y [m] and yaw [rad] in the cell frame are three joints of the
     cell's q (kinematics/cell_model.py), starting at the robot's ``base`` placement. ``omni`` moves in any planar
@@ -97,6 +111,9 @@ class MobileBaseConfig(Strict):
         description="diff_drive: the farthest the heading planner turns the base from its start heading [deg]; past "
         "it the base turns the other way round and drives backwards (default: the planner's, 135)",
     )
+    follow_turn: FollowTurn | None = Field(
+        default=None, description="diff_drive: where the base stands while the payload turns (default: its handles)"
+    )
 
     @model_validator(mode="after")
     def _positive(self) -> MobileBaseConfig:
@@ -108,6 +125,8 @@ class MobileBaseConfig(Strict):
             raise ValueError("turn_tie is the heading planner's: diff_drive bases only")
         if self.kind != "diff_drive" and self.wind_deg is not None:
             raise ValueError("wind_deg is the heading planner's: diff_drive bases only")
+        if self.kind != "diff_drive" and self.follow_turn is not None:
+            raise ValueError("follow_turn is the heading planner's: diff_drive bases only")
         return self
 
     @property

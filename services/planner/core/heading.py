@@ -78,6 +78,28 @@ HEADING_TAU_S = 0.05  # s: the turn rate for a heading error below the time-opti
 CARRY_S = 0.1
 
 
+# rad: a payload turned less than this from its start leaves the bases' headings unbounded by follow_turn's window
+# (square2m's and circle's payload never turns: their bases turn a quarter turn and more, their arms take it)
+FOLLOW_ON_RAD = np.deg2rad(10.0)
+YAW_ROUNDING_RAD = 1e-9
+
+
+@dataclass(frozen=True)
+class Follow:
+    """follow_turn (schemas/cell.py, FollowTurn) per base (k,): ``gain``, ``approach`` [m], ``slope`` (the tangent
+    of slope_deg; inf: unbounded), ``window`` [rad] (0: none); the swing's radius ``r_h`` [m] (the payload's centre
+    to the handles' mean at home), its unit direction ``u`` (k, 2) and the base's first arm's handle rotation at
+    home ``rot_home`` (k, 3, 3), from which the payload's yaw is measured."""
+
+    gain: np.ndarray
+    approach: np.ndarray
+    slope: np.ndarray
+    window: np.ndarray
+    r_h: np.ndarray
+    u: np.ndarray
+    rot_home: np.ndarray
+
+
 @dataclass(frozen=True)
 class BaseBounds:
     """Per base (k,): forward speed [m/s], turn rate [rad/s], their accelerations and jerks (the x and y bound
@@ -141,12 +163,31 @@ def _gather(positions, carried, counts, out):
 
 @nb.njit(cache=True)
 def _frame(
-    state, bounds, offsets, home, towards, winds, ring, ring_dt, meta, handles, dt, ref_dt, push, ahead, params, out
+    state,
+    bounds,
+    offsets,
+    home,
+    towards,
+    winds,
+    turned,
+    windows,
+    ring,
+    ring_dt,
+    meta,
+    handles,
+    dt,
+    ref_dt,
+    push,
+    ahead,
+    params,
+    out,
 ):
     """One frame of every base: ``state`` (k, 7: x, y, yaw, forward speed, turn rate, their accelerations) and
     the reference ring (``ring`` (W, k, 2), ``ring_dt`` (W,), ``meta`` [count, head]) updated in place, the new
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
-    ``winds`` (k,): how far each heading may turn from its start [rad]; ``params``: catch_up, min_speed, heading
+    ``winds`` (k,): how far each heading may turn from its start [rad]; ``turned`` (k,): the payload's yaw from its
+    start [rad], and ``windows`` (k,): the farthest each heading may be from its start plus that (0: unbounded);
+    ``params``: catch_up, min_speed, heading
     tau, centripetal share, tie, carry. ``push``: ``handles`` are a new reference, ``ref_dt`` seconds after the one
     before (the fit's time between them; the bases drive ``dt``); else the newest one, ``ahead`` seconds on along
     its fitted velocity, is followed: ``carry`` seconds at most, after which it holds there, at rest."""
@@ -247,6 +288,10 @@ def _frame(
             # circles would turn the base with it for ever, and its arm's pan the other way, to its limit)
             if abs(psi + dpsi - home[i]) > winds[i]:
                 dpsi = other
+        if windows[i] > 0.0:
+            # follow_turn: the payload's yaw relative to the base within the window, however the base would turn
+            mid_yaw = home[i] + turned[i]
+            dpsi = min(max(psi + dpsi, mid_yaw - windows[i]), mid_yaw + windows[i]) - psi
         # turn rate wanted: time-optimal at the acceleration bound, linear near the heading
         w_cap = yaw_rate
         if abs(v) > 1e-9:
@@ -303,9 +348,25 @@ class HeadingPlanner:
             jerk=np.array([j[0] if j is not None else b.jerk_bounds[0] for j, b in zip(jerk, mb)]),
             yaw_jerk=np.array([j[2] if j is not None else b.jerk_bounds[1] for j, b in zip(jerk, mb)]),
         )
+        follow = None
+        if any(b.follow_turn is not None for b in mb):
+            centre = cell.home.translation[:2]
+            swing = np.array([np.mean([home[a].translation[:2] for a in b.arms], axis=0) - centre for b in bases])
+            r_h = np.linalg.norm(swing, axis=1)
+            f = [b.follow_turn for b in mb]
+            follow = Follow(
+                gain=np.array([1.0 if x is None else x.gain for x in f]),
+                approach=np.array([0.0 if x is None else x.approach for x in f]),
+                slope=np.array([np.inf if x is None else np.tan(np.deg2rad(x.slope_deg)) for x in f]),
+                window=np.array([0.0 if x is None else np.deg2rad(x.window_deg) for x in f]),
+                r_h=r_h,
+                u=swing / np.maximum(r_h, 1e-12)[:, None],
+                rot_home=np.array([home[b.arms[0]].rotation for b in bases]),
+            )
         return cls(
             offsets,
             bounds,
+            follow=follow,
             arms=np.array([b.arms[0] for b in bases]),
             carried=[b.arms for b in bases],
             towards=np.array([b.config.turn_tie == "towards_handles" for b in bases]),
@@ -324,6 +385,7 @@ class HeadingPlanner:
         window: int = WINDOW,
         towards: np.ndarray | None = None,
         winds: np.ndarray | None = None,
+        follow: Follow | None = None,
     ):
         """``towards`` (k,) bool: the bases whose ties between a quarter turn either way (as far from the start
         heading) go the way whose arc drives towards their handles (default: none). ``winds`` (k,): how far each
@@ -370,6 +432,14 @@ class HeadingPlanner:
         self._ring = np.zeros((window, k, 2))  # the last references, newest at _meta[1] - 1
         self._ring_dt = np.zeros(window)
         self._meta = np.zeros(2, dtype=np.int64)  # references held, next slot
+        # follow_turn: the offsets followed now (the rest offsets themselves without it), the payload's yaw from its
+        # start and each heading's window about it, the handles' last planar position (their travel bounds the
+        # offsets' change)
+        self._follow = follow
+        self._offsets_now = self.offsets if follow is None else self.offsets.copy()
+        self._turned = np.zeros(k)
+        self._windows = np.zeros(k)
+        self._last_handles: np.ndarray | None = None
         self._home: np.ndarray | None = None  # the first reset's headings
         self._handles: np.ndarray | None = None  # the last step's
         self._ahead = 0.0  # s advanced since the last step
@@ -402,6 +472,7 @@ class HeadingPlanner:
             self._home = poses[:, 2].copy()
         self._meta[:] = 0
         self._handles = None
+        self._last_handles = None
         self._ahead = 0.0
 
     def reference(self, handles_xy: np.ndarray) -> np.ndarray:
@@ -411,8 +482,10 @@ class HeadingPlanner:
     def copy(self) -> HeadingPlanner:
         """An independent planner in the same state (a planner going on as another scenario)."""
         out = copy.copy(self)
-        for name in ("_state", "_ring", "_ring_dt", "_meta"):
+        for name in ("_state", "_ring", "_ring_dt", "_meta", "_turned", "_windows"):
             setattr(out, name, getattr(self, name).copy())
+        if self._follow is not None:
+            out._offsets_now = self._offsets_now.copy()
         return out
 
     def advance(self, dt: float) -> np.ndarray | None:
@@ -429,13 +502,19 @@ class HeadingPlanner:
         """``step`` from the cell's handle targets (every arm's; each base's own picked by ``carried``, the mean
         where a base carries more than one arm)."""
         if self._one_arm_each:
-            return self.step(np.array([targets[i].translation[:2] for i in self.arms]), dt)
-        xy = [np.mean([targets[i].translation[:2] for i in c], axis=0) for c in self.carried]
-        return self.step(np.array(xy), dt)
+            h = np.array([targets[i].translation[:2] for i in self.arms])
+        else:
+            h = np.array([np.mean([targets[i].translation[:2] for i in c], axis=0) for c in self.carried])
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if h.shape != (self.k, 2) or not np.isfinite(h).all():
+            raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
+        return self._push(h, dt, targets)
 
-    def step_positions(self, positions: np.ndarray, dt: float) -> np.ndarray:
+    def step_positions(self, positions: np.ndarray, dt: float, targets: list[pin.SE3] | None = None) -> np.ndarray:
         """``step_targets`` from the handle targets' positions (A, 3), the array the IK solves for (the planner
-        builds it once for both: from the SE3s it cost as much as the heading planner's own frame)."""
+        builds it once for both: from the SE3s it cost as much as the heading planner's own frame); ``targets``
+        (their SE3s) give follow_turn the payload's yaw (without them it is taken as unchanged)."""
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         pos = np.asarray(positions, dtype=float)
@@ -444,7 +523,7 @@ class HeadingPlanner:
         h = np.empty((self.k, 2))
         if not _gather(pos, self._carried, self._counts, h):
             raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
-        return self._push(h, dt)
+        return self._push(h, dt, targets)
 
     def step(self, handles_xy: np.ndarray, dt: float) -> np.ndarray:
         """The bases' poses (k, 3) after a frame of ``dt`` seconds towards the handles at ``handles_xy``."""
@@ -455,9 +534,11 @@ class HeadingPlanner:
             raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
         return self._push(h.copy(), dt)
 
-    def _push(self, h: np.ndarray, dt: float) -> np.ndarray:
+    def _push(self, h: np.ndarray, dt: float, targets: list[pin.SE3] | None = None) -> np.ndarray:
         """A frame towards the handles ``h`` (k, 2, checked, the planner's own from here on)."""
         self._handles = h
+        if self._follow is not None:
+            self._follow_turn(h, targets)
         # The reference came the time the bases drove since the one before: this frame's and what ``advance``
         # drove them meanwhile. (This frame's alone made the live fit see a target step's motion over the time
         # since the last catch-up command, up to 5x the payload's speed: the bases hunted, docs/mobile_bases.md.)
@@ -465,15 +546,45 @@ class HeadingPlanner:
         self._ahead = 0.0
         return self._run(h, dt, True, ref_dt)
 
+    def _follow_turn(self, h: np.ndarray, targets: list[pin.SE3] | None) -> None:
+        """follow_turn's offsets, yaw and windows for the handles ``h`` (k, 2) and their targets. The offset wanted
+        at the payload's yaw theta from its start: the rest offset, ``approach`` sin^2 theta further from the
+        payload's centre (the base nearer it) and ``gain - 1`` times the handles' sideways swing (r_h sin theta)
+        further to their side (the base beside its handles); the offset moves towards it by at most ``slope``
+        times the handles' planar travel since the last frame, so that the reference's path turns by no more than
+        slope_deg for it, and not at all while the payload stands."""
+        f = self._follow
+        assert f is not None
+        if targets is not None:
+            for i, a in enumerate(self.arms):
+                m = targets[a].rotation @ f.rot_home[i].T
+                self._turned[i] = math.atan2(m[1, 0], m[0, 0])
+        th = self._turned
+        # a payload that keeps its orientation leaves the offsets as they are, to the bit (the targets' rotations
+        # differ from home's by their products' rounding)
+        s = np.where(np.abs(th) > YAW_ROUNDING_RAD, np.sin(th), 0.0)
+        n = np.column_stack([-f.u[:, 1], f.u[:, 0]])
+        want = self.offsets + (f.approach * s * s)[:, None] * f.u - ((f.gain - 1.0) * f.r_h * s)[:, None] * n
+        travel = np.zeros(self.k) if self._last_handles is None else np.hypot(*(h - self._last_handles).T)
+        self._last_handles = h.copy()
+        step = want - self._offsets_now
+        size = np.hypot(step[:, 0], step[:, 1])
+        room = np.where(np.isinf(f.slope), np.inf, f.slope * travel)
+        scale = np.where(size > room, room / np.maximum(size, 1e-300), 1.0)
+        self._offsets_now = self._offsets_now + scale[:, None] * step
+        self._windows = np.where(np.abs(th) > FOLLOW_ON_RAD, f.window, 0.0)
+
     def _run(self, h: np.ndarray, dt: float, push: bool, ref_dt: float = 0.0) -> np.ndarray:
         out = np.empty((self.k, 3))
         _frame(
             self._state,
             self._bounds,
-            self.offsets,
+            self._offsets_now,
             self.home_yaw,
             self._towards,
             self._winds,
+            self._turned,
+            self._windows,
             self._ring,
             self._ring_dt,
             self._meta,

@@ -384,7 +384,7 @@ class Planner:
         positions = None  # the targets' positions, built once where the heading planner needs them too
         if self.heading is not None and not self._starting:
             positions = np.array([t.translation for t in targets])
-            self.ik.hold = self.heading.step_positions(positions, dt if base_dt_s is None else base_dt_s)
+            self.ik.hold = self.heading.step_positions(positions, dt if base_dt_s is None else base_dt_s, targets)
         if self.scenario == "D":
             return self._step_d(targets, dt, t0, positions)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
