@@ -50,7 +50,8 @@ robots:
     base: {xyz: [-0.6, 0.0, 0.1], rpy_deg: [0, 0, 0]}
     mobile_base: &diff {kind: diff_drive, velocity: [1.5, 2.0], acceleration: [1.5, 3.0], weight: 10000.0,
                         turn_tie: towards_handles, wind_deg: 113.0,
-                        follow_turn: {gain: 2.5, approach: 0.1, slope_deg: 15.0, window_deg: 85.0}}
+                        follow_turn: {gain: 2.5, approach: 0.1, slope_deg: 15.0, window_deg: 85.0,
+                                      standing_window_deg: 100.0}}
     arms:
       - &left
         name: yumi_a_left

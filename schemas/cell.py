@@ -71,12 +71,16 @@ class FollowTurn(Strict):
     followed as it is); with this, ``gain`` times that swing's sideways part and ``approach`` sin^2(yaw) nearer
     the payload's centre, the offset moving no more than tan(``slope_deg``) times the handles' planar travel a frame
     (the reference's own heading swing), and while the payload is turned the base's heading within ``window_deg`` of
-    the payload's yaw relative to its start (services/planner/core/heading.py; measured: docs/mobile_bases.md)."""
+    the payload's yaw relative to its start (``standing_window_deg`` of its start heading while the payload is
+    not turned; services/planner/core/heading.py; measured: docs/mobile_bases.md)."""
 
     gain: float = Field(ge=1, le=5, description="the sideways part of the handles' swing is followed this many times")
     approach: float = Field(ge=0, le=0.5, description="m nearer the payload's centre at a quarter turn")
     slope_deg: float = Field(gt=0, le=45, description="the offset's change over the handles' travel, at most [deg]")
     window_deg: float = Field(gt=0, le=180, description="the payload's yaw relative to the base, at most [deg]")
+    standing_window_deg: float | None = Field(
+        default=None, gt=0, le=180, description="the same while the payload is not turned (default: unbounded)"
+    )
 
 
 class MobileBaseConfig(Strict):

@@ -87,7 +87,8 @@ YAW_ROUNDING_RAD = 1e-9
 @dataclass(frozen=True)
 class Follow:
     """follow_turn (schemas/cell.py, FollowTurn) per base (k,): ``gain``, ``approach`` [m], ``slope`` (the tangent
-    of slope_deg; inf: unbounded), ``window`` [rad] (0: none); the swing's radius ``r_h`` [m] (the payload's centre
+    of slope_deg; inf: unbounded), ``window`` and ``standing`` (standing_window_deg) [rad] (0: none); the swing's
+    radius ``r_h`` [m] (the payload's centre
     to the handles' mean at home), its unit direction ``u`` (k, 2) and the base's first arm's handle rotation at
     home ``rot_home`` (k, 3, 3), from which the payload's yaw is measured."""
 
@@ -95,6 +96,7 @@ class Follow:
     approach: np.ndarray
     slope: np.ndarray
     window: np.ndarray
+    standing: np.ndarray
     r_h: np.ndarray
     u: np.ndarray
     rot_home: np.ndarray
@@ -291,7 +293,10 @@ def _frame(
         if windows[i] > 0.0:
             # follow_turn: the payload's yaw relative to the base within the window, however the base would turn
             mid_yaw = home[i] + turned[i]
-            dpsi = min(max(psi + dpsi, mid_yaw - windows[i]), mid_yaw + windows[i]) - psi
+            if psi + dpsi > mid_yaw + windows[i]:
+                dpsi = mid_yaw + windows[i] - psi
+            elif psi + dpsi < mid_yaw - windows[i]:
+                dpsi = mid_yaw - windows[i] - psi
         # turn rate wanted: time-optimal at the acceleration bound, linear near the heading
         w_cap = yaw_rate
         if abs(v) > 1e-9:
@@ -359,6 +364,12 @@ class HeadingPlanner:
                 approach=np.array([0.0 if x is None else x.approach for x in f]),
                 slope=np.array([np.inf if x is None else np.tan(np.deg2rad(x.slope_deg)) for x in f]),
                 window=np.array([0.0 if x is None else np.deg2rad(x.window_deg) for x in f]),
+                standing=np.array(
+                    [
+                        0.0 if x is None or x.standing_window_deg is None else np.deg2rad(x.standing_window_deg)
+                        for x in f
+                    ]
+                ),
                 r_h=r_h,
                 u=swing / np.maximum(r_h, 1e-12)[:, None],
                 rot_home=np.array([home[b.arms[0]].rotation for b in bases]),
@@ -572,7 +583,7 @@ class HeadingPlanner:
         room = np.where(np.isinf(f.slope), np.inf, f.slope * travel)
         scale = np.where(size > room, room / np.maximum(size, 1e-300), 1.0)
         self._offsets_now = self._offsets_now + scale[:, None] * step
-        self._windows = np.where(np.abs(th) > FOLLOW_ON_RAD, f.window, 0.0)
+        self._windows = np.where(np.abs(th) > FOLLOW_ON_RAD, f.window, f.standing)
 
     def _run(self, h: np.ndarray, dt: float, push: bool, ref_dt: float = 0.0) -> np.ndarray:
         out = np.empty((self.k, 3))

@@ -1,0 +1,123 @@
+"""follow_turn (schemas/cell.py, services/planner/core/heading.py): where a differential-drive base stands while
+the payload turns relative to it; yumi_pair_diffdrive's scenario A on carry's quarter turn (docs/mobile_bases.md)."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from kinematics.cell_model import CellModel, se3_from_xyz_quat
+from kinematics.trajectory import load_trajectory
+from schemas.cell import CellConfig, MobileBaseConfig, load_cell_file
+from services.planner.core.heading import HeadingPlanner
+from services.planner.core.planner import Planner
+
+CELL = "yumi_pair_diffdrive"
+DT = 1.0 / 144.0
+
+
+def _without_follow_turn() -> CellModel:
+    data = load_cell_file(CELL).model_dump(mode="json")
+    for r in data["robots"]:
+        r["mobile_base"]["follow_turn"] = None
+    return CellModel(CellConfig.model_validate(data))
+
+
+def _carry(cell: CellModel, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scenario A on carry's first ``seconds`` (the quarter turn and the start of its hold): per frame the
+    handles' position errors [m] (N, A) and q (N, nq)."""
+    traj = load_trajectory("trajectories/carry.csv")
+    home = cell.home
+    planner = Planner(cell, "A")
+    planner.start()
+    errs, qs = [], []
+    for k in range(int(seconds * 144)):
+        rel = se3_from_xyz_quat(traj.position[k], traj.quat_xyzw[k])
+        out = planner.step(home * rel, DT)
+        errs.append(out.pos_err)
+        qs.append(out.q)
+    return np.array(errs), np.array(qs)
+
+
+@pytest.mark.slow
+def test_scenario_a_holds_carrys_quarter_turn_that_the_handles_reference_lost():
+    """Followed from its handles (the rest offset), a YuMi's base came to stand 0.43 m behind and 0.17 m beside the
+    payload's centre at its quarter turn, out of A's reach: yumi_b_left lost its handle at t = 6 s (79.6 mm p99 over
+    carry). With follow_turn the bases stand beside their handles and nearer (the cell file): every handle within
+    0.5 mm over the whole of carry (measured 0.497 mm p99), no sideways motion, within the bases' bounds."""
+    errs, qs = _carry(CellModel.load(CELL), 7.5)
+    assert errs.max() < 1e-3
+    cell = CellModel.load(CELL)
+    for b in cell.bases:
+        x = qs[:, b.q_idx]
+        d = np.diff(x, axis=0)
+        mid = x[:-1, 2] + 0.5 * d[:, 2]
+        assert (np.abs(np.cos(mid) * d[:, 1] - np.sin(mid) * d[:, 0]) / DT).max() <= 1e-6
+        assert (np.abs(d) / DT / cell.arms[b.arms[0]].velocity[:3]).max() <= 1.0
+    old, _ = _carry(_without_follow_turn(), 7.5)
+    assert old.max() > 20e-3
+
+
+def test_a_payload_that_keeps_its_orientation_leaves_the_bases_as_without_it_to_the_bit():
+    """A payload that never turns (square2m's, circle's) leaves the offsets at rest: the bases go where they went
+    without follow_turn, to the bit, for as long as standing_window_deg does not bound their headings (it does at
+    square2m's corners: their quarter turn overshot to 110 degrees)."""
+    with_it, without = HeadingPlanner.for_cell(CellModel.load(CELL)), HeadingPlanner.for_cell(_without_follow_turn())
+    cell = CellModel.load(CELL)
+    start = cell.rest_q[np.array([b.q_idx for b in cell.bases])]
+    for hp in (with_it, without):
+        hp.reset(start)
+    for k in range(600):
+        payload = cell.home * pin.SE3(np.eye(3), np.array([0.3 * k * DT, 0.1 * np.sin(k * DT), 0.0]))
+        targets = cell.handle_targets(payload)
+        pos = np.array([t.translation for t in targets])
+        np.testing.assert_array_equal(with_it.step_positions(pos, DT, targets), without.step_positions(pos, DT))
+
+
+def test_a_payload_turning_in_place_moves_no_offset_and_travel_bounds_the_change():
+    """The offset follows the payload's turn only as the handles travel (tan(slope_deg) times their planar travel a
+    frame): turned in place, the bases' references stay; carried on, they move by no more than that."""
+    cell = CellModel.load(CELL)
+    hp = HeadingPlanner.for_cell(cell)
+    hp.reset(cell.rest_q[np.array([b.q_idx for b in cell.bases])])
+    rest = hp._offsets_now.copy()
+    turned = cell.home * pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, np.pi / 2), np.zeros(3))
+    targets = cell.handle_targets(turned)
+    pos = np.array([t.translation for t in targets])
+    for _ in range(50):
+        hp.step_positions(pos, DT, targets)
+    np.testing.assert_array_equal(hp._offsets_now, rest)
+    np.testing.assert_allclose(hp._turned, np.pi / 2, atol=1e-9)
+    slope = np.tan(np.deg2rad(cell.config.robots[0].mobile_base.follow_turn.slope_deg))
+    for k in range(1, 700):
+        moved = cell.home * pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, np.pi / 2), np.array([0.002 * k, 0.0, 0.0]))
+        before = hp._offsets_now.copy()
+        targets = cell.handle_targets(moved)
+        hp.step_positions(np.array([t.translation for t in targets]), DT, targets)
+        step = np.hypot(*(hp._offsets_now - before).T)
+        assert np.all(step <= slope * 0.002 * (1 + 1e-9))
+    # at a quarter turn: gain x the handles' sideways swing beside them, approach nearer the payload's centre
+    f = cell.config.robots[0].mobile_base.follow_turn
+    assert np.hypot(*(hp._offsets_now - rest).T) == pytest.approx(np.hypot((f.gain - 1) * hp._follow.r_h, f.approach))
+
+
+def test_follow_turn_is_a_differential_drive_option_read_from_the_cell_file():
+    with pytest.raises(ValueError, match="diff_drive bases only"):
+        MobileBaseConfig(
+            kind="omni",
+            velocity=(1, 1),
+            acceleration=(1, 1),
+            weight=1,
+            follow_turn={"gain": 2, "approach": 0.1, "slope_deg": 15, "window_deg": 85},
+        )
+    with pytest.raises(ValueError):
+        MobileBaseConfig(
+            kind="diff_drive",
+            velocity=(1, 1),
+            acceleration=(1, 1),
+            weight=1,
+            follow_turn={"gain": 0.5, "approach": 0.1, "slope_deg": 15, "window_deg": 85},
+        )
+    hp = HeadingPlanner.for_cell(CellModel.load(CELL))
+    np.testing.assert_allclose(hp._follow.gain, 2.5)
+    np.testing.assert_allclose(hp._follow.r_h, 0.2 * np.cos(np.deg2rad(30)), atol=1e-9)
+    assert HeadingPlanner.for_cell(CellModel.load("ur5_trio_diffdrive"))._follow is None
