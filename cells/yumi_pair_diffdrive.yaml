@@ -18,6 +18,14 @@
 # relative yaw); at 113, a quarter turn and square2m's overshoot at its corners (110 degrees, which carry and
 # square2m never reach past), they turn back sooner: worst handle B 0.100 / 0.64 mm mean / p99, D 0.0011 / 0.0097 mm
 # (docs/mobile_bases.md).
+# follow_turn (scenario A, the full grasp): followed from its handles (the rest offset), a base stood 0.43 m behind
+# and 0.17 m beside the payload's centre at carry's quarter turn, where A's arms lose their handles (carry A worst
+# handle 18.3 / 79.6 mm mean / p99); analysis/yumi_reach.py's continued paths hold them both ways with the base
+# gain 2.5 times the handles' sideways swing beside them and 0.1 m nearer (0.43 m beside, 0.33 m behind). The offset
+# moves by at most tan(15 deg) of the handles' travel and the heading stays within 85 degrees of the payload's yaw
+# while it is turned, 100 degrees of its start while not (A's right arms lost the handles past 105-113 degrees on
+# square2m's corners and the circle): carry A 0.162 / 0.497, circle A 0.085 / 0.256, square2m A 0.467 / 5.42 mm;
+# slope and windows chosen on the replays, a narrow ridge (docs/mobile_bases.md, "A differential-drive YuMi").
 # Two ABB YuMi 1.2 m apart, facing each other across the payload (paper, Sec. IV-A): four arms.
 # yumi_body sits 0.1 m above the floor (the robot's foot, see robots/yumi). Each YuMi's two arms hold
 # handles 30 degrees either side of the line to the robot. The tool frame is the servo-gripper TCP (0.1142 m past
