@@ -116,6 +116,29 @@ class BaseBounds:
 
 
 @nb.njit(cache=True)
+def _follow_offsets(th, offsets, now, u, approach, gain, r_h, slope, window, standing, h, last, has_last, windows):
+    """HeadingPlanner._follow_turn's offsets ``now`` (k, 2, in place) and ``windows`` (k,, in place) for the
+    payload's yaw ``th`` from its start and the handles ``h`` (``last``: the frame before's, if ``has_last``).
+    Each base's operations in numpy's order, so the offsets are its to the bit."""
+    for i in range(th.shape[0]):
+        # a payload that keeps its orientation leaves the offsets as they are, to the bit (the targets' rotations
+        # differ from home's by their products' rounding)
+        s = math.sin(th[i]) if abs(th[i]) > YAW_ROUNDING_RAD else 0.0
+        a = approach[i] * s * s
+        g = (gain[i] - 1.0) * r_h[i] * s
+        want_x = offsets[i, 0] + a * u[i, 0] - g * -u[i, 1]
+        want_y = offsets[i, 1] + a * u[i, 1] - g * u[i, 0]
+        travel = math.hypot(h[i, 0] - last[i, 0], h[i, 1] - last[i, 1]) if has_last else 0.0
+        step_x, step_y = want_x - now[i, 0], want_y - now[i, 1]
+        size = math.hypot(step_x, step_y)
+        room = math.inf if math.isinf(slope[i]) else slope[i] * travel
+        scale = room / max(size, 1e-300) if size > room else 1.0
+        now[i, 0] = now[i, 0] + scale * step_x
+        now[i, 1] = now[i, 1] + scale * step_y
+        windows[i] = window[i] if abs(th[i]) > FOLLOW_ON_RAD else standing[i]
+
+
+@nb.njit(cache=True)
 def _stopping_rate(d, a, j):
     """The highest rate from which, at zero acceleration, a stop within ``d`` is possible under the acceleration
     ``a`` and the jerk ``j`` (the acceleration first ramps up at the jerk: d = v^2 / (2 a) + v a / (2 j))."""
@@ -570,20 +593,13 @@ class HeadingPlanner:
             for i, a in enumerate(self.arms):
                 m = targets[a].rotation @ f.rot_home[i].T
                 self._turned[i] = math.atan2(m[1, 0], m[0, 0])
-        th = self._turned
-        # a payload that keeps its orientation leaves the offsets as they are, to the bit (the targets' rotations
-        # differ from home's by their products' rounding)
-        s = np.where(np.abs(th) > YAW_ROUNDING_RAD, np.sin(th), 0.0)
-        n = np.column_stack([-f.u[:, 1], f.u[:, 0]])
-        want = self.offsets + (f.approach * s * s)[:, None] * f.u - ((f.gain - 1.0) * f.r_h * s)[:, None] * n
-        travel = np.zeros(self.k) if self._last_handles is None else np.hypot(*(h - self._last_handles).T)
+        last = self._last_handles
+        # compiled: as numpy on these (k,) arrays it cost ~40 us a frame, a third of a diff-drive YuMi's step
+        _follow_offsets(
+            self._turned, self.offsets, self._offsets_now, f.u, f.approach, f.gain, f.r_h, f.slope, f.window,
+            f.standing, h, h if last is None else last, last is not None, self._windows,
+        )  # fmt: skip
         self._last_handles = h.copy()
-        step = want - self._offsets_now
-        size = np.hypot(step[:, 0], step[:, 1])
-        room = np.where(np.isinf(f.slope), np.inf, f.slope * travel)
-        scale = np.where(size > room, room / np.maximum(size, 1e-300), 1.0)
-        self._offsets_now = self._offsets_now + scale[:, None] * step
-        self._windows = np.where(np.abs(th) > FOLLOW_ON_RAD, f.window, f.standing)
 
     def _run(self, h: np.ndarray, dt: float, push: bool, ref_dt: float = 0.0) -> np.ndarray:
         out = np.empty((self.k, 3))
