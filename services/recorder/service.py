@@ -3,7 +3,7 @@
     python -m services.recorder.service --cell ur5_trio --out logs/run.mcap   (or --out logs/ for a dated name)
 
 One wildcard subscriber takes ``teleop/<cell>/**`` into a zenoh FIFO channel (in zenoh, no Python per sample):
-a receive thread wakes when a sample is there, lets the burst it starts come in (``receive_linger_s``), stamps
+a receive thread wakes when a sample is there, lets the burst it starts come in (``receive_linger_s``, 0: off), stamps
 each with the time it takes it (the receive time: the first sample's exactly, the others' at most the linger
 late) and hands them over in one batch, however many came (so the GIL changes hands once a batch, not once a
 message, and the writer works on a burst after it, not amid it); one writer thread checks
@@ -68,8 +68,11 @@ FOXGLOVE_PERIOD_NS = 5_000_000
 # planner step's seven messages, a state tick's three, a headset packet's two) is then one batch and one writer
 # wake-up, written after the burst instead of amid it, while the control path's processes (bridge, router,
 # planner) want the cores for the same burst: on the 2-core bench machine the recorder woke about 9 times per
-# 144 Hz packet. The later samples' receive stamps are up to this much late.
-RECEIVE_LINGER_S = 0.003
+# 144 Hz packet. The later samples' receive stamps are up to this much late, which is why it is off by default: a
+# log's times must say when each message came (tests/test_e2e.py's tracking check compares the arms' states with
+# the newest handle target by log time, and failed on a fresh clone with 3 ms: 0.58 mm median for 0.5); with
+# --receive-linger 0.003 the recorder's CPU a packet is 18-30 % lower (README).
+RECEIVE_LINGER_S = 0.0
 # Messages of a batch whose receive-to-write lag is taken with one write time (the slice's end).
 LAG_SLICE = 64
 # Receive-to-write lag histogram: 0.1 ms bins up to 10 s (one more for anything later).
