@@ -18,7 +18,6 @@ import contextlib
 import logging
 import math
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -27,14 +26,14 @@ import zenoh
 
 from schemas.cell import CellFileError, load_cell_file
 from schemas.geometry import Pose
-from schemas.messages import PayloadTarget, PlannerStatus
+from schemas.messages import PayloadTarget
 from schemas.ranges import Speed, TimeoutS
 from services.runtime.argtypes import ranged
 from services.runtime.bus import (
     BusConfig,
+    FollowingWatch,
     HealthWatch,
     TypedPublisher,
-    TypedSubscriber,
     add_bus_arguments,
     bus_config_from_args,
     open_session,
@@ -111,15 +110,9 @@ def live_replay(
 
 def _wait_for_listeners(session, cell: str, pub: TypedPublisher, wait_for, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
-    following = threading.Event()
-
-    def on_status(status: PlannerStatus) -> None:
-        (following.set if status.phase == "following" else following.clear)()
-
     with contextlib.ExitStack() as stack:
-        if "planner" in wait_for:
-            # subscribed first, so the change to following is seen even if it comes while the tokens are awaited
-            stack.enter_context(TypedSubscriber(session, "planner_status", cell, on_status))
+        # opened first, so the change to following is seen even if it comes while the tokens are awaited
+        following = stack.enter_context(FollowingWatch(session, cell)) if "planner" in wait_for else None
         if wait_for:
             with HealthWatch(session, cell) as watch:
                 if not watch.wait_for(lambda alive: set(wait_for) <= alive, timeout_s):
@@ -128,7 +121,7 @@ def _wait_for_listeners(session, cell: str, pub: TypedPublisher, wait_for, timeo
                         f"after {timeout_s:g} s no health token from {', '.join(missing)} on cell "
                         f"{cell!r} (up: {', '.join(sorted(watch.alive)) or 'nobody'})"
                     )
-        if "planner" in wait_for and not following.wait(max(deadline - time.monotonic(), 0.0)):
+        if following is not None and not following.wait(deadline - time.monotonic()):
             raise TimeoutError(
                 f"after {timeout_s:g} s the planner is not following yet (planner/status: it is walking the arms "
                 "to its solution, or it predates that topic: --wait-for none skips the wait)"

@@ -457,6 +457,28 @@ def alive_services(session: zenoh.Session, cell: str, timeout: float = 1.0) -> s
     return names
 
 
+class FollowingWatch:
+    """Whether the planner's ``planner/status`` last said ``following`` (its walk to the start pose over). The
+    planner repeats its phase about once a second, so a watch opened late still learns it. A context manager."""
+
+    def __init__(self, session: zenoh.Session, cell: str):
+        self._following = threading.Event()
+        self._sub: TypedSubscriber = TypedSubscriber(session, "planner_status", cell, self._on_status)
+
+    def _on_status(self, status) -> None:
+        (self._following.set if status.phase == "following" else self._following.clear)()
+
+    def wait(self, timeout_s: float) -> bool:
+        """True once following, False if ``timeout_s`` passed first."""
+        return self._following.wait(max(timeout_s, 0.0))
+
+    def __enter__(self) -> FollowingWatch:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._sub.undeclare()
+
+
 class HealthWatch:
     """Tracks which services of a cell are up, from liveliness tokens appearing (PUT) and vanishing (DELETE)."""
 

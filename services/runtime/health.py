@@ -23,21 +23,20 @@ listen on it, so a check run while the pipeline starts cannot become the peer th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
 import sys
-import threading
 import time
 from collections.abc import Sequence
 
 import zenoh
 
-from schemas.messages import PlannerStatus
 from schemas.ranges import TimeoutS
 from services.runtime.argtypes import ranged
 from services.runtime.bus import (
     BusConfig,
+    FollowingWatch,
     HealthWatch,
-    TypedSubscriber,
     add_bus_arguments,
     bus_config_from_args,
     open_session,
@@ -63,23 +62,16 @@ def missing(bus: BusConfig, cell: str, services: Sequence[str], timeout_s: float
     :data:`WALKING` if the planner's status did not say ``following`` in that time."""
     wanted = set(services)
     deadline = time.monotonic() + timeout_s
-    follows = threading.Event()
-
-    def on_status(status: PlannerStatus) -> None:
-        (follows.set if status.phase == "following" else follows.clear)()
-
-    with open_session(bus.watcher()) as session, HealthWatch(session, cell) as watch:
-        status = TypedSubscriber(session, "planner_status", cell, on_status) if following else None
-        try:
-            # the watch's history query reports tokens already declared; a token declared later arrives as a PUT
-            watch.wait_for(lambda alive: wanted <= alive, timeout_s)
-            absent = wanted - set(watch.alive)
-            if status is not None and not follows.wait(max(deadline - time.monotonic(), 0.0)):
-                absent.add(WALKING)
-            return absent
-        finally:
-            if status is not None:
-                status.undeclare()
+    with contextlib.ExitStack() as stack:
+        session = stack.enter_context(open_session(bus.watcher()))
+        watch = stack.enter_context(HealthWatch(session, cell))
+        status = stack.enter_context(FollowingWatch(session, cell)) if following else None
+        # the watch's history query reports tokens already declared; a token declared later arrives as a PUT
+        watch.wait_for(lambda alive: wanted <= alive, timeout_s)
+        absent = wanted - set(watch.alive)
+        if status is not None and not status.wait(deadline - time.monotonic()):
+            absent.add(WALKING)
+        return absent
 
 
 def main(argv: list[str] | None = None) -> int:
