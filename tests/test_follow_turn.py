@@ -121,3 +121,36 @@ def test_follow_turn_is_a_differential_drive_option_read_from_the_cell_file():
     np.testing.assert_allclose(hp._follow.gain, 2.5)
     np.testing.assert_allclose(hp._follow.r_h, 0.2 * np.cos(np.deg2rad(30)), atol=1e-9)
     assert HeadingPlanner.for_cell(CellModel.load("ur5_trio_diffdrive"))._follow is None
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_the_compiled_frame_from_the_ik_arrays_is_step_positions_to_the_bit(follow):
+    """``step_arrays`` (the planner's: the targets as the IK takes them, one compiled call) drives the bases, turns
+    the offsets and keeps the state as ``step_positions`` with the targets does, to the bit, while the payload
+    turns and is carried (follow_turn's offsets and windows at work) and without follow_turn; a non-finite handle
+    is refused with nothing moved."""
+    cell = CellModel.load(CELL) if follow else _without_follow_turn()
+    a, b = HeadingPlanner.for_cell(cell), HeadingPlanner.for_cell(cell)
+    start = cell.rest_q[np.array([bs.q_idx for bs in cell.bases])]
+    for hp in (a, b):
+        hp.reset(start)
+    for k in range(900):
+        yaw = 0.6 * np.pi * min(1.0, k / 500)
+        payload = cell.home * pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), np.array([0.4 * k * DT, 0.0, 0.0]))
+        targets = cell.handle_targets(payload)
+        pos = np.array([t.translation for t in targets])
+        rot_T = np.array([t.rotation.T for t in targets])
+        np.testing.assert_array_equal(a.step_positions(pos, DT, targets), b.step_arrays(pos, rot_T, DT))
+        for name in ("_state", "_ring", "_ring_dt", "_meta", "_turned", "_windows", "_offsets_now", "_handles"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        if follow:
+            np.testing.assert_array_equal(a._last_handles, b._last_handles)
+    assert not follow or np.any(b._offsets_now != b.offsets)
+    before = b.pose
+    bad = pos.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        b.step_arrays(bad, rot_T, DT)
+    with pytest.raises(ValueError, match="dt must be"):
+        b.step_arrays(pos, rot_T, float("nan"))
+    np.testing.assert_array_equal(b.pose, before)

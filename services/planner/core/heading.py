@@ -345,6 +345,35 @@ def _frame(
         state[i, 3], state[i, 4], state[i, 5], state[i, 6] = v, omega, acc, alpha
 
 
+@nb.njit(cache=True)
+def _frame_arrays(positions, rot_T, carried, counts, h, last_out, follow, turn_args, frame_args, out):
+    """``HeadingPlanner.step_positions``' frame from the targets' positions ``positions`` (A, 3) and transposed
+    rotations ``rot_T`` (A, 3, 3, the IK's): the handles (``_gather``, into ``h`` and ``last_out``), with
+    ``follow`` the payload's yaw and follow_turn's offsets (``_follow_offsets``), and the bases' frame
+    (``_frame``) in one call, the same doubles as the Python path's three (the yaw's product is the same BLAS
+    call's). False (nothing moved) where a handle is not finite."""
+    if not _gather(positions, carried, counts, h):
+        return False
+    last_out[:] = h
+    turned = frame_args[6]
+    if follow:
+        arms, rot_home_T, offsets, now, u, approach, gain, r_h, slope, window, standing, last, has_last = turn_args
+        windows = frame_args[7]
+        for i in range(arms.shape[0]):
+            m = np.ascontiguousarray(rot_T[arms[i]].T) @ rot_home_T[i]
+            turned[i] = math.atan2(m[1, 0], m[0, 0])
+        _follow_offsets(
+            turned, offsets, now, u, approach, gain, r_h, slope, window, standing, h, last if has_last else h,
+            has_last, windows,
+        )  # fmt: skip
+    state, bounds, offsets_now, home, towards, winds, _, windows, ring, ring_dt, meta, dt, ref_dt, params = frame_args
+    _frame(
+        state, bounds, offsets_now, home, towards, winds, turned, windows, ring, ring_dt, meta, h, dt, ref_dt, True,
+        0.0, params, out,
+    )  # fmt: skip
+    return True
+
+
 class HeadingPlanner:
     """``reset(poses)`` with the bases' poses (k, 3: x, y, yaw), at rest; then ``step(handles_xy, dt)`` per frame
     with a planar handle position per base (k, 2): the bases' next poses (k, 3). ``arms``: which arm of the cell
@@ -476,6 +505,13 @@ class HeadingPlanner:
         self._last_handles: np.ndarray | None = None
         self._home: np.ndarray | None = None  # the first reset's headings
         self._handles: np.ndarray | None = None  # the last step's
+        # step_arrays' constants: the base arms' indices, follow_turn's home rotations transposed, its empty arguments
+        self._arms64 = self.arms.astype(np.int64)
+        self._rot_home_T: np.ndarray | None = None
+        self._no_turn = (
+            self._arms64, np.zeros((k, 3, 3)), self.offsets, self.offsets, np.zeros((k, 2)), *[np.zeros(k)] * 6,
+            np.zeros((k, 2)), False,
+        )  # fmt: skip
         self._ahead = 0.0  # s advanced since the last step
 
     @property
@@ -558,6 +594,39 @@ class HeadingPlanner:
         if not _gather(pos, self._carried, self._counts, h):
             raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
         return self._push(h, dt, targets)
+
+    def step_arrays(self, positions: np.ndarray, rot_T: np.ndarray, dt: float) -> np.ndarray:
+        """``step_positions`` with the targets' SE3s given as the IK takes them (``CellIK.target_arrays``: their
+        positions (A, 3) and transposed rotations (A, 3, 3)), in one compiled call: the same poses and state to
+        the bit. Its Python path's calls and checks cost a diff-drive YuMi ~10 us a frame, a tenth of its step."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if positions.shape[0] < self._n_arms or positions.shape[1:] != (3,) or rot_T.shape[1:] != (3, 3):
+            raise ValueError(f"the handle positions must be (at least {self._n_arms}, 3) numbers")
+        h, last, out = np.empty((self.k, 2)), np.empty((self.k, 2)), np.empty((self.k, 3))
+        f = self._follow
+        if f is None:
+            turn_args = self._no_turn
+        else:
+            had = self._last_handles
+            if self._rot_home_T is None:
+                self._rot_home_T = np.ascontiguousarray(f.rot_home.transpose(0, 2, 1))
+            turn_args = (
+                self._arms64, self._rot_home_T, self.offsets, self._offsets_now, f.u, f.approach, f.gain, f.r_h,
+                f.slope, f.window, f.standing, h if had is None else had, had is not None,
+            )  # fmt: skip
+        frame_args = (
+            self._state, self._bounds, self._offsets_now, self.home_yaw, self._towards, self._winds, self._turned,
+            self._windows, self._ring, self._ring_dt, self._meta, float(dt), self._ahead + dt, self._params,
+        )  # fmt: skip
+        if not _frame_arrays(positions, rot_T, self._carried, self._counts, h, last, f is not None, turn_args,
+                             frame_args, out):  # fmt: skip
+            raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
+        self._handles = h
+        if f is not None:
+            self._last_handles = last
+        self._ahead = 0.0
+        return out
 
     def step(self, handles_xy: np.ndarray, dt: float) -> np.ndarray:
         """The bases' poses (k, 3) after a frame of ``dt`` seconds towards the handles at ``handles_xy``."""

@@ -27,7 +27,7 @@ from kinematics.so3_kernels import pose_errors
 from kinematics.tool_frames import tool_kinematics
 
 from .curvature import residual_curvature
-from .kernels import newton_system
+from .kernels import COST, FULL, SKIP, newton_blocks
 
 ARMIJO_REL = 1.0 + 1e-12  # a trial point is worse where its cost exceeds cost * ARMIJO_REL + ARMIJO_ABS
 ARMIJO_ABS = 1e-18
@@ -72,9 +72,10 @@ def _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac):
 
 
 @nb.njit(cache=True)
-def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step):
-    """``CellIK.newton``: the residuals' curvature on the blocks that take it, the system, the decrement floor,
-    and no step for a block whose system is not finite."""
+def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, mode):
+    """``CellIK.newton`` for the blocks ``mode`` asks for (kernels.newton_blocks): the residuals' curvature on the
+    FULL blocks that take it, the system, the decrement floor, and no step for a block whose system is not
+    finite."""
     (
         q_ref,
         block_start,
@@ -98,10 +99,16 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
         any_curved,
     ) = ns
     if any_curved:
-        residual_curvature(
-            err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, held, curv
-        )
-    newton_system(
+        want = np.zeros(curved.shape[0], dtype=np.bool_)
+        any_want = False
+        for b in range(curved.shape[0]):
+            want[b] = curved[b] and mode[b] == FULL
+            any_want = any_want or want[b]
+        if any_want:
+            residual_curvature(
+                err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, want, held, curv
+            )
+    newton_blocks(
         err,
         jac,
         q,
@@ -130,15 +137,16 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
         gnorm,
         dec,
         step,
+        mode,
     )
     B = cost.shape[0]
     for b in range(B):
-        if dec[b] < floor:
+        if mode[b] == FULL and dec[b] < floor:
             gnorm[b] = 0.0
     bad = np.zeros(B, dtype=np.bool_)
     any_bad = False
     for j in range(step.shape[0]):
-        if not np.isfinite(step[j]):
+        if mode[block_of[j]] == FULL and not np.isfinite(step[j]):
             bad[block_of[j]] = True
             any_bad = True
     if any_bad:
@@ -153,8 +161,10 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
 @nb.njit(cache=True)
 def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed):
     """The line search's trial point into the ``_n`` buffers: q + alpha (per block) step, clipped to the limits,
-    evaluated, and its Newton system. ``fixed``: what stays over the loop (solve_loop's arguments and ``curv``)."""
-    block_of, lo, hi, tk, rot_T, pos_t, curv, ns, free, tangent, q_lin = fixed
+    evaluated, and its cost and gradient norm per block (COST: whether the step is wanted there, and so its
+    Hessian, the line search's verdict and the gradient tell: ``_settle``). ``fixed``: what stays over the loop
+    (solve_loop's arguments, ``curv`` and the COST modes)."""
+    block_of, lo, hi, tk, rot_T, pos_t, curv, ns, free, tangent, q_lin, costs = fixed
     for j in range(q.shape[0]):
         trial[j] = q[j] + alpha[block_of[j]] * step[j]
     _clip(trial, lo, hi, q_n)
@@ -174,7 +184,25 @@ def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n,
         gnorm_n,
         dec_n,
         step_n,
+        costs,
     )
+
+
+@nb.njit(cache=True)
+def _settle(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, converged, mode, res):
+    """At an accepted point whose cost and gradient norm are known (COST): the Newton system of the blocks that
+    go on, i.e. neither converged nor under ``res`` by their gradient, whose decrement floor and step only the
+    whole system gives; then every block's convergence. A block that stops here needs no step: its Hessian,
+    curvature and factor are left out, and its cost and gradient norm are what FULL would give, to the bit."""
+    any_full = False
+    for b in range(cost.shape[0]):
+        go_on = not converged[b] and not gnorm[b] < res
+        mode[b] = FULL if go_on else SKIP
+        any_full = any_full or go_on
+    if any_full:
+        _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, mode)
+    for b in range(cost.shape[0]):
+        converged[b] = converged[b] or gnorm[b] < res
 
 
 @nb.njit(cache=True)
@@ -192,8 +220,19 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
     q = q_init.copy()
     gnorm, dec, step = np.empty(B), np.empty(B), np.empty(nq)
     curv = np.zeros((nq, nq))  # the curved blocks' entries, rewritten at every evaluation
+    costs = np.full(B, COST, dtype=np.int8)
+    mode = np.empty(B, dtype=np.int8)
+    for b in range(B):
+        iterations[b] = 0
+        converged[b] = False
     _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac)
-    _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step)
+    _newton(
+        q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step, costs
+    )
+    _settle(
+        q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step,
+        converged, mode, residual,
+    )  # fmt: skip
     # the trial point's buffers; swapped with the current ones when a trial is taken
     q_n = np.empty(nq)
     rot_n, pos_n, jl_n = np.empty((A, 3, 3)), np.empty((A, 3)), np.empty((A, 6, nv))
@@ -203,10 +242,7 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
     active = np.empty(B, dtype=np.bool_)
     worse = np.zeros(B, dtype=np.bool_)
     alpha = np.empty(B)
-    fixed = (block_of, lo, hi, tk, rot_T, pos_t, curv, ns, free, tangent, q_lin)
-    for b in range(B):
-        iterations[b] = 0
-        converged[b] = gnorm[b] < residual
+    fixed = (block_of, lo, hi, tk, rot_T, pos_t, curv, ns, free, tangent, q_lin, costs)
     for _ in range(max_it):
         done = True
         for b in range(B):
@@ -250,8 +286,10 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
         cost, cost_n = cost_n, cost
         gnorm, gnorm_n = gnorm_n, gnorm
         step, step_n = step_n, step
-        for b in range(B):
-            converged[b] = converged[b] or gnorm[b] < residual
+        _settle(
+            q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step,
+            converged, mode, residual,
+        )  # fmt: skip
     # the solution into the caller's arrays (the swaps may have left it in the trial buffers)
     o_q, o_rot, o_pos, o_jl, o_err, o_jac, o_cost = out[0], out[1], out[2], out[3], out[4], out[5], out[6]
     o_q[:] = q

@@ -75,6 +75,108 @@ def _solve_factored(L, g, out):
 
 
 @nb.njit(cache=True)
+def _segments(n, s, held, jac, arm_ptr, block_arms, b, label, seg):
+    """The runs of block b's joints (s .. s + n) whose Hessian rows couple only among themselves: each held joint
+    alone (its unit row and column), each arm's own live joints (the arm's Jacobian nonzero there), as
+    ``seg[0..m]`` boundaries (m returned). Where a live joint is an arm's and another's (a base the IK solves), or
+    an arm's joints are not one run, the block is one run. Across runs the Hessian's entries are zero, so a
+    Cholesky factor over each run alone is the whole block's: its other entries are zeros, whose products
+    subtract nothing from the rest (the same doubles; only zeros may differ in sign)."""
+    for j in range(n):
+        label[j] = -2 if held[s + j] else -1
+    for ia in range(arm_ptr[b], arm_ptr[b + 1]):
+        a = block_arms[ia]
+        r0 = 6 * a
+        for j in range(n):
+            if held[s + j]:
+                continue
+            for row in range(6):
+                if jac[r0 + row, s + j] != 0.0:
+                    if label[j] >= 0:
+                        seg[0], seg[1] = 0, n
+                        return 1
+                    label[j] = ia
+                    break
+    m = 0
+    seg[0] = 0
+    for j in range(1, n):
+        if label[j] == -2 or label[j] != label[j - 1] or label[j] == -1:
+            m += 1
+            seg[m] = j
+    m += 1
+    seg[m] = n
+    # a label that comes back after another run: not one run of its own
+    for i in range(m):
+        li = label[seg[i]]
+        if li < 0:
+            continue
+        for k in range(i + 1, m):
+            if label[seg[k]] == li:
+                seg[0], seg[1] = 0, n
+                return 1
+    return m
+
+
+@nb.njit(cache=True)
+def _cholesky_pd_runs(H, floor, seg, m):
+    """``cholesky_pd`` over each run of ``seg`` alone (see ``_segments``)."""
+    for r in range(m):
+        a, e = seg[r], seg[r + 1]
+        for j in range(a, e):
+            s = H[j, j]
+            for k in range(a, j):
+                s -= H[j, k] * H[j, k]
+            if not s > floor[j]:
+                return False
+            d = np.sqrt(s)
+            H[j, j] = d
+            for i in range(j + 1, e):
+                t = H[i, j]
+                for k in range(a, j):
+                    t -= H[i, k] * H[j, k]
+                H[i, j] = t / d
+    return True
+
+
+@nb.njit(cache=True)
+def _cholesky_solve_runs(H, g, out, seg, m):
+    """``_cholesky_solve`` over each run of ``seg`` alone (see ``_segments``)."""
+    for r in range(m):
+        a, e = seg[r], seg[r + 1]
+        for j in range(a, e):
+            s = H[j, j]
+            for k in range(a, j):
+                s -= H[j, k] * H[j, k]
+            if s <= 1e-300:
+                s = 1e-300
+            d = np.sqrt(s)
+            H[j, j] = d
+            for i in range(j + 1, e):
+                t = H[i, j]
+                for k in range(a, j):
+                    t -= H[i, k] * H[j, k]
+                H[i, j] = t / d
+    _solve_factored_runs(H, g, out, seg, m)
+
+
+@nb.njit(cache=True)
+def _solve_factored_runs(L, g, out, seg, m):
+    """``_solve_factored`` over each run of ``seg`` alone (see ``_segments``)."""
+    for r in range(m):
+        a, e = seg[r], seg[r + 1]
+        for i in range(a, e):
+            t = g[i]
+            for k in range(a, i):
+                t -= L[i, k] * out[k]
+            out[i] = t / L[i, i]
+        for i in range(e - 1, a - 1, -1):
+            t = out[i]
+            for k in range(i + 1, e):
+                t -= L[k, i] * out[k]
+            out[i] = t / L[i, i]
+
+
+@nb.njit(cache=True)
 def newton_system(
     err,
     jac,
@@ -120,11 +222,93 @@ def newton_system(
     A block with ``curved[b]`` (one of several arms: curvature.py says why) adds ``curv``'s entries over its
     joints, the residuals' own curvature, to its Hessian where the sum stays positive definite (every Cholesky
     pivot above a tenth of the joint's 2 w_reg); else its Hessian is Gauss-Newton's, as on every other block."""
+    mode = np.full(block_start.shape[0], FULL, dtype=np.int8)
+    newton_blocks(
+        err,
+        jac,
+        q,
+        q_ref,
+        block_start,
+        block_stop,
+        arm_ptr,
+        block_arms,
+        lo_m,
+        hi_m,
+        w_err,
+        w_reg,
+        w_lim,
+        held,
+        free,
+        free_bound,
+        w_phi,
+        phi_ref,
+        w_m,
+        logm,
+        grad_m,
+        q_lin,
+        curv,
+        curved,
+        cost,
+        grad_norm,
+        decrement,
+        step,
+        mode,
+    )
+
+
+FULL = 2  # newton_blocks' modes per block: the whole system and its step
+COST = 1  # its cost and gradient norm only (decrement inf, step zero): a trial point the line search may refuse,
+# or one whose gradient says it has converged, needs no Hessian
+SKIP = 0  # nothing written
+
+
+@nb.njit(cache=True)
+def newton_blocks(
+    err,
+    jac,
+    q,
+    q_ref,
+    block_start,
+    block_stop,
+    arm_ptr,
+    block_arms,
+    lo_m,
+    hi_m,
+    w_err,
+    w_reg,
+    w_lim,
+    held,
+    free,
+    free_bound,
+    w_phi,
+    phi_ref,
+    w_m,
+    logm,
+    grad_m,
+    q_lin,
+    curv,
+    curved,
+    cost,
+    grad_norm,
+    decrement,
+    step,
+    mode,
+):
+    """``newton_system`` for the blocks ``mode[b]`` asks for: FULL, COST or SKIP. A block's cost and gradient
+    norm are the same doubles in FULL and COST; the decrement and step only FULL computes."""
     B = block_start.shape[0]
+    n_max = 0
     for b in range(B):
+        n_max = max(n_max, block_stop[b] - block_start[b])
+    label = np.empty(n_max, dtype=np.int64)
+    seg = np.empty(n_max + 1, dtype=np.int64)
+    for b in range(B):
+        if mode[b] == SKIP:
+            continue
+        full = mode[b] == FULL
         s, e = block_start[b], block_stop[b]
         n = e - s
-        H = np.zeros((n, n))
+        H = np.zeros((n, n)) if full else np.zeros((1, 1))
         g = np.zeros(n)
         c = 0.0
         several = arm_ptr[b + 1] - arm_ptr[b] > 1
@@ -154,18 +338,33 @@ def newton_system(
                         j = live[jl]
                         jj = jac[r0 + row, s + j]
                         g[j] += 2.0 * w_err * jj * r
-                        for kl in range(jl + 1):
-                            k = live[kl]
-                            H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
-            else:
-                for row in range(6):
-                    if free and row == 3:
-                        continue
-                    r = err[a, row]
-                    c += w_err * r * r
-                    for j in range(n):
-                        jj = jac[r0 + row, s + j]
-                        g[j] += 2.0 * w_err * jj * r
+                        if full:
+                            for kl in range(jl + 1):
+                                k = live[kl]
+                                H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
+                if free and w_phi[a] > 0.0:
+                    # over the arm's own live joints as well: elsewhere its row is zero (or held), and the
+                    # zeros it adds change no sum
+                    dp = err[a, 3] - phi_ref[a]
+                    c += w_phi[a] * dp * dp
+                    for jl in range(nl):
+                        j = live[jl]
+                        jj = jac[r0 + 3, s + j]
+                        g[j] += 2.0 * w_phi[a] * dp * jj
+                        if full:
+                            for kl in range(jl + 1):
+                                k = live[kl]
+                                H[j, k] += 2.0 * w_phi[a] * jj * jac[r0 + 3, s + k]
+                continue
+            for row in range(6):
+                if free and row == 3:
+                    continue
+                r = err[a, row]
+                c += w_err * r * r
+                for j in range(n):
+                    jj = jac[r0 + row, s + j]
+                    g[j] += 2.0 * w_err * jj * r
+                    if full:
                         for k in range(j + 1):
                             H[j, k] += 2.0 * w_err * jj * jac[r0 + row, s + k]
             if free and w_phi[a] > 0.0:
@@ -174,8 +373,9 @@ def newton_system(
                 for j in range(n):
                     jj = jac[r0 + 3, s + j]
                     g[j] += 2.0 * w_phi[a] * dp * jj
-                    for k in range(j + 1):
-                        H[j, k] += 2.0 * w_phi[a] * jj * jac[r0 + 3, s + k]
+                    if full:
+                        for k in range(j + 1):
+                            H[j, k] += 2.0 * w_phi[a] * jj * jac[r0 + 3, s + k]
         if w_m > 0.0:
             lin = logm[block_arms[arm_ptr[b]]]
             for ia in range(arm_ptr[b] + 1, arm_ptr[b + 1]):
@@ -196,24 +396,40 @@ def newton_system(
                     for j in range(n):
                         jj = jac[r0 + 3, s + j]
                         g[j] += 2.0 * w_lim * d * sgn * jj
-                        for k in range(j + 1):
-                            H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
+                        if full:
+                            for k in range(j + 1):
+                                H[j, k] += 2.0 * w_lim * jj * jac[r0 + 3, s + k]
         for j in range(n):
             qj = q[s + j]
             dq = qj - q_ref[s + j]
             c += w_reg[s + j] * dq * dq
             g[j] += 2.0 * w_reg[s + j] * dq
-            H[j, j] += 2.0 * w_reg[s + j]
+            if full:
+                H[j, j] += 2.0 * w_reg[s + j]
             d_lo = lo_m[s + j] - qj
             if d_lo > 0.0:
                 c += w_lim * d_lo * d_lo
                 g[j] -= 2.0 * w_lim * d_lo
-                H[j, j] += 2.0 * w_lim
+                if full:
+                    H[j, j] += 2.0 * w_lim
             d_hi = qj - hi_m[s + j]
             if d_hi > 0.0:
                 c += w_lim * d_hi * d_hi
                 g[j] += 2.0 * w_lim * d_hi
-                H[j, j] += 2.0 * w_lim
+                if full:
+                    H[j, j] += 2.0 * w_lim
+        if not full:
+            gn = 0.0
+            for j in range(n):
+                if held[s + j]:
+                    continue
+                gn += g[j] * g[j]
+            cost[b] = c
+            grad_norm[b] = np.sqrt(gn)
+            decrement[b] = np.inf
+            for j in range(n):
+                step[s + j] = 0.0
+            continue
         for j in range(n):
             for k in range(j):
                 H[k, j] = H[j, k]
@@ -225,6 +441,11 @@ def newton_system(
                     H[k, j] = 0.0
                 H[j, j] = 1.0
                 g[j] = 0.0
+        # the runs of joints the Hessian couples (a held base's block: its two arms apart); one run elsewhere
+        m = 1
+        seg[0], seg[1] = 0, n
+        if several:
+            m = _segments(n, s, held, jac, arm_ptr, block_arms, b, label, seg)
         factored = False  # Lf holds H's Cholesky factor already (the curved blocks' test made it)
         Lf = H
         if curved[b]:
@@ -239,7 +460,7 @@ def newton_system(
                     if not held[s + k]:
                         Hs[j, k] += curv[s + j, s + k]
             Lf = Hs.copy()
-            if cholesky_pd(Lf, floor):
+            if _cholesky_pd_runs(Lf, floor, seg, m):
                 H = Hs
                 factored = True  # every pivot above its floor: _cholesky_solve's factor, to the bit
         gn = 0.0
@@ -250,10 +471,10 @@ def newton_system(
         grad_norm[b] = np.sqrt(gn)
         x = np.zeros(n)
         if factored:
-            _solve_factored(Lf, g, x)
+            _solve_factored_runs(Lf, g, x, seg, m)
         else:
             Hc = H.copy()
-            _cholesky_solve(Hc, g, x)
+            _cholesky_solve_runs(Hc, g, x, seg, m)
         # A zone the step would enter but whose penalty is not active here is invisible to this model, so the
         # step leaps far past its edge. Solve once more with the penalty of every zone the step enters, as if
         # active (its Gauss-Newton model): the step then stops near the edge.
@@ -290,7 +511,7 @@ def newton_system(
                     g[j] -= 2.0 * w_lim * (qj - lo_m[s + j])
                     H[j, j] += 2.0 * w_lim
         if entered:
-            _cholesky_solve(H, g, x)
+            _cholesky_solve_runs(H, g, x, seg, m)
         dec = 0.0
         for j in range(n):
             step[s + j] = x[j]

@@ -381,16 +381,16 @@ class Planner:
         t0 = time.perf_counter()
         targets = self.cell.handle_targets(payload)
         dt = NOMINAL_FRAME_S if dt_s is None else dt_s
-        positions = None  # the targets' positions, built once where the heading planner needs them too
+        arrays = None  # the targets as the IK takes them, built once where the heading planner needs them too
         if self.heading is not None and not self._starting:
-            positions = np.array([t.translation for t in targets])
-            self.ik.hold = self.heading.step_positions(positions, dt if base_dt_s is None else base_dt_s, targets)
+            arrays = self.ik.target_arrays(targets)
+            self.ik.hold = self.heading.step_arrays(arrays[1], arrays[0], dt if base_dt_s is None else base_dt_s)
         if self.scenario == "D":
-            return self._step_d(targets, dt, t0, positions)
+            return self._step_d(targets, dt, t0, arrays)
         q_ref = {"rest": self.cell.rest_q, "previous": q_guess, "anchor": self.q_anchor}[self.regularization]
         if self.mobile:
             self.ik.base_ref = self.q
-        r: IKResult = self.ik.solve(targets, self._start_point(), q_ref, self.free, positions=positions)
+        r: IKResult = self.ik.solve(targets, self._start_point(), q_ref, self.free, arrays=arrays)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_ref)
@@ -535,7 +535,9 @@ class Planner:
     def _log_m(self, r: IKResult) -> tuple[np.ndarray, np.ndarray]:
         return manip_gradient.log_manipulability(r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop)
 
-    def _step_d(self, targets: list[pin.SE3], dt: float, t0: float, positions: np.ndarray | None = None) -> StepOutput:
+    def _step_d(
+        self, targets: list[pin.SE3], dt: float, t0: float, arrays: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> StepOutput:
         q_guess = self.q_guess
         if q_guess is None:
             raise RuntimeError("call start() before step()")
@@ -550,7 +552,8 @@ class Planner:
             np.minimum.at(per_block, self.blocks.arm_block, scale)
             tangent = (tangent[0], tangent[1] * per_block[self.ik.block_of])
         terms = self._terms(self.phi_ref, self.steer.w_phi(), tangent)
-        arrays = self.ik.target_arrays(targets, positions)  # the twin's solve takes them too
+        if arrays is None:  # the twin's solve takes them too
+            arrays = self.ik.target_arrays(targets)
         r = self.ik.solve(targets, start, q_guess, True, terms=terms, arrays=arrays)
         if not np.all(np.isfinite(r.q)):
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
