@@ -74,16 +74,18 @@ def pose_errors(
     pos_t: np.ndarray,
     err: np.ndarray,
     jac: np.ndarray,
+    jinv: np.ndarray,
 ) -> None:
     """Per arm a (tool pose rot[a], pos[a]; its LOCAL Jacobian jac_local[a]; target rot_T[a] = R*^T, pos_t[a]):
     err[a] = [p - p*, log3(R*^T R)] and rows 6a..6a+5 of jac its derivative: the linear rows in world axes
-    (R times the LOCAL linear rows), the angular ones Jlog3 times the LOCAL angular rows."""
+    (R times the LOCAL linear rows), the angular ones Jlog3 times the LOCAL angular rows; Jlog3 itself into
+    ``jinv[a]`` (the IK's residual curvature takes it again)."""
     nv = jac_local.shape[2]
-    J = np.empty((3, 3))
     w = np.empty(3)
     for a in range(rot.shape[0]):
         Rerr = rot_T[a] @ rot[a]
         log3(Rerr, w)
+        J = jinv[a]
         jlog3(w, J)
         for i in range(3):
             err[a, i] = pos[a, i] - pos_t[a, i]

@@ -55,7 +55,7 @@ def test_pose_errors_match_the_pinocchio_expression():
     M = data.oMf[fid]
     target = pin.SE3(pin.exp3(RNG.normal(size=3)), RNG.normal(size=3))
     jl = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL)
-    err, jac = np.empty((1, 6)), np.empty((6, model.nv))
+    err, jac, jinv = np.empty((1, 6)), np.empty((6, model.nv)), np.empty((1, 3, 3))
     c = np.ascontiguousarray  # the layout the IK passes: numba compiles one version for it
     so3_kernels.pose_errors(
         c(M.rotation)[None],
@@ -65,8 +65,10 @@ def test_pose_errors_match_the_pinocchio_expression():
         target.translation[None],
         err,
         jac,
+        jinv,
     )
     Rerr = target.rotation.T @ M.rotation
+    assert jinv[0] == pytest.approx(pin.Jlog3(Rerr), abs=1e-12)
     assert err[0] == pytest.approx(np.r_[M.translation - target.translation, pin.log3(Rerr)], abs=1e-12)
     lwa = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
     assert jac[:3] == pytest.approx(lwa[:3], abs=1e-12)

@@ -27,7 +27,6 @@ import numba as nb
 import numpy as np
 
 from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
-from kinematics.so3_kernels import jlog3
 
 _SERIES = 1e-2  # rad: below this beta and beta'/theta from their series (exact to ~1e-14 there)
 
@@ -53,29 +52,31 @@ def _beta(theta):
 
 @nb.njit(cache=True)
 def residual_curvature(
-    err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, held, out
+    err, jac, jac_local, rot, jinv, free, w_err, block_start, block_stop, arm_ptr, block_arms, curved, held, out
 ):
     """``out``'s (nq, nq) entries of every block b with ``curved[b]``: 2 w_err sum over the block's arms and their
     residual rows (the free mode drops each arm's row 3, as the objective does) of r * d2r / dq dq. Entries of
     other blocks are left as they are. A ``held`` joint's row and column stay zero: the Newton system gives it a
     unit row and column whatever its curvature (a differential-drive base the heading planner drives: 3 of each
-    arm's 10 columns, whose pairs were half of this term's work)."""
-    Jinv = np.empty((3, 3))
+    arm's 10 columns, whose pairs were half of this term's work). ``jinv`` (A, 3, 3): each arm's Jr^-1(e), as the
+    pose errors computed it (so3_kernels.pose_errors)."""
     e = np.empty(3)
+    n_max = 0
+    for b in range(block_start.shape[0]):
+        n_max = max(n_max, block_stop[b] - block_start[b])
+    cols = np.empty(n_max, dtype=np.int64)
+    W = np.empty((n_max, 3))  # omega (tool frame), per column of the arm
+    V = np.empty((n_max, 3))  # v (tool frame)
+    U = np.empty((n_max, 3))  # de / dq
+    Y = np.empty((n_max, 3))  # [e]x omega
+    Z = np.empty((n_max, 3))  # [e]x^2 omega
     for b in range(block_start.shape[0]):
         if not curved[b]:
             continue
         s0, s1 = block_start[b], block_stop[b]
-        n = s1 - s0
         for j in range(s0, s1):
             for k in range(s0, s1):
                 out[j, k] = 0.0
-        cols = np.empty(n, dtype=np.int64)
-        W = np.empty((n, 3))  # omega (tool frame), per column of the arm
-        V = np.empty((n, 3))  # v (tool frame)
-        U = np.empty((n, 3))  # de / dq
-        Y = np.empty((n, 3))  # [e]x omega
-        Z = np.empty((n, 3))  # [e]x^2 omega
         for ia in range(arm_ptr[b], arm_ptr[b + 1]):
             a = block_arms[ia]
             r0 = 6 * a
@@ -87,7 +88,7 @@ def residual_curvature(
             e[0], e[1], e[2] = err[a, 3], err[a, 4], err[a, 5]
             t0 = 0.0 if free else e[0]  # the rotation residual: the free mode has no row 3
             t1, t2 = e[1], e[2]
-            jlog3(e, Jinv)
+            Jinv = jinv[a]
             # rho = Jr^-1(e)^T r_rot
             h0 = Jinv[0, 0] * t0 + Jinv[1, 0] * t1 + Jinv[2, 0] * t2
             h1 = Jinv[0, 1] * t0 + Jinv[1, 1] * t1 + Jinv[2, 1] * t2

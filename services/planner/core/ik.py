@@ -93,6 +93,7 @@ class Evaluation:
     grad: np.ndarray | None = None  # (nq,)
     hess: np.ndarray | None = None  # (nq, nq)
     rot: np.ndarray | None = None  # (A, 3, 3) the tools' rotations
+    jinv: np.ndarray | None = None  # (A, 3, 3) Jr^-1 of each rotation error (so3_kernels.pose_errors)
 
 
 @dataclass
@@ -186,9 +187,9 @@ class CellIK:
     ) -> Evaluation:
         rot, pos, jac_local = self.tools.compute(q)
         A = self.A
-        err, jac = np.empty((A, 6)), np.empty((6 * A, self.model.nv))
-        so3_kernels.pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac)
-        ev = Evaluation(q, err, jac, jac_local, rot=rot)
+        err, jac, jinv = np.empty((A, 6)), np.empty((6 * A, self.model.nv)), np.empty((A, 3, 3))
+        so3_kernels.pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac, jinv)
+        ev = Evaluation(q, err, jac, jac_local, rot=rot, jinv=jinv)
         if terms is not None and terms.w_m > 0.0 and terms.tangent is None:
             ev.logm, ev.grad_logm = manip_gradient.log_manipulability(
                 jac_local, self.arm_start, self.arm_stop, terms.m_floor
@@ -306,11 +307,16 @@ class CellIK:
         """(nq, nq): w_err sum_i r_i Hessian(r_i) over every block of several arms (zero elsewhere), at ``ev``."""
         if ev.rot is None:
             raise RuntimeError("an evaluation without the tools' rotations")
+        if ev.jinv is None:  # a compiled solve's solution: its errors' Jr^-1 as pose_errors gives them
+            ev.jinv = np.empty((self.A, 3, 3))
+            for a in range(self.A):
+                so3_kernels.jlog3(np.ascontiguousarray(ev.err[a, 3:]), ev.jinv[a])
         curvature.residual_curvature(
             ev.err,
             ev.jac,
             ev.jac_local,
             ev.rot,
+            ev.jinv,
             bool(free),
             self.params.w_err,
             self.block_start,

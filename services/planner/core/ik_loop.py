@@ -47,7 +47,7 @@ def _clip(x, lo, hi, out):
 
 
 @nb.njit(cache=True)
-def _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac):
+def _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac, jinv):
     (parent, kind, idx_q, P_rot, P_trans, o_rot, o_trans, Jw, tool_joint, oMi, iMf, col_ptr, cols) = tk
     tool_kinematics(
         q,
@@ -68,11 +68,11 @@ def _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac):
         pos,
         jac_local,
     )
-    pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac)
+    pose_errors(rot, pos, jac_local, rot_T, pos_t, err, jac, jinv)
 
 
 @nb.njit(cache=True)
-def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, mode):
+def _newton(q, err, jac, jac_local, rot, jinv, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, mode):
     """``CellIK.newton`` for the blocks ``mode`` asks for (kernels.newton_blocks): the residuals' curvature on the
     FULL blocks that take it, the system, the decrement floor, and no step for a block whose system is not
     finite."""
@@ -106,7 +106,20 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
             any_want = any_want or want[b]
         if any_want:
             residual_curvature(
-                err, jac, jac_local, rot, free, w_err, block_start, block_stop, arm_ptr, block_arms, want, held, curv
+                err,
+                jac,
+                jac_local,
+                rot,
+                jinv,
+                free,
+                w_err,
+                block_start,
+                block_stop,
+                arm_ptr,
+                block_arms,
+                want,
+                held,
+                curv,
             )
     newton_blocks(
         err,
@@ -159,7 +172,7 @@ def _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
 
 
 @nb.njit(cache=True)
-def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed):
+def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, jv_n, cost_n, gnorm_n, dec_n, step_n, fixed):
     """The line search's trial point into the ``_n`` buffers: q + alpha (per block) step, clipped to the limits,
     evaluated, and its cost and gradient norm per block (COST: whether the step is wanted there, and so its
     Hessian, the line search's verdict and the gradient tell: ``_settle``). ``fixed``: what stays over the loop
@@ -168,13 +181,14 @@ def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n,
     for j in range(q.shape[0]):
         trial[j] = q[j] + alpha[block_of[j]] * step[j]
     _clip(trial, lo, hi, q_n)
-    _evaluate(q_n, tk, rot_T, pos_t, rot_n, pos_n, jl_n, err_n, jac_n)
+    _evaluate(q_n, tk, rot_T, pos_t, rot_n, pos_n, jl_n, err_n, jac_n, jv_n)
     _newton(
         q_n,
         err_n,
         jac_n,
         jl_n,
         rot_n,
+        jv_n,
         curv,
         ns,
         free,
@@ -189,7 +203,9 @@ def _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n,
 
 
 @nb.njit(cache=True)
-def _settle(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, converged, mode, res):
+def _settle(
+    q, err, jac, jac_local, rot, jv, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, converged, mode, res
+):
     """At an accepted point whose cost and gradient norm are known (COST): the Newton system of the blocks that
     go on, i.e. neither converged nor under ``res`` by their gradient, whose decrement floor and step only the
     whole system gives; then every block's convergence. A block that stops here needs no step: its Hessian,
@@ -200,7 +216,7 @@ def _settle(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, 
         mode[b] = FULL if go_on else SKIP
         any_full = any_full or go_on
     if any_full:
-        _newton(q, err, jac, jac_local, rot, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, mode)
+        _newton(q, err, jac, jac_local, rot, jv, curv, ns, free, q_lin, block_of, cost, gnorm, dec, step, mode)
     for b in range(cost.shape[0]):
         converged[b] = converged[b] or gnorm[b] < res
 
@@ -225,12 +241,14 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
     for b in range(B):
         iterations[b] = 0
         converged[b] = False
-    _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac)
+    jv, jv_n = np.empty((A, 3, 3)), np.empty((A, 3, 3))  # each arm's Jr^-1 of its rotation error
+    _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac, jv)
     _newton(
-        q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step, costs
-    )
+        q, err, jac, jac_local, rot, jv, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step,
+        costs,
+    )  # fmt: skip
     _settle(
-        q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step,
+        q, err, jac, jac_local, rot, jv, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step,
         converged, mode, residual,
     )  # fmt: skip
     # the trial point's buffers; swapped with the current ones when a trial is taken
@@ -255,7 +273,10 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
             alpha[b] = 1.0 if active[b] else 0.0
         found = False
         for _ls in range(HALVINGS):
-            _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed)
+            _trial(
+                q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, jv_n, cost_n, gnorm_n, dec_n, step_n,
+                fixed,
+            )  # fmt: skip
             any_worse = False
             for b in range(B):
                 worse[b] = (cost_n[b] > cost[b] * ARMIJO_REL + ARMIJO_ABS) and active[b]
@@ -273,7 +294,10 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
                 if worse[b]:
                     converged[b] = True
                     alpha[b] = 0.0
-            _trial(q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, cost_n, gnorm_n, dec_n, step_n, fixed)
+            _trial(
+                q, alpha, step, trial, q_n, rot_n, pos_n, jl_n, err_n, jac_n, jv_n, cost_n, gnorm_n, dec_n, step_n,
+                fixed,
+            )  # fmt: skip
         for b in range(B):
             if active[b]:
                 iterations[b] += 1
@@ -281,14 +305,15 @@ def solve_loop(q_init, rot_T, pos_t, tk, ns, free, tangent, q_lin, block_of, lo,
         rot, rot_n = rot_n, rot
         pos, pos_n = pos_n, pos
         jac_local, jl_n = jl_n, jac_local
+        jv, jv_n = jv_n, jv
         err, err_n = err_n, err
         jac, jac_n = jac_n, jac
         cost, cost_n = cost_n, cost
         gnorm, gnorm_n = gnorm_n, gnorm
         step, step_n = step_n, step
         _settle(
-            q, err, jac, jac_local, rot, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec, step,
-            converged, mode, residual,
+            q, err, jac, jac_local, rot, jv, curv, ns, free, q_lin if tangent else q, block_of, cost, gnorm, dec,
+            step, converged, mode, residual,
         )  # fmt: skip
     # the solution into the caller's arrays (the swaps may have left it in the trial buffers)
     o_q, o_rot, o_pos, o_jl, o_err, o_jac, o_cost = out[0], out[1], out[2], out[3], out[4], out[5], out[6]
