@@ -17,7 +17,6 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from kinematics.rotations import rot_z
 from schemas.ranges import AngleDeg, CoordinateM
 
 from .transform import Transform
@@ -40,13 +39,21 @@ class OperatorPlacement(BaseModel):
 
     def transform(self) -> Transform:
         """T_cell_xrorigin with the XR axes already swapped for the cell's."""
-        return Transform(rot_z(math.radians(self.yaw_deg)), np.array(self.offset_xyz, dtype=float))
+        half = math.radians(self.yaw_deg) / 2.0
+        return Transform.from_quat((0.0, 0.0, math.sin(half), math.cos(half)), self.offset_xyz)
 
 
-def xr_to_cell(xr: Transform, placement: OperatorPlacement = OperatorPlacement()) -> Transform:
-    """A controller pose in the headset's reference space -> the same pose in the cell frame, in cell axes."""
-    axes = Transform(XR_TO_CELL @ xr.rotation @ XR_TO_CELL.T, XR_TO_CELL @ xr.translation)
-    return placement.transform() @ axes
+def xr_to_cell(xr: Transform, placement: OperatorPlacement | Transform = OperatorPlacement()) -> Transform:
+    """A controller pose in the headset's reference space -> the same pose in the cell frame, in cell axes.
+    ``placement`` may be given as its transform (the bridge computes it once).
+
+    In plain floats: the change of basis C R_xr C^T turns the quaternion's axis by C and keeps its angle, so
+    (x, y, z, w) -> (-z, -x, y, w), and C t = (-t_z, -t_x, t_y)."""
+    x, y, z, w = xr.q
+    tx, ty, tz = xr.t
+    axes = Transform._of((-z, -x, y, w), (-tz, -tx, ty))
+    origin = placement if isinstance(placement, Transform) else placement.transform()
+    return origin @ axes
 
 
 def cell_to_xr(cell: Transform, placement: OperatorPlacement = OperatorPlacement()) -> Transform:

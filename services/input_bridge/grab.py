@@ -33,19 +33,21 @@ def grip_holds(grip: float, held: bool, grab_above: float = GRAB_ABOVE, release_
 
 
 class WorkspaceClamp:
-    """Clamps payload positions into a box and counts how many samples needed it."""
+    """Clamps payload positions into a box and counts how many samples needed it (plain floats: transform.py)."""
 
     def __init__(self, box: WorkspaceBox):
         self.lo = np.array(box.min, dtype=float)
         self.hi = np.array(box.max, dtype=float)
+        self._lo, self._hi = tuple(self.lo.tolist()), tuple(self.hi.tolist())
         self.clamped = 0
 
     def __call__(self, pose: Transform) -> tuple[Transform, bool]:
-        p = np.clip(pose.translation, self.lo, self.hi)
-        if np.array_equal(p, pose.translation):
+        (x, y, z), (lx, ly, lz), (hx, hy, hz) = pose.t, self._lo, self._hi
+        p = (min(max(x, lx), hx), min(max(y, ly), hy), min(max(z, lz), hz))
+        if p == pose.t:
             return pose, False
         self.clamped += 1
-        return Transform(pose.rotation, p), True
+        return pose.with_translation(p), True
 
     def contains(self, position) -> bool:
         p = np.asarray(position, dtype=float)

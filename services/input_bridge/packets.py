@@ -63,6 +63,7 @@ class BridgeCore:
         self.sessions_answered = 0
         self._replies = TokenBucket(SESSION_REPLIES_PER_S, int(SESSION_REPLIES_PER_S))
         self._last_quat: dict[str, object] = {}
+        self._operator = config.operator.transform()  # the XR origin in the cell frame, once
 
     @property
     def grabbed(self) -> bool:
@@ -127,7 +128,7 @@ class BridgeCore:
         self.filter.release(source)
 
     def _accept(self, packet: ControllerPacket) -> Accepted:
-        ctrl = xr_to_cell(Transform.from_xyz_quat(packet.position, packet.orientation), self.config.operator)
+        ctrl = xr_to_cell(Transform.from_xyz_quat(packet.position, packet.orientation), self._operator)
         controller = ctrl.to_pose(self._last_quat.get(packet.hand))
         self._last_quat[packet.hand] = controller.orientation.as_list()
         payload, event = None, None
