@@ -10,6 +10,7 @@ there): what the pipeline could not go below with its hops and its IK step alone
 
 from __future__ import annotations
 
+import os
 import socket
 import threading
 import time
@@ -28,6 +29,14 @@ FLOOR_PAYLOAD_BYTES = 300
 WARM_UP = 30
 
 
+def _say_ready(ready: Path, text: str) -> None:
+    """Write ``ready`` whole at once (a rename): the bench waits for it to exist and then reads it, and a file it
+    found before its text was in it once gave it an empty port."""
+    tmp = ready.with_name(ready.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, ready)
+
+
 def _wait_matching(pub, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while not pub.matching_status.matching:  # zenoh drops what is put before a subscriber is known
@@ -44,7 +53,7 @@ def udp_relay(bus: BusConfig, ready: Path, seconds: float) -> None:
         sock.settimeout(0.1)
         _wait_matching(pub, 30)
         freeze_heap()  # as the services do (lifecycle.freeze_heap): no full collection amid the floor
-        ready.write_text(str(sock.getsockname()[1]))
+        _say_ready(ready, str(sock.getsockname()[1]))
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             try:
@@ -72,7 +81,7 @@ def zenoh_relay(bus: BusConfig, ready: Path, seconds: float) -> None:
         sub = session.declare_subscriber(FLOOR_TARGET, forward)
         _wait_matching(pub, 30)
         freeze_heap()
-        ready.write_text("ready")
+        _say_ready(ready, "ready")
         done.wait(seconds)
         sub.undeclare()
         pub.undeclare()
