@@ -205,9 +205,10 @@ class TypedPublisher(Generic[M]):
         self._seq = 0
         self.published = 0
 
-    def next_header(self) -> Header:
-        """The header for the next message: call once per message put, just before building it."""
-        header = Header(seq=self._seq, stamp_ns=time.time_ns())
+    def next_header(self, stamp_ns: int | None = None) -> Header:
+        """The header for the next message: call once per message put, just before building it. ``stamp_ns``:
+        a stamp the caller took (a planner step's, shared by its messages); default now."""
+        header = Header(seq=self._seq, stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns)
         self._seq += 1
         return header
 
