@@ -47,6 +47,41 @@ def _clip(x, lo, hi, out):
 
 
 @nb.njit(cache=True)
+def extrapolate(
+    q_guess, q, q_before, q_before2, carried, held_block, all_held, block_start, block_of, max_step, lo, hi, out
+):
+    """Planner._start_point's warm start in one call, numpy's operations in its order (the same doubles): q_guess
+    plus the last motion q - q_before, with ``carried`` its change since (q_before - q_before2) added where
+    ``held_block`` (everywhere with ``all_held``), a block whose largest motion exceeds ``max_step`` not moved,
+    within lo..hi."""
+    n = q.shape[0]
+    motion = np.empty(n)
+    for j in range(n):
+        motion[j] = q[j] - q_before[j]
+    if carried:
+        for j in range(n):
+            change = motion[j] - (q_before[j] - q_before2[j])
+            motion[j] += change if all_held or held_block[j] else 0.0
+    B = block_start.shape[0]
+    jumped = np.zeros(B, dtype=np.bool_)
+    for b in range(B):
+        e = block_start[b + 1] if b + 1 < B else n
+        mx = abs(motion[block_start[b]])
+        nan = np.isnan(mx)
+        for j in range(block_start[b] + 1, e):
+            v = abs(motion[j])
+            nan = nan or np.isnan(v)
+            if v > mx:
+                mx = v
+        jumped[b] = not nan and mx > max_step  # np.maximum keeps a NaN, which exceeds nothing
+    for j in range(n):
+        if jumped[block_of[j]]:
+            motion[j] = 0.0
+        motion[j] = q_guess[j] + motion[j]
+    _clip(motion, lo, hi, out)
+
+
+@nb.njit(cache=True)
 def _evaluate(q, tk, rot_T, pos_t, rot, pos, jac_local, err, jac, jinv):
     (parent, kind, idx_q, P_rot, P_trans, o_rot, o_trans, Jw, tool_joint, oMi, iMf, col_ptr, cols) = tk
     tool_kinematics(

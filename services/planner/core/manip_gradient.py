@@ -37,10 +37,25 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
     Y = np.empty((6, n_max))
     col, y = np.empty(6), np.empty(6)
     sv, sw = np.empty(3), np.empty(3)
+    nz = np.empty(n_max, dtype=np.int64)
     for a in range(arm_start.shape[0]):
         s, e = arm_start[a], arm_stop[a]
-        n = e - s
-        kernels.jjt_into(jac_local, a, s, e, M)
+        # the arm's columns of its block (a YuMi on a base: the base's and its own, not the other arm's, whose
+        # zeros add nothing to J J^T, to Y or to the prefix sums: the same doubles over these alone)
+        n = 0
+        for c in range(s, e):
+            for i in range(6):
+                if jac_local[a, i, c] != 0.0:
+                    nz[n] = c
+                    n += 1
+                    break
+        for i in range(6):
+            for j in range(i + 1):
+                t = 0.0
+                for k in range(n):
+                    t += jac_local[a, i, nz[k]] * jac_local[a, j, nz[k]]
+                M[i, j] = t
+                M[j, i] = t
         for i in range(6):
             M[i, i] += floor
         L[:] = M
@@ -53,14 +68,14 @@ def log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm_out, grad_out):
         logm_out[a] = 0.5 * logdet
         for k in range(n):
             for i in range(6):
-                col[i] = jac_local[a, i, s + k]
+                col[i] = jac_local[a, i, nz[k]]
             kernels._solve_factored(L, col, y)
             for i in range(6):
                 Y[i, k] = y[i]
         sv[:] = 0.0  # sum_{i<j} y_i^v x w_i
         sw[:] = 0.0  # sum_{i<j} y_i^v x v_i + y_i^w x w_i
         for k in range(n):
-            c = s + k
+            c = nz[k]
             vx, vy, vz = jac_local[a, 0, c], jac_local[a, 1, c], jac_local[a, 2, c]
             wx, wy, wz = jac_local[a, 3, c], jac_local[a, 4, c], jac_local[a, 5, c]
             grad_out[c] += vx * sv[0] + vy * sv[1] + vz * sv[2] + wx * sw[0] + wy * sw[1] + wz * sw[2]
@@ -83,3 +98,20 @@ def log_manipulability(
     logm, grad = np.empty(A), np.zeros(jac_local.shape[2])
     log_m_and_grad(jac_local, arm_start, arm_stop, floor, logm, grad)
     return logm, grad
+
+
+def log_manipulability_and_own(
+    jac_local: np.ndarray, arm_start: np.ndarray, arm_stop: np.ndarray, own_start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``log_manipulability`` (floor 0) and m of each arm's own joints (``own_start[a]``: its first past its
+    mobile base's; kernels.manipulability), in one compiled call: the same doubles."""
+    A = len(arm_start)
+    logm, grad, own = np.empty(A), np.zeros(jac_local.shape[2]), np.empty(A)
+    _log_m_and_own(jac_local, arm_start, arm_stop, own_start, logm, grad, own)
+    return logm, grad, own
+
+
+@nb.njit(cache=True)
+def _log_m_and_own(jac_local, arm_start, arm_stop, own_start, logm, grad, own):
+    log_m_and_grad(jac_local, arm_start, arm_stop, 0.0, logm, grad)
+    kernels.manipulability(jac_local, own_start, arm_stop, own)

@@ -45,7 +45,7 @@ import pinocchio as pin
 from kinematics.cell_model import CellModel
 from schemas.options import REGULARIZATIONS, SCENARIOS, WARM_STARTS, Regularization, Scenario, WarmStart
 
-from . import kernels, manip_gradient, steer_kernels
+from . import ik_loop, kernels, manip_gradient, steer_kernels
 from .free_angle import FreeAngleController, FreeAngleParams, free_angle_slope
 from .heading import HeadingPlanner
 from .ik import CellIK, FreeAngleTerms, IKParams, IKResult
@@ -559,11 +559,16 @@ class Planner:
             raise PlannerStepError("the solve for this target is not finite; the step is dropped")
         r, reseeded = self._recover(r, targets, q_guess)
         self._objective = (targets, q_guess, terms)
-        rates = None
+        rates, m_arm = None, None
         if self._compiled_steer:
             logm, grad, slope, rates = self._state_frame(r)
         else:
-            logm, grad = self._log_m(r)
+            if self.mobile:  # the arms' own m with it (``_finish`` reports it), in one call
+                logm, grad, m_arm = manip_gradient.log_manipulability_and_own(
+                    r.evaluation.jac_local, self.ik.arm_start, self.ik.arm_stop, self._arm_start
+                )
+            else:
+                logm, grad = self._log_m(r)
             slope = self._slope(r, grad) if self.fa.formulation == "state" else self._no_slope
         self._tangent = (r.q, grad)
         m = np.exp(logm)
@@ -579,7 +584,7 @@ class Planner:
             choice = np.where(np.abs(omega) > SETTLED_RATE, np.sign(omega), 0).astype(int)
         else:
             choice = self._no_choice  # the objective alone moves the free angle: no steering to report
-        return self._finish(r, targets, m, choice, t0, reseeded, r.evaluation.jac_local)
+        return self._finish(r, targets, m, choice, t0, reseeded, r.evaluation.jac_local, m_arm)
 
     def _state_frame(self, r: IKResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(log m, its gradient, the slope, the controller's wanted rates): ``_log_m``, ``_slope`` and
@@ -724,20 +729,22 @@ class Planner:
             raise RuntimeError("call start() before step()")
         if self.warm_start != "extrapolate" or self.q is None or self.q_before is None:
             return q_guess
-        motion = self.q - self.q_before
-        if self._q_before2 is not None and self._any_held_block:
-            # an arm on a base the heading planner drives answers the base's motion, which accelerates and turns
-            # (jerk-bounded): its last motion's change is carried on as well (ur5_trio_diffdrive's Newton
-            # iterations on circle 1.41 -> 0.98 a frame, ur5_trio's 0.93; errors as before to 1e-4 mm). A YuMi's
-            # coupled block too: on circle its base turns at its rate bound (1.9 rad/s) 11 % of the frames, its
-            # arms answering at up to 1.3 rad/s, and the linear guess missed their solution by their second
-            # difference, 4e-4 rad a frame (the omni YuMi's, solved with its base: 2e-6), two Newton iterations
-            # to close at the cell's 1e-7 residual. Carried on, yumi_pair_diffdrive's iterations a frame
-            # on circle A-D 2.31 / 2.99 / 3.00 / 1.97 -> 1.36 / 1.97 / 1.98 / 1.15, carry and square2m's every
-            # handle's mean and p99 as before to 1e-3 mm (docs/mobile_bases.md). Left out while its arms lost the
-            # payload (before its right wrists' rest moved), where it took carry C's p99 from 140 to 537 mm.
-            change = motion - (self.q_before - self._q_before2)
-            motion += change if self._all_held_block else np.where(self._held_block, change, 0.0)
-        jumped = np.maximum.reduceat(np.abs(motion), self.ik.block_start) > MAX_PREDICTED_STEP
-        motion[jumped[self.ik.block_of]] = 0.0
-        return self.ik.clip(q_guess + motion)
+        # an arm on a base the heading planner drives answers the base's motion, which accelerates and turns
+        # (jerk-bounded): its last motion's change is carried on as well (ur5_trio_diffdrive's Newton
+        # iterations on circle 1.41 -> 0.98 a frame, ur5_trio's 0.93; errors as before to 1e-4 mm). A YuMi's
+        # coupled block too: on circle its base turns at its rate bound (1.9 rad/s) 11 % of the frames, its
+        # arms answering at up to 1.3 rad/s, and the linear guess missed their solution by their second
+        # difference, 4e-4 rad a frame (the omni YuMi's, solved with its base: 2e-6), two Newton iterations
+        # to close at the cell's 1e-7 residual. Carried on, yumi_pair_diffdrive's iterations a frame
+        # on circle A-D 2.31 / 2.99 / 3.00 / 1.97 -> 1.36 / 1.97 / 1.98 / 1.15, carry and square2m's every
+        # handle's mean and p99 as before to 1e-3 mm (docs/mobile_bases.md). Left out while its arms lost the
+        # payload (before its right wrists' rest moved), where it took carry C's p99 from 140 to 537 mm.
+        out = np.empty(self.cell.nq)
+        ik = self.ik
+        carried = self._q_before2 is not None and self._any_held_block
+        ik_loop.extrapolate(
+            q_guess, self.q, self.q_before, self.q_before if self._q_before2 is None else self._q_before2, carried,
+            self._held_block, self._all_held_block, ik.block_start, ik.block_of, MAX_PREDICTED_STEP, ik.lo, ik.hi,
+            out,
+        )  # fmt: skip
+        return out
