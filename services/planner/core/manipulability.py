@@ -36,8 +36,10 @@ def _own_m_sums(jac_local, own_start, arm_stop, arm_block, n_blocks, m, sums):
     (np.bincount's)."""
     for b in range(n_blocks):
         sums[b] = 0.0
+    M = np.empty((6, 6))
     for a in range(m.shape[0]):
-        d = kernels._det(kernels._jjt(jac_local, a, own_start[a], arm_stop[a]))
+        kernels.jjt_into(jac_local, a, own_start[a], arm_stop[a], M)
+        d = kernels._det(M)
         m[a] = np.sqrt(d) if d > 0.0 else 0.0
         sums[arm_block[a]] += m[a]
 
@@ -45,10 +47,13 @@ def _own_m_sums(jac_local, own_start, arm_stop, arm_block, n_blocks, m, sums):
 @nb.njit(cache=True)
 def _m_and_own(jac_local, arm_start, own_start, arm_stop, m, own):
     """m over each arm's block (``kernels.manipulability``) and over its own joints, in one call."""
+    M = np.empty((6, 6))
     for a in range(m.shape[0]):
-        d = kernels._det(kernels._jjt(jac_local, a, arm_start[a], arm_stop[a]))
+        kernels.jjt_into(jac_local, a, arm_start[a], arm_stop[a], M)
+        d = kernels._det(M)
         m[a] = np.sqrt(d) if d > 0.0 else 0.0
-        d = kernels._det(kernels._jjt(jac_local, a, own_start[a], arm_stop[a]))
+        kernels.jjt_into(jac_local, a, own_start[a], arm_stop[a], M)
+        d = kernels._det(M)
         own[a] = np.sqrt(d) if d > 0.0 else 0.0
 
 
