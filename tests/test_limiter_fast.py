@@ -66,7 +66,9 @@ def test_the_fast_paths_give_the_full_paths_commands_bit_for_bit(cell_name, traj
         fast.braked,
         fast.position_clipped,
     )
-    assert full.plans_skipped == full.brakes_skipped == 0
+    assert full.plans_skipped == full.brakes_skipped == full.fused_frames == 0
+    # the fused frame (one compiled call before ruckig's, one after) was most frames whose plans were skipped
+    assert 2 * fast.fused_frames <= fast.plans_skipped and fast.fused_frames > 0.4 * fast.limited_steps
     # both fast paths were taken: the plan on most frames that did not reach their target, the stop on most
     # frames; and the stop was still planned where it is not proven
     assert fast.plans_skipped > 0.5 * fast.limited_steps and fast.brakes_skipped > 0.5 * fast.steps

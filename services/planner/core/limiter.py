@@ -71,6 +71,16 @@ default; the commands are the same bit for bit, tests/test_limiter_fast.py on th
   limit, then brake at the acceleration limit: ``|a| / j + |v'| / a_max + a_max / j``, ``v'`` the velocity once
   the acceleration is zero), and on it ``|v(t)| <= |v| + a_max t``; a joint that far from both of its limits
   stops within them. Otherwise the stop is planned and checked as before.
+
+A live stream's usual frame is the velocity loop's with both tries out of reach and the stop proven (every frame
+of the teleop replays on both cells, but a YuMi joint's near its limits). That frame runs fused (``_loop_frame``,
+``_finish``): the target's checks and clip, the fits' state, both proofs, the longer fit and the loop's target in
+one compiled call (``limiter_kernels.loop_target``), then the one ruckig call, then the stop's proof, the lag and
+the history's move in another (``settled_lag``); the history is one array whose rows the fits' products read. The
+fits' products stay numpy's (a (2, 1, k) by (k, n) product: BLAS's gemv per row, as ``W[1] @ X`` does; a loop of
+numba's own sums in another order and gives other last bits). On the UR5 trio's 18 joints the readable frame
+cost ~55-60 us (~90 in the replay, whose planner steps leave the caches cold), the fused one ~22 (the six gemv
+about a third of it, ruckig's calculation ~4 us). Any other frame goes the readable way, from its start.
 """
 
 from __future__ import annotations
@@ -184,7 +194,32 @@ class JointLimiter:
         # the cubic through the last four targets, q(t) = c0 + c1 t + c2 t^2 / 2 + c3 t^3 / 6 (module docstring)
         t4 = np.arange(-3, 1, dtype=float)
         self._cubic = np.linalg.inv(np.stack([np.ones(4), t4, 0.5 * t4 * t4, t4**3 / 6.0], axis=1))
-        self._targets: list[np.ndarray] = []  # the last targets, newest last
+        # the last targets, oldest first, in the rows before the last (``_held`` of them), and the frame's own target
+        # in the last: the fits' products read contiguous rows of it (the values np.asarray of the list gave)
+        self._hist = np.zeros((max(window, 4), n))
+        self._held = 0
+        # the fused frame (``_loop_frame``): the fits' velocity and acceleration rows, batched, for one product each
+        self._fused = fast and over_limit == "clip" and self._finite and window > 3
+        self._rows3, self._rows_cubic, self._rows_w = (
+            np.ascontiguousarray(m[1:3])[:, None, :] for m in (self._fit[3], self._cubic, self._fit[window])
+        )
+        # the limits as the fused frame's kernels take them, one row each (limiter_kernels.REST_V ...)
+        self._lim = np.stack(
+            [
+                self._rest_v,
+                self._rest_a,
+                self._v_in,
+                self._a_in,
+                self.v_max,
+                self._two_j,
+                self.j_max,
+                self.lower,
+                self.upper,
+                self.a_max,
+                self._a_2j,
+                self._a_2j_sq,
+            ]
+        )
         self.steps = 0
         self.limited_steps = 0
         self.braked = 0  # frames stepped along the braking trajectory to stay within the position limits
@@ -194,6 +229,7 @@ class JointLimiter:
         self.plans_skipped = 0  # frames whose plan to the target state was proven out of reach (fast)
         self.brakes_skipped = 0  # frames whose stop was proven within the position limits (fast)
         self.cubic_passed = 0  # frames passed through on the cubic's state
+        self.fused_frames = 0  # velocity-loop frames computed in one compiled call (``_loop_frame``; fast)
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at ``q``; counters are kept."""
@@ -201,7 +237,8 @@ class JointLimiter:
         if q.shape != (self.n,) or not np.all(np.isfinite(q)):
             raise ValueError(f"q must be {self.n} finite numbers")
         self.q, self.v, self.a = q.copy(), np.zeros(self.n), np.zeros(self.n)
-        self._targets = [q.copy()]
+        self._hist[-2] = q
+        self._held = 1
 
     def _plan(self, inp: InputParameter, raise_errors: bool = False) -> Result | None:
         try:
@@ -303,19 +340,20 @@ class JointLimiter:
         ``window`` targets (it included; default the limiter's): a frame-to-frame jitter of the targets (a
         tracker's noise) would otherwise enter the acceleration amplified by 1/dt^2."""
         window = self.window if window is None else window
-        hist = self._targets[-(window - 1) :] + [q_target]
-        k = len(hist)
+        k = min(window - 1, self._held) + 1
         if k < 3:
             return np.zeros(self.n), np.zeros(self.n)
         W = self._fit[k]
-        X = np.asarray(hist)
+        self._hist[-1] = q_target
+        X = self._hist[-k:]
         return W[1] @ X / dt, W[2] @ X / (dt * dt)
 
     def _cubic_derivatives(self, q_target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
         """Velocity and acceleration at the newest target of the cubic through the last four; None before four."""
-        if len(self._targets) < 3:
+        if self._held < 3:
             return None
-        X = np.asarray(self._targets[-3:] + [q_target])
+        self._hist[-1] = q_target
+        X = self._hist[-4:]
         return self._cubic[1] @ X / dt, self._cubic[2] @ X / (dt * dt)
 
     def _target_state(self, v_t: np.ndarray, a_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -359,11 +397,19 @@ class JointLimiter:
         if self.q is None:
             raise RuntimeError("call reset() with the arms' configuration before the first command")
         q_target = np.asarray(q_target, dtype=float)
-        if q_target.shape != (self.n,) or not np.isfinite(q_target).all():
-            raise ValueError(f"the target must be {self.n} finite numbers")
-        q_target = _clip(q_target, self.lower, self.upper)
+        if self.fast and q_target.shape == (self.n,):  # the lines below, compiled
+            clipped = np.empty(self.n)
+            if not kern.target_in_limits(q_target, self._lim, clipped):
+                raise ValueError(f"the target must be {self.n} finite numbers")
+            q_target = clipped
+        else:
+            if q_target.shape != (self.n,) or not np.isfinite(q_target).all():
+                raise ValueError(f"the target must be {self.n} finite numbers")
+            q_target = _clip(q_target, self.lower, self.upper)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if self._fused and self._held == self.window - 1 and self._loop_frame(q_target, dt):
+            return self._finish(q_target, dt, False)
         # a target moves or rests by the parabola through the last three targets; a moving one is passed through
         # on the cubic's state first (exact for a target moving with constant jerk), then on the parabola's (exact
         # for constant acceleration), so a stream within the limits passes through untouched
@@ -427,9 +473,78 @@ class JointLimiter:
             inp.minimum_duration = None
             self._plan(inp, raise_errors=True)
             inp.control_interface = ControlInterface.Position
-        p, v, a = (np.asarray(x) for x in self._traj.at_time(dt))
+        return self._finish(q_target, dt, reached)
+
+    def _loop_frame(self, q_target: np.ndarray, dt: float) -> bool:
+        """The frame up to its command's trajectory, where it is the velocity loop's with both tries proven out of
+        reach (a live stream's usual frame): the arithmetic of ``__call__``'s lines above in one compiled call
+        (limiter_kernels.loop_target), then the same ruckig call. False, nothing changed, for any other frame."""
+        h = self._hist
+        h[-1] = q_target
+        loop = np.empty((2, self.n))
+        assert self.q is not None
+        if not kern.loop_target(
+            self._rows3 @ h[-3:],
+            self._rows_cubic @ h[-4:],
+            self._rows_w @ h[-self.window :],
+            dt,
+            q_target,
+            self.q,
+            self.v,
+            self.a,
+            self._lim,
+            self.rest_tol > 0,
+            self.catch_up_s,
+            loop,
+        ):
+            return False
+        self.plans_skipped += 2
+        self.fused_frames += 1
+        inp = self._inp
+        inp.current_position = self.q.tolist()
+        inp.current_velocity = self.v.tolist()
+        inp.current_acceleration = self.a.tolist()
+        inp.target_position = q_target.tolist()
+        inp.control_interface = ControlInterface.Velocity
+        inp.target_velocity = loop[0].tolist()
+        inp.target_acceleration = loop[1].tolist()
+        inp.minimum_duration = None
+        self._plan(inp, raise_errors=True)
+        inp.control_interface = ControlInterface.Position
+        return True
+
+    def _finish(self, q_target: np.ndarray, dt: float, reached: bool) -> LimiterStep:
+        """The frame's command: its trajectory a frame on (the target itself where reached), kept within the
+        position limits, and the limiter's state and history moved on to it."""
+        pva = np.array(self._traj.at_time(dt))  # (p, v, a): rows of one array, the values of three
         if reached:
-            p = q_target.copy()  # exactly the target, not the target to rounding
+            pva[0] = q_target  # exactly the target, not the target to rounding
+        lag = -1.0
+        if self._fused:  # the checks below where nothing is to be braked or clipped, compiled
+            lag = kern.settled_lag(pva, q_target, self._lim, self._hist)
+        if lag >= 0.0:
+            self.brakes_skipped += 1
+            p, self.q, self.v, self.a = pva[0], pva[0], pva[1], pva[2]
+            self._held = min(self._held + 1, self.window - 1)
+        else:
+            p, v, a, reached = self._bounded_state(pva[0], pva[1], pva[2], reached, dt)
+            self.q, self.v, self.a = p, v, a
+            lag = float(np.max(np.abs(p - q_target)))
+            h = self._hist
+            h[-1] = q_target
+            h[:-1] = h[1:]
+            self._held = min(self._held + 1, self.window - 1)
+        self.steps += 1
+        self.limited_steps += int(not reached)
+        self.max_lag = max(self.max_lag, lag)
+        return LimiterStep(p.copy(), not reached, lag, float(self._traj.duration))
+
+    def _bounded_state(
+        self, p: np.ndarray, v: np.ndarray, a: np.ndarray, reached: bool, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """(p, v, a), or the last state's braking step where it could not stop before a position limit, clipped
+        to the limits; and whether the target is still reached."""
+        assert self.q is not None  # (reset before the first frame: __call__ checks)
         if self._bounded and (((p < self.lower) | (p > self.upper)).any() or not self._stop_ok(p, v, a)):
             # the candidate could not stop before a limit: step along the last state's own stop instead
             if self._plan_brake(self.q, self.v, self.a):
@@ -440,10 +555,4 @@ class JointLimiter:
         if out.any():
             p, v, a = _clip(p, self.lower, self.upper), np.where(out, 0.0, v), np.where(out, 0.0, a)
             self.position_clipped += 1
-        self.q, self.v, self.a = p, v, a
-        self._targets = self._targets[-(self.window - 2) :] + [q_target.copy()]
-        lag = float(np.max(np.abs(p - q_target)))
-        self.steps += 1
-        self.limited_steps += int(not reached)
-        self.max_lag = max(self.max_lag, lag)
-        return LimiterStep(p.copy(), not reached, lag, float(self._traj.duration))
+        return p, v, a, reached

@@ -8,6 +8,8 @@ unbounded joints, and tests/test_limiter_fast.py holds the two limiters' command
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
@@ -155,3 +157,129 @@ def stops_within(
         if not (p[i] - reach > lower[i] and p[i] + reach < upper[i]):
             return False
     return True
+
+
+# The rows of the limits' array the fused frame's kernels take (``JointLimiter._lim``): one argument for twelve, as
+# numba's dispatch costs ~0.3 us an argument.
+REST_V, REST_A, V_IN, A_IN, V_MAX, TWO_J, J_MAX, LOWER, UPPER, A_MAX, A_2J, A_2J_SQ = range(12)
+
+
+@nb.njit(cache=True)
+def target_in_limits(q_target: np.ndarray, lim: np.ndarray, out: np.ndarray) -> bool:
+    """``_clip(q_target, lower, upper)`` into ``out`` if every joint is finite; False (``out`` untouched) if not."""
+    for i in range(q_target.shape[0]):
+        if not math.isfinite(q_target[i]):
+            return False
+    for i in range(q_target.shape[0]):
+        out[i] = _clip(q_target[i], lim[LOWER, i], lim[UPPER, i])
+    return True
+
+
+@nb.njit(cache=True)
+def _any_nonzero(x: np.ndarray, y: np.ndarray) -> bool:
+    """``bool(x.any() or y.any())`` (a NaN counts as nonzero, as there)."""
+    for i in range(x.shape[0]):  # noqa: SIM110  (numba compiles no generator into any())
+        if x[i] != 0.0 or y[i] != 0.0:
+            return True
+    return False
+
+
+@nb.njit(cache=True)
+def _fitted_state(fit: np.ndarray, dt: float, lim: np.ndarray, rest: bool, out_v: np.ndarray, out_a: np.ndarray):
+    """``_target_state(*derivatives)`` of a fit's products (velocity row, acceleration row), divided as
+    ``target_derivatives`` divides them: by dt and by dt * dt."""
+    n = out_v.shape[0]
+    raw_v, raw_a = np.empty(n), np.empty(n)
+    dt2 = dt * dt
+    for i in range(n):
+        raw_v[i] = fit[0, 0, i] / dt
+        raw_a[i] = fit[1, 0, i] / dt2
+    target_state(
+        raw_v, raw_a, lim[REST_V], lim[REST_A], lim[V_IN], lim[A_IN], lim[V_MAX], lim[TWO_J], rest, out_v, out_a
+    )
+
+
+@nb.njit(cache=True)
+def loop_target(
+    fit3: np.ndarray,
+    cubic: np.ndarray,
+    fit_w: np.ndarray,
+    dt: float,
+    q_target: np.ndarray,
+    q: np.ndarray,
+    v: np.ndarray,
+    a: np.ndarray,
+    lim: np.ndarray,
+    rest: bool,
+    catch_up_s: float,
+    out: np.ndarray,
+) -> bool:
+    """A frame of ``JointLimiter.__call__`` up to its ruckig call, where that frame is the velocity loop's: the
+    target moving (the three-point fit's state), and both tries, the cubic's state and the parabola's, proven out
+    of the frame's reach, so neither is planned. ``fit3``, ``cubic``, ``fit_w``: (2, 1, n), the fits' velocity and
+    acceleration rows times the targets (the numpy products of ``target_derivatives`` and ``_cubic_derivatives``);
+    ``lim``: the limits' rows (REST_V ...). True with the velocity loop's target velocity and acceleration in
+    ``out`` (2, n); False, nothing written, where the frame is another one (a try to plan, a target at rest): the
+    caller then takes the readable path, which computes it all again."""
+    n = q.shape[0]
+    v3, a3 = np.empty(n), np.empty(n)
+    _fitted_state(fit3, dt, lim, rest, v3, a3)
+    if not _any_nonzero(v3, a3):
+        return False  # a target at rest: ruckig's own move to it
+    vc, ac = np.empty(n), np.empty(n)
+    _fitted_state(cubic, dt, lim, rest, vc, ac)
+    j_max = lim[J_MAX]
+    if not _any_nonzero(vc, ac) or not out_of_reach(q_target, q, v, a, vc, ac, j_max, dt):
+        return False  # the cubic's state is planned
+    if not out_of_reach(q_target, q, v, a, v3, a3, j_max, dt):
+        return False  # the parabola's is
+    vw, aw = np.empty(n), np.empty(n)
+    _fitted_state(fit_w, dt, lim, rest, vw, aw)
+    velocity_loop(
+        vw,
+        aw,
+        q_target,
+        q,
+        catch_up_s,
+        lim[V_IN],
+        lim[LOWER],
+        lim[UPPER],
+        lim[A_MAX],
+        lim[A_2J],
+        lim[A_2J_SQ],
+        lim[V_MAX],
+        lim[TWO_J],
+        out[0],
+        out[1],
+    )
+    return True
+
+
+@nb.njit(cache=True)
+def settled_lag(pva: np.ndarray, q_target: np.ndarray, lim: np.ndarray, hist: np.ndarray) -> float:
+    """The frame's lag, ``max |p - q_target|``, where its candidate state ``pva`` (3, n) is finite, within the
+    position limits and provably stops within them (``stops_within``): nothing to brake or clip; the target
+    history ``hist`` is then moved on a frame (``q_target`` into its last row but one, the newest). -1, nothing
+    changed, where it is not: the caller checks it the readable way."""
+    n = pva.shape[1]
+    p, v, a = pva[0], pva[1], pva[2]
+    lower, upper = lim[LOWER], lim[UPPER]
+    for i in range(n):
+        if not (math.isfinite(p[i]) and math.isfinite(v[i]) and math.isfinite(a[i])):
+            return -1.0
+        if p[i] < lower[i] or p[i] > upper[i]:
+            return -1.0
+    if not stops_within(p, v, a, lim[V_MAX], lim[A_MAX], lim[J_MAX], lim[TWO_J], lower, upper):
+        return -1.0
+    lag = 0.0
+    for i in range(n):
+        d = abs(p[i] - q_target[i])
+        if d > lag:
+            lag = d
+    rows = hist.shape[0]
+    for r in range(rows - 2):
+        for i in range(n):
+            hist[r, i] = hist[r + 1, i]
+    for i in range(n):
+        hist[rows - 2, i] = q_target[i]
+    return lag
