@@ -7,6 +7,7 @@ own stamps, which are what the guard limits by."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
@@ -16,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -265,6 +266,7 @@ class RunningPlanner:
                 self.state["error"] = exc
                 ready.set()
 
+        self.config = config
         self.thread = threading.Thread(target=run, daemon=True)
         self.thread.start()
         assert ready.wait(30) and "error" not in self.state, self.state.get("error")
@@ -563,6 +565,28 @@ class FakeDriver:
         self.thread.join(5)
 
 
+@contextlib.contextmanager
+def planner_with_driver(
+    cell: CellModel, **config
+) -> Iterator[tuple[RunningPlanner, Observer, TypedPublisher, FakeDriver]]:
+    """A planner service (scenario C, on a rendezvous endpoint of its own, ``config`` on top) beside a started
+    :class:`FakeDriver`, an :class:`Observer` and a payload target publisher, all on one session; on leaving, the
+    planner is stopped (its threads joined, no error) and the driver closed, then the session."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    service_config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint), **config)
+    with open_session(BusConfig(rendezvous=endpoint)) as session:
+        obs = Observer(session, cell)
+        targets = TypedPublisher(session, "payload_target", CELL)
+        driver = FakeDriver(session, cell)
+        driver.start()
+        planner = RunningPlanner(service_config, cell)
+        try:
+            yield planner, obs, targets, driver
+        finally:
+            planner.stop()
+            driver.close()
+
+
 def _caught_up(svc: PlannerService, obs: Observer) -> Callable[[], bool]:
     """A predicate: the planner is not behind (so it puts nothing more without a new target) and every arm's
     newest observed command is the service's current one (so none of its commands is still on its way)."""
@@ -597,104 +621,82 @@ def test_the_planner_says_when_its_start_walk_is_over(ur5):
     """planner/status: "walking" once it has started (from the measured rest configuration, the walk's length
     the largest joint distance to the settled solution), then "following" with the command that reaches the
     solution, and nothing more without a target; the walk after a driver's restart is announced the same way."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint))
-    with open_session(BusConfig(rendezvous=endpoint)) as session:
-        obs = Observer(session, ur5)
-        targets = TypedPublisher(session, "payload_target", CELL)
-        driver = FakeDriver(session, ur5)
-        driver.start()
-        planner = RunningPlanner(config, ur5)
-        try:
-            svc = planner.svc
-            assert until(_walk_over(obs, "start"), timeout=60), obs.statuses
-            assert until(_caught_up(svc, obs), timeout=30)
-            walking, ended = obs.statuses[:2]
-            assert (walking.phase, walking.cause, ended.phase, ended.cause) == (
-                "walking",
-                "start",
-                "following",
-                "start",
-            )
-            assert walking.walk_rad == ended.walk_rad
-            assert walking.walk_rad == pytest.approx(float(np.max(np.abs(svc.planner.q - ur5.rest_q))), abs=1e-12)
-            assert walking.walk_rad > 0.1 and ended.walk_s is not None and ended.walk_s > 0
-            assert not svc.walking and svc.walks == [ended]
-            _assert_walk_ended_on_the_solution(svc, obs, ended)
-            # and again about once a second for late joiners, marked a repeat, the walk's figures unchanged
-            assert until(lambda: len(obs.repeats) >= 2, timeout=10)
-            again = obs.repeats[-1]
-            assert again.model_dump(exclude={"header", "repeat"}) == ended.model_dump(exclude={"header", "repeat"})
-            gap_s = (obs.repeats[-1].header.stamp_ns - obs.repeats[-2].header.stamp_ns) * 1e-9
-            assert gap_s > 0.5 * STATUS_REPEAT_S  # paced, not once a loop (no upper bound: a slow core may lag)
-            # the walk's commands: every one of the first arm's up to the one that ended it
-            first_arm = ur5.arms[0].name
-            assert ended.walk_commands == len(obs.commands_of(first_arm))
-            assert all(c.header.stamp_ns <= ended.header.stamp_ns for c in obs.commands)
+    with planner_with_driver(ur5) as (planner, obs, targets, driver):
+        svc = planner.svc
+        assert until(_walk_over(obs, "start"), timeout=60), obs.statuses
+        assert until(_caught_up(svc, obs), timeout=30)
+        walking, ended = obs.statuses[:2]
+        assert (walking.phase, walking.cause, ended.phase, ended.cause) == (
+            "walking",
+            "start",
+            "following",
+            "start",
+        )
+        assert walking.walk_rad == ended.walk_rad
+        assert walking.walk_rad == pytest.approx(float(np.max(np.abs(svc.planner.q - ur5.rest_q))), abs=1e-12)
+        assert walking.walk_rad > 0.1 and ended.walk_s is not None and ended.walk_s > 0
+        assert not svc.walking and svc.walks == [ended]
+        _assert_walk_ended_on_the_solution(svc, obs, ended)
+        # and again about once a second for late joiners, marked a repeat, the walk's figures unchanged
+        assert until(lambda: len(obs.repeats) >= 2, timeout=10)
+        again = obs.repeats[-1]
+        assert again.model_dump(exclude={"header", "repeat"}) == ended.model_dump(exclude={"header", "repeat"})
+        gap_s = (obs.repeats[-1].header.stamp_ns - obs.repeats[-2].header.stamp_ns) * 1e-9
+        assert gap_s > 0.5 * STATUS_REPEAT_S  # paced, not once a loop (no upper bound: a slow core may lag)
+        # the walk's commands: every one of the first arm's up to the one that ended it
+        first_arm = ur5.arms[0].name
+        assert ended.walk_commands == len(obs.commands_of(first_arm))
+        assert all(c.header.stamp_ns <= ended.header.stamp_ns for c in obs.commands)
 
-            # a driver's restart: walking again from where the arms stood, following once back on the solution
-            stream(targets, ur5, 0.0, 0.3)
-            driver.stop()
-            assert until(lambda: svc._driver_gone, timeout=10)
-            stream(targets, ur5, 0.3, 0.5)
-            assert until(_caught_up(svc, obs), timeout=60)
-            n = len(obs.statuses)
-            driver.start()
-            assert until(_walk_over(obs, "driver_restart"), timeout=60), obs.statuses
-            assert [(s.phase, s.cause) for s in obs.statuses[n:]] == [
-                ("walking", "driver_restart"),
-                ("following", "driver_restart"),
-            ]
-            assert obs.statuses[-1].step == svc.step_index and obs.statuses[-1].walk_rad > 0.01
-            assert until(_caught_up(svc, obs), timeout=30)
-            _assert_walk_ended_on_the_solution(svc, obs, obs.statuses[-1])
-        finally:
-            planner.stop()
-            driver.close()
+        # a driver's restart: walking again from where the arms stood, following once back on the solution
+        stream(targets, ur5, 0.0, 0.3)
+        driver.stop()
+        assert until(lambda: svc._driver_gone, timeout=10)
+        stream(targets, ur5, 0.3, 0.5)
+        assert until(_caught_up(svc, obs), timeout=60)
+        n = len(obs.statuses)
+        driver.start()
+        assert until(_walk_over(obs, "driver_restart"), timeout=60), obs.statuses
+        assert [(s.phase, s.cause) for s in obs.statuses[n:]] == [
+            ("walking", "driver_restart"),
+            ("following", "driver_restart"),
+        ]
+        assert obs.statuses[-1].step == svc.step_index and obs.statuses[-1].walk_rad > 0.01
+        assert until(_caught_up(svc, obs), timeout=30)
+        _assert_walk_ended_on_the_solution(svc, obs, obs.statuses[-1])
 
 
 def test_after_the_drivers_restart_the_commands_go_on_from_where_the_arms_stood(ur5):
     """The driver (its health token) goes away while targets keep coming: the planner's commands move on without
     the arms. When it is back, the next command is one frame's step from where the arms stood, not from the last
     command (which the driver would refuse as too far from them), and the arms are walked to the solution."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint))
-    frame_s = 1.0 / config.catch_up_rate_hz
-    with open_session(BusConfig(rendezvous=endpoint)) as session:
-        obs = Observer(session, ur5)
-        targets = TypedPublisher(session, "payload_target", CELL)
-        driver = FakeDriver(session, ur5)
+    with planner_with_driver(ur5) as (planner, obs, targets, driver):
+        svc, config = planner.svc, planner.config
+        frame_s = 1.0 / config.catch_up_rate_hz
+        assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+        stream(targets, ur5, 0.0, 0.3)
+        driver.stop()
+        stood = driver.q.copy()
+        assert until(lambda: svc._driver_gone, timeout=10)
+        stream(targets, ur5, 0.3, 1.0)  # the payload moves on; the arms do not
+        # the planner is done with the stream: a command still on its way when the driver is back would
+        # move the fake arms (they follow every command at once) to the last command before the resync reads
+        # them (seen under load: "0 rad from the last command", and then nothing to walk). The last catch-up
+        # command is put after ``behind`` is cleared, so not behind alone does not say it landed.
+        assert until(_caught_up(svc, obs), timeout=60)
+        last = svc.q_command.copy()
+        idx = np.concatenate([a.q_idx for a in ur5.arms])
+        assert np.abs(last - stood)[idx].max() > 0.01  # the commands left the arms behind
+        n = len(obs.commands)
         driver.start()
-        planner = RunningPlanner(config, ur5)
-        try:
-            svc = planner.svc
-            assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
-            stream(targets, ur5, 0.0, 0.3)
-            driver.stop()
-            stood = driver.q.copy()
-            assert until(lambda: svc._driver_gone, timeout=10)
-            stream(targets, ur5, 0.3, 1.0)  # the payload moves on; the arms do not
-            # the planner is done with the stream: a command still on its way when the driver is back would
-            # move the fake arms (they follow every command at once) to the last command before the resync reads
-            # them (seen under load: "0 rad from the last command", and then nothing to walk). The last catch-up
-            # command is put after ``behind`` is cleared, so not behind alone does not say it landed.
-            assert until(_caught_up(svc, obs), timeout=60)
-            last = svc.q_command.copy()
-            idx = np.concatenate([a.q_idx for a in ur5.arms])
-            assert np.abs(last - stood)[idx].max() > 0.01  # the commands left the arms behind
-            n = len(obs.commands)
-            driver.start()
-            assert until(lambda: svc.driver_resyncs == 1, timeout=30)
-            assert until(lambda: len(obs.commands) > n + 3 * len(ur5.arms), timeout=30)
-            for a in ur5.arms:
-                first = obs.commands_of(a.name, since=n)[0]
-                step = np.abs(np.subtract(first.q, stood[a.q_idx]))
-                assert np.all(step <= a.velocity * frame_s + 1e-9), (a.name, step.max())
-            assert until(lambda: not svc.behind, timeout=30)  # walked back to the planner's solution
-            assert np.abs(svc.q_command - last)[idx].max() < 1e-6
-        finally:
-            planner.stop()
-            driver.close()
+        assert until(lambda: svc.driver_resyncs == 1, timeout=30)
+        assert until(lambda: len(obs.commands) > n + 3 * len(ur5.arms), timeout=30)
+        for a in ur5.arms:
+            first = obs.commands_of(a.name, since=n)[0]
+            step = np.abs(np.subtract(first.q, stood[a.q_idx]))
+            assert np.all(step <= a.velocity * frame_s + 1e-9), (a.name, step.max())
+        assert until(lambda: not svc.behind, timeout=30)  # walked back to the planner's solution
+        assert np.abs(svc.q_command - last)[idx].max() < 1e-6
 
 
 def test_targets_faster_than_the_step_rate_are_stepped_at_that_rate_on_the_newest(ur5):
@@ -702,36 +704,25 @@ def test_targets_faster_than_the_step_rate_are_stepped_at_that_rate_on_the_newes
     at once aside (a
     loaded machine steps less, never more), each step on a newer target than the last, and the stream's last
     target is stepped once it has waited out the rest of its interval."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint), max_step_rate_hz=20)
-    with open_session(BusConfig(rendezvous=endpoint)) as session:
-        obs = Observer(session, ur5)
-        targets = TypedPublisher(session, "payload_target", CELL)
-        driver = FakeDriver(session, ur5)
-        driver.start()
-        planner = RunningPlanner(config, ur5)
-        try:
-            svc = planner.svc
-            assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
-            steps, taken = svc.step_index, svc.targets_taken
-            t0 = time.monotonic()
-            stream(targets, ur5, 0.0, 1.0, rate=1000.0)
-            last = targets._seq - 1
-            assert until(lambda: svc.target_seq == last, timeout=10)
-            elapsed = time.monotonic() - t0
-            stepped = svc.step_index - steps
-            assert 2 <= stepped <= 20 * elapsed + BURST, (stepped, elapsed)  # a pair at once, then 20 a second
-            assert svc.targets_taken - taken == stepped
-            assert until(lambda: any(c.target_seq == last for c in obs.commands), timeout=10)
-            followed = {}
-            for c in obs.commands:
-                if c.step > steps and c.target_seq is not None:
-                    followed.setdefault(c.step, c.target_seq)
-            seqs = [followed[k] for k in sorted(followed)]
-            assert seqs == sorted(set(seqs)) and seqs[-1] == last  # newer each step, none twice
-        finally:
-            planner.stop()
-            driver.close()
+    with planner_with_driver(ur5, max_step_rate_hz=20) as (planner, obs, targets, _):
+        svc = planner.svc
+        assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+        steps, taken = svc.step_index, svc.targets_taken
+        t0 = time.monotonic()
+        stream(targets, ur5, 0.0, 1.0, rate=1000.0)
+        last = targets._seq - 1
+        assert until(lambda: svc.target_seq == last, timeout=10)
+        elapsed = time.monotonic() - t0
+        stepped = svc.step_index - steps
+        assert 2 <= stepped <= 20 * elapsed + BURST, (stepped, elapsed)  # a pair at once, then 20 a second
+        assert svc.targets_taken - taken == stepped
+        assert until(lambda: any(c.target_seq == last for c in obs.commands), timeout=10)
+        followed = {}
+        for c in obs.commands:
+            if c.step > steps and c.target_seq is not None:
+                followed.setdefault(c.step, c.target_seq)
+        seqs = [followed[k] for k in sorted(followed)]
+        assert seqs == sorted(set(seqs)) and seqs[-1] == last  # newer each step, none twice
     with pytest.raises(ValueError):
         PlannerServiceConfig(cell=CELL, max_step_rate_hz=0)
     assert PlannerServiceConfig(cell=CELL, max_step_rate_hz=None).max_step_rate_hz is None
@@ -741,33 +732,22 @@ def test_a_busy_planner_steps_the_newest_target_only_and_stops_cleanly(ur5):
     """Targets are stepped on the subscriber's thread as they arrive; while a step is under way (held here by
     taking its lock) the newer ones replace each other, and the next step is the newest's. Once the stream stops
     the serving loop still walks the arms to the solution, and stopping ends both threads."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = PlannerServiceConfig(cell=CELL, scenario="C", bus=BusConfig(rendezvous=endpoint))
-    with open_session(BusConfig(rendezvous=endpoint)) as session:
-        obs = Observer(session, ur5)
-        targets = TypedPublisher(session, "payload_target", CELL)
-        driver = FakeDriver(session, ur5)
-        driver.start()
-        planner = RunningPlanner(config, ur5)
-        try:
-            svc = planner.svc
-            assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
-            stream(targets, ur5, 0.0, 0.2)
-            assert until(lambda: svc.target_seq == targets._seq - 1, timeout=10)
-            steps = svc.step_index
-            with svc._step_lock:  # a step that takes long: 40 targets come meanwhile
-                stream(targets, ur5, 0.2, 40 / 144.0)
-                last = targets._seq - 1
-                time.sleep(0.2)
-                assert svc.step_index == steps
-            assert until(lambda: svc.target_seq == last, timeout=10)
+    with planner_with_driver(ur5) as (planner, obs, targets, _):
+        svc = planner.svc
+        assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+        stream(targets, ur5, 0.0, 0.2)
+        assert until(lambda: svc.target_seq == targets._seq - 1, timeout=10)
+        steps = svc.step_index
+        with svc._step_lock:  # a step that takes long: 40 targets come meanwhile
+            stream(targets, ur5, 0.2, 40 / 144.0)
+            last = targets._seq - 1
             time.sleep(0.2)
-            assert svc.step_index - steps <= 2  # the one taken before the lock, then the newest: none in between
-            followed = {c.target_seq for c in obs.commands if c.step > steps}
-            assert followed <= {last - 39 + k for k in range(-1, 40)} and last in followed and len(followed) <= 2
-            assert until(lambda: not svc.behind, timeout=30)  # caught up without targets, as before
-        finally:
-            planner.stop()
-            driver.close()
-        assert not planner.thread.is_alive() and "error" not in planner.state
-        assert svc.sub_target._pump is not None and not svc.sub_target._pump.is_alive()
+            assert svc.step_index == steps
+        assert until(lambda: svc.target_seq == last, timeout=10)
+        time.sleep(0.2)
+        assert svc.step_index - steps <= 2  # the one taken before the lock, then the newest: none in between
+        followed = {c.target_seq for c in obs.commands if c.step > steps}
+        assert followed <= {last - 39 + k for k in range(-1, 40)} and last in followed and len(followed) <= 2
+        assert until(lambda: not svc.behind, timeout=30)  # caught up without targets, as before
+    assert not planner.thread.is_alive() and "error" not in planner.state
+    assert svc.sub_target._pump is not None and not svc.sub_target._pump.is_alive()
