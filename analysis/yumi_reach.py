@@ -18,10 +18,15 @@ the payload at home turned by phi:
   ``gain r_h sin phi`` to its side, ``r_h`` the centre's distance to the mean of the robot's two handles at home.
   ``gain`` 1 and ``approach`` 0 is where the heading planner's reference (the handles' mean minus its rest offset)
   puts a base that has not turned; larger gains put it further to its handles' side.
+- **continued corner** (``corner``, ``--corner``): what square2m's corners ask, the payload keeping its
+  orientation while the base turns: the base's heading psi from its start from 0 towards +-115 degrees by 0.5,
+  each solve from the last, the payload's centre at bearing -psi from the base (on its rest line turned with it)
+  at ``R_REST - d sin^2 psi``: ``d`` > 0 the base nearer its handles (a base whose arc drove it towards them),
+  < 0 further. Where an arm first leaves its handle by more than 1 mm, and the error at 90-110 degrees.
 
-    python -m analysis.yumi_reach --out docs/results/mobile/reach [--scenarios A,B]
+    python -m analysis.yumi_reach --out docs/results/mobile/reach [--scenarios A,B] [--corner]
 
-Writes ``<out>/yumi_reach.json`` and ``<out>/yumi_reach.png``.
+Writes ``<out>/yumi_reach.json`` and ``<out>/yumi_reach.png`` (with ``--corner``: ``<out>/yumi_corner.json`` only).
 """
 
 from __future__ import annotations
@@ -50,6 +55,8 @@ APPROACHES = (0.0, 0.1, 0.18, 0.25)  # m nearer at a quarter turn
 GAINS = (1.0, 1.5, 2.0, 2.5, 3.0)  # beside: the base's offset to its handles' side over the handles' own swing
 BESIDE_APPROACHES = (0.0, 0.1, 0.2)  # m nearer at a quarter turn, beside the handles' swing
 LOST_MM = 1.0
+CORNER_D = (-0.1, -0.05, -0.04, -0.03, -0.02, -0.01, 0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.1)  # m nearer at 90 deg
+CORNER_TOP_DEG = 115.0
 
 
 class Reach:
@@ -166,6 +173,28 @@ def beside(reach: Reach, gain: float, approach: float, sign: float, step_deg: fl
     }
 
 
+def corner(reach: Reach, d: float, sign: float, step_deg: float = 0.5) -> dict:
+    """The base's heading psi from 0 towards ``sign`` * CORNER_TOP_DEG in ``step_deg`` steps, each solve from the
+    last, the payload (its orientation kept: relative yaw -psi) with its centre at bearing -psi from the base at
+    ``R_REST - d sin^2 psi``: where an arm first leaves its handle by more than LOST_MM, the joints then at their
+    limits, and the error at 90 to 110 degrees."""
+    q, lost, joints, errs = reach.start, None, [], {}
+    for deg in np.arange(0.0, CORNER_TOP_DEG + 1e-9, step_deg):
+        psi = np.deg2rad(sign * deg)
+        rho = R_REST - d * np.sin(psi) ** 2
+        e, q = reach.solve(rho * np.cos(psi), -psi, [q], side=-rho * np.sin(psi))
+        errs[float(deg)] = 1e3 * e
+        if lost is None and 1e3 * e > LOST_MM:
+            lost, joints = sign * deg, reach.at_limits(q)
+    return {
+        "d_m": d,
+        "direction": sign,
+        "lost_at_deg": lost,
+        "joints_at_limits": joints,
+        "err_mm": {str(int(a)): round(errs[float(a)], 4) for a in (90, 95, 100, 105, 110)},
+    }
+
+
 def plot(results: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -192,10 +221,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m analysis.yumi_reach", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="output directory")
     ap.add_argument("--scenarios", default="A,B", help="comma-separated of A, B (B: free rotation about the bar)")
+    ap.add_argument("--corner", action="store_true", help="the continued corner paths only (yumi_corner.json)")
     args = ap.parse_args(argv)
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     if not scenarios or any(s not in ("A", "B") for s in scenarios):
         ap.error(f"--scenarios: A and/or B, got {args.scenarios!r}")
+    if args.corner:
+        out = {}
+        for s in scenarios:
+            reach = Reach(cast(Scenario, s))
+            out[s] = [corner(reach, d, sign) for sign in (1.0, -1.0) for d in CORNER_D]
+            for c in out[s]:
+                print(s, c, flush=True)
+        args.out.mkdir(parents=True, exist_ok=True)
+        meta = {"cell": CELL, "robot": ROBOT, "r_rest_m": R_REST, "top_deg": CORNER_TOP_DEG, "lost_mm": LOST_MM}
+        (args.out / "yumi_corner.json").write_text(json.dumps(meta | {"scenarios": out}, indent=1) + "\n")
+        return 0
     results = {}
     for s in scenarios:
         reach = Reach(cast(Scenario, s))

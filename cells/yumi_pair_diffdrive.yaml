@@ -26,6 +26,14 @@
 # while it is turned, 100 degrees of its start while not (A's right arms lost the handles past 105-113 degrees on
 # square2m's corners and the circle): carry A 0.162 / 0.497, circle A 0.085 / 0.256, square2m A 0.467 / 5.42 mm;
 # slope and windows chosen on the replays, a narrow ridge (docs/mobile_bases.md, "A differential-drive YuMi").
+# band_m 0.03, band_side right: square2m A's 5.42 mm was yumi_a_right at the first corner (yumi_b_right at the
+# third), its base turning counter-clockwise (forwards, turn_tie) with its handles coming to its right: the arc
+# drove it 0.094 m into its handles and past 90 degrees (100, the window's clamp), out of its continued arms' reach
+# (analysis/yumi_reach.py --corner: turned that way they hold the corner to 101.5-104.5 degrees within 0.02 m of
+# the reference's distance, 97.5 at 0.05 and 89.5 at 0.1 m nearer; turned the other way, the handles coming to its
+# left, to 115 at 0-0.1 m nearer, but not 0.15 m of lag along the payload's motion, which a band there costs). With
+# the base's motion along its offset held within 0.03 m of its reference's while its handles are on its right
+# (0.026 m, 94 degrees at most): square2m A 0.357 / 1.52 mm; band 0.02-0.10 alike, 0.15 never binds (docs).
 # Two ABB YuMi 1.2 m apart, facing each other across the payload (paper, Sec. IV-A): four arms.
 # yumi_body sits 0.1 m above the floor (the robot's foot, see robots/yumi). Each YuMi's two arms hold
 # handles 30 degrees either side of the line to the robot. The tool frame is the servo-gripper TCP (0.1142 m past
@@ -59,7 +67,7 @@ robots:
     mobile_base: &diff {kind: diff_drive, velocity: [1.5, 2.0], acceleration: [1.5, 3.0], weight: 10000.0,
                         turn_tie: towards_handles, wind_deg: 113.0,
                         follow_turn: {gain: 2.5, approach: 0.1, slope_deg: 15.0, window_deg: 85.0,
-                                      standing_window_deg: 100.0}}
+                                      standing_window_deg: 100.0, band_m: 0.03, band_side: right}}
     arms:
       - &left
         name: yumi_a_left

@@ -81,6 +81,16 @@ class FollowTurn(Strict):
     standing_window_deg: float | None = Field(
         default=None, gt=0, le=180, description="the same while the payload is not turned (default: unbounded)"
     )
+    band_m: float | None = Field(
+        default=None,
+        gt=0,
+        le=0.5,
+        description="the base's gap to its reference along its offset (towards its handles) kept within this [m] "
+        "(default: unbounded)",
+    )
+    band_side: Literal["both", "left", "right"] = Field(
+        default="both", description="band_m holds while the base's handles are on this side of its heading"
+    )
 
 
 class MobileBaseConfig(Strict):

@@ -22,6 +22,27 @@ def _without_follow_turn() -> CellModel:
     return CellModel(CellConfig.model_validate(data))
 
 
+def _follow_turn_with(**change) -> CellModel:
+    data = load_cell_file(CELL).model_dump(mode="json")
+    for r in data["robots"]:
+        r["mobile_base"]["follow_turn"].update(change)
+    return CellModel(CellConfig.model_validate(data))
+
+
+def _square2m_bases(cell: CellModel, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """The heading planner alone on square2m's first ``seconds``: the bases' poses (N, k, 3) and the payload's
+    centre (N, 2)."""
+    traj = load_trajectory("trajectories/square2m.csv")
+    hp = HeadingPlanner.for_cell(cell)
+    hp.reset(cell.rest_q[np.array([b.q_idx for b in cell.bases])])
+    poses = []
+    n = int(seconds * 144)
+    for k in range(n):
+        targets = cell.handle_targets(cell.home * se3_from_xyz_quat(traj.position[k], traj.quat_xyzw[k]))
+        poses.append(hp.step_positions(np.array([t.translation for t in targets]), DT, targets))
+    return np.array(poses), cell.home.translation[:2] + traj.position[:n, :2]
+
+
 def _carry(cell: CellModel, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     """Scenario A on carry's first ``seconds`` (the quarter turn and the start of its hold): per frame the
     handles' position errors [m] (N, A) and q (N, nq)."""
@@ -154,3 +175,45 @@ def test_the_compiled_frame_from_the_ik_arrays_is_step_positions_to_the_bit(foll
     with pytest.raises(ValueError, match="dt must be"):
         b.step_arrays(pos, rot_T, float("nan"))
     np.testing.assert_array_equal(b.pose, before)
+
+
+def test_the_band_keeps_a_base_turning_with_its_handles_to_its_right_from_driving_into_them():
+    """square2m's first corner: yumi_a turns counter-clockwise (forwards), its handles coming to its right. Without
+    the band its arc took it 0.094 m nearer its handles than its reference (the rest distance, 0.6 m to the
+    payload's centre) and its heading to 100 degrees; with band_m (band_side right) no nearer than the band and no
+    further round than 95 degrees. yumi_b, its handles on its left there, goes as without it, to the bit."""
+    cell = CellModel.load(CELL)
+    band = cell.config.robots[0].mobile_base.follow_turn.band_m
+    poses, centre = _square2m_bases(cell, 20.0)
+    old, _ = _square2m_bases(_follow_turn_with(band_m=None), 20.0)
+    corner = slice(int(9.3 * 144), 13 * 144)
+
+    def nearer(p: np.ndarray) -> float:
+        return float((0.6 - (centre[corner, 0] - p[corner, 0, 0])).max())
+
+    assert nearer(poses) <= band
+    assert np.degrees(poses[corner, 0, 2]).max() <= 95.0
+    assert nearer(old) > 0.09
+    assert np.degrees(old[corner, 0, 2]).max() > 100.0
+    np.testing.assert_array_equal(poses[:, 1], old[:, 1])
+
+
+@pytest.mark.slow
+def test_scenario_a_holds_square2ms_first_corner():
+    """The real planner, scenario A, square2m to past its first corner (13 s): without the band yumi_a_right lost
+    its handle there (5.9 mm, joints 2_r and 5_r on their margins, the whole run's p99 5.42 mm); with it every
+    handle within 1.6 mm (the whole run's worst handle p99 1.52 mm, docs/mobile_bases.md)."""
+
+    def run(cell: CellModel) -> np.ndarray:
+        traj = load_trajectory("trajectories/square2m.csv")
+        planner = Planner(cell, "A")
+        planner.start()
+        return np.array(
+            [
+                planner.step(cell.home * se3_from_xyz_quat(traj.position[k], traj.quat_xyzw[k]), DT).pos_err
+                for k in range(13 * 144)
+            ]
+        )
+
+    assert run(CellModel.load(CELL)).max() < 1.6e-3
+    assert run(_follow_turn_with(band_m=None))[:, 1].max() > 5e-3

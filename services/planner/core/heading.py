@@ -23,7 +23,8 @@ handles the same way. Per frame and base:
   from them on the other arc: square2m's p99 9.1 -> 0.18 mm in B). The turn rate is the one that can still stop
   at the heading (time-optimal at the rate, acceleration and jerk bounds);
 - the forward speed: ``u`` along the heading, so a base that faces across its motion waits and one that has
-  turned drives;
+  turned drives; with follow_turn's ``band_m`` (a YuMi's), no faster along its offset than keeps its gap to the
+  reference there within the band (its arc through a quarter turn drove it into its handles);
 - the rates reach their wanted values under the base's acceleration and jerk bounds, with the turn rate and
   the forward speed bounding each other (|v omega|, the centripetal acceleration, at most ``CENTRIPETAL`` of the
   linear acceleration bound), so that x and y, as joints, stay within their own bounds too;
@@ -82,13 +83,15 @@ CARRY_S = 0.1
 # (square2m's and circle's payload never turns: their bases turn a quarter turn and more, their arms take it)
 FOLLOW_ON_RAD = np.deg2rad(10.0)
 YAW_ROUNDING_RAD = 1e-9
+# follow_turn's band_side: the sign of the heading's cross product with the offset (+: the handles on the left)
+SIDES = {"both": 0.0, "left": 1.0, "right": -1.0}
 
 
 @dataclass(frozen=True)
 class Follow:
     """follow_turn (schemas/cell.py, FollowTurn) per base (k,): ``gain``, ``approach`` [m], ``slope`` (the tangent
-    of slope_deg; inf: unbounded), ``window`` and ``standing`` (standing_window_deg) [rad] (0: none); the swing's
-    radius ``r_h`` [m] (the payload's centre
+    of slope_deg; inf: unbounded), ``window`` and ``standing`` (standing_window_deg) [rad] (0: none), ``band``
+    [m] (band_m; 0: none) and ``band_side`` (``SIDES``); the swing's radius ``r_h`` [m] (the payload's centre
     to the handles' mean at home), its unit direction ``u`` (k, 2) and the base's first arm's handle rotation at
     home ``rot_home`` (k, 3, 3), from which the payload's yaw is measured."""
 
@@ -97,6 +100,8 @@ class Follow:
     slope: np.ndarray
     window: np.ndarray
     standing: np.ndarray
+    band: np.ndarray
+    band_side: np.ndarray
     r_h: np.ndarray
     u: np.ndarray
     rot_home: np.ndarray
@@ -196,6 +201,8 @@ def _frame(
     winds,
     turned,
     windows,
+    bands,
+    band_sides,
     ring,
     ring_dt,
     meta,
@@ -212,6 +219,7 @@ def _frame(
     poses in ``out``. ``bounds`` (k, 6): speed, turn rate, accelerations, jerks (as planned with);
     ``winds`` (k,): how far each heading may turn from its start [rad]; ``turned`` (k,): the payload's yaw from its
     start [rad], and ``windows`` (k,): the farthest each heading may be from its start plus that (0: unbounded);
+    ``bands`` (k,): follow_turn's band_m (0: none), ``band_sides`` (k,): its side (``SIDES``);
     ``params``: catch_up, min_speed, heading
     tau, centripetal share, tie, carry. ``push``: ``handles`` are a new reference, ``ref_dt`` seconds after the one
     before (the fit's time between them; the bases drive ``dt``); else the newest one, ``ahead`` seconds on along
@@ -331,6 +339,24 @@ def _frame(
         if abs(omega) > 1e-9:
             v_cap = min(v_cap, centripetal * a_max / abs(omega))
         v_d = min(max(ux * c + uy * s, -v_cap), v_cap)
+        o = np.hypot(offsets[i, 0], offsets[i, 1])
+        if bands[i] > 0.0 and o > 0.0:
+            # follow_turn's band: the base's motion along its offset (towards its handles or away) keeps its gap to
+            # the reference there within the band, the reference's own motion along it plus (gap +- band) over
+            # catch_up; it bounds the forward speed only, never drives. A YuMi turning a quarter turn across the
+            # payload's motion drove its arc 0.094 m into its handles, where the continued arms hold 0.02-0.04
+            # (analysis/yumi_reach.py's corner paths; docs/mobile_bases.md)
+            rx, ry = offsets[i, 0] / o, offsets[i, 1] / o
+            g_r, v_r = ex * rx + ey * ry, vx * rx + vy * ry
+            hi = max(v_r + (g_r + bands[i]) / catch_up, 0.0)
+            lo = min(v_r + (g_r - bands[i]) / catch_up, 0.0)
+            cr = c * rx + s * ry
+            if band_sides[i] != 0.0 and (c * ry - s * rx) * band_sides[i] < 0.0:
+                cr = 0.0  # its handles on the other side of its heading than band_side: not bounded
+            if cr > 1e-9:
+                v_d = min(max(v_d, lo / cr), hi / cr)
+            elif cr < -1e-9:
+                v_d = min(max(v_d, hi / cr), lo / cr)
         # the rates towards their wanted values under acceleration and jerk
         acc = _approach(v, v_d, acc, (1.0 - centripetal) * a_max, j_max, dt)
         alpha = _approach(omega, w_d, alpha, al_max, jl_max, dt)
@@ -366,10 +392,11 @@ def _frame_arrays(positions, rot_T, carried, counts, h, last_out, follow, turn_a
             turned, offsets, now, u, approach, gain, r_h, slope, window, standing, h, last if has_last else h,
             has_last, windows,
         )  # fmt: skip
-    state, bounds, offsets_now, home, towards, winds, _, windows, ring, ring_dt, meta, dt, ref_dt, params = frame_args
+    (state, bounds, offsets_now, home, towards, winds, _, windows, ring, ring_dt, meta, dt, ref_dt, params, bands,
+     band_sides) = frame_args  # fmt: skip
     _frame(
-        state, bounds, offsets_now, home, towards, winds, turned, windows, ring, ring_dt, meta, h, dt, ref_dt, True,
-        0.0, params, out,
+        state, bounds, offsets_now, home, towards, winds, turned, windows, bands, band_sides, ring, ring_dt, meta, h,
+        dt, ref_dt, True, 0.0, params, out,
     )  # fmt: skip
     return True
 
@@ -422,6 +449,8 @@ class HeadingPlanner:
                         for x in f
                     ]
                 ),
+                band=np.array([0.0 if x is None or x.band_m is None else x.band_m for x in f]),
+                band_side=np.array([0.0 if x is None else SIDES[x.band_side] for x in f]),
                 r_h=r_h,
                 u=swing / np.maximum(r_h, 1e-12)[:, None],
                 rot_home=np.array([home[b.arms[0]].rotation for b in bases]),
@@ -502,6 +531,8 @@ class HeadingPlanner:
         self._offsets_now = self.offsets if follow is None else self.offsets.copy()
         self._turned = np.zeros(k)
         self._windows = np.zeros(k)
+        self._bands = np.zeros(k) if follow is None else np.ascontiguousarray(follow.band, dtype=float)
+        self._band_sides = np.zeros(k) if follow is None else np.ascontiguousarray(follow.band_side, dtype=float)
         self._last_handles: np.ndarray | None = None
         self._home: np.ndarray | None = None  # the first reset's headings
         self._handles: np.ndarray | None = None  # the last step's
@@ -618,6 +649,7 @@ class HeadingPlanner:
         frame_args = (
             self._state, self._bounds, self._offsets_now, self.home_yaw, self._towards, self._winds, self._turned,
             self._windows, self._ring, self._ring_dt, self._meta, float(dt), self._ahead + dt, self._params,
+            self._bands, self._band_sides,
         )  # fmt: skip
         if not _frame_arrays(positions, rot_T, self._carried, self._counts, h, last, f is not None, turn_args,
                              frame_args, out):  # fmt: skip
@@ -681,6 +713,8 @@ class HeadingPlanner:
             self._winds,
             self._turned,
             self._windows,
+            self._bands,
+            self._band_sides,
             self._ring,
             self._ring_dt,
             self._meta,
