@@ -22,7 +22,8 @@ the payload at home turned by phi:
   orientation while the base turns: the base's heading psi from its start from 0 towards +-115 degrees by 0.5,
   each solve from the last, the payload's centre at bearing -psi from the base (on its rest line turned with it)
   at ``R_REST - d sin^2 psi``: ``d`` > 0 the base nearer its handles (a base whose arc drove it towards them),
-  < 0 further. Where an arm first leaves its handle by more than 1 mm, and the error at 90-110 degrees.
+  < 0 further; and with the payload ``lag sin^2 psi`` further along its motion (the way the base turns: a base
+  behind it). Where an arm first leaves its handle by more than 1 mm, and the error at 90-110 degrees.
 
     python -m analysis.yumi_reach --out docs/results/mobile/reach [--scenarios A,B] [--corner]
 
@@ -56,6 +57,7 @@ GAINS = (1.0, 1.5, 2.0, 2.5, 3.0)  # beside: the base's offset to its handles' s
 BESIDE_APPROACHES = (0.0, 0.1, 0.2)  # m nearer at a quarter turn, beside the handles' swing
 LOST_MM = 1.0
 CORNER_D = (-0.1, -0.05, -0.04, -0.03, -0.02, -0.01, 0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.1)  # m nearer at 90 deg
+CORNER_LAG = ((0.0, 0.1), (0.0, 0.15), (0.0, 0.2), (0.03, 0.25), (0.09, 0.1))  # (d, lag) [m] at 90 deg
 CORNER_TOP_DEG = 115.0
 
 
@@ -173,21 +175,27 @@ def beside(reach: Reach, gain: float, approach: float, sign: float, step_deg: fl
     }
 
 
-def corner(reach: Reach, d: float, sign: float, step_deg: float = 0.5) -> dict:
+def corner(reach: Reach, d: float, sign: float, lag: float = 0.0, step_deg: float = 0.5) -> dict:
     """The base's heading psi from 0 towards ``sign`` * CORNER_TOP_DEG in ``step_deg`` steps, each solve from the
     last, the payload (its orientation kept: relative yaw -psi) with its centre at bearing -psi from the base at
-    ``R_REST - d sin^2 psi``: where an arm first leaves its handle by more than LOST_MM, the joints then at their
+    ``R_REST - d sin^2 psi``, and ``lag sin^2 psi`` further along the payload's motion (the base's start left,
+    ``sign`` +, or right): where an arm first leaves its handle by more than LOST_MM, the joints then at their
     limits, and the error at 90 to 110 degrees."""
     q, lost, joints, errs = reach.start, None, [], {}
     for deg in np.arange(0.0, CORNER_TOP_DEG + 1e-9, step_deg):
         psi = np.deg2rad(sign * deg)
-        rho = R_REST - d * np.sin(psi) ** 2
-        e, q = reach.solve(rho * np.cos(psi), -psi, [q], side=-rho * np.sin(psi))
+        w = np.sin(psi) ** 2
+        rho = R_REST - d * w
+        # the payload's motion, (0, sign) where the base started, in the turned base's frame
+        mx, my = sign * np.sin(psi), sign * np.cos(psi)
+        x, y = rho * np.cos(psi) + lag * w * mx, -rho * np.sin(psi) + lag * w * my
+        e, q = reach.solve(x, -psi, [q], side=y)
         errs[float(deg)] = 1e3 * e
         if lost is None and 1e3 * e > LOST_MM:
             lost, joints = sign * deg, reach.at_limits(q)
     return {
         "d_m": d,
+        "lag_m": lag,
         "direction": sign,
         "lost_at_deg": lost,
         "joints_at_limits": joints,
@@ -230,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         out = {}
         for s in scenarios:
             reach = Reach(cast(Scenario, s))
-            out[s] = [corner(reach, d, sign) for sign in (1.0, -1.0) for d in CORNER_D]
+            paths = [(d, 0.0) for d in CORNER_D] + list(CORNER_LAG)
+            out[s] = [corner(reach, d, sign, lag) for sign in (1.0, -1.0) for d, lag in paths]
             for c in out[s]:
                 print(s, c, flush=True)
         args.out.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@
 # band_m 0.03, band_side right: square2m A's 5.42 mm was yumi_a_right at the first corner (yumi_b_right at the
 # third), its base turning counter-clockwise (forwards, turn_tie) with its handles coming to its right: the arc
 # drove it 0.094 m into its handles and past 90 degrees (100, the window's clamp), out of its continued arms' reach
-# (analysis/yumi_reach.py --corner: turned that way they hold the corner to 101.5-104.5 degrees within 0.02 m of
+# (analysis/yumi_reach.py --corner: turned that way they hold the corner to 99.5-104.5 degrees within 0.02 m of
 # the reference's distance, 97.5 at 0.05 and 89.5 at 0.1 m nearer; turned the other way, the handles coming to its
 # left, to 115 at 0-0.1 m nearer, but not 0.15 m of lag along the payload's motion, which a band there costs). With
 # the base's motion along its offset held within 0.03 m of its reference's while its handles are on its right

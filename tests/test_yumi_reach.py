@@ -3,7 +3,7 @@ turn relative to it, pose by pose and continued from the planner's start (docs/m
 
 import numpy as np
 
-from analysis.yumi_reach import R_REST, Reach, continued
+from analysis.yumi_reach import R_REST, Reach, continued, corner
 
 
 def test_the_rest_geometry_is_held_and_the_quarter_turn_is_reached_pose_by_pose_nearer_the_payload():
@@ -29,3 +29,15 @@ def test_continued_from_the_start_the_arms_take_the_quarter_turn():
     620 mm off at +90; at rest at 0 they hold both handles there (0.79 mm)."""
     c = continued(Reach("B"), 0.1, 1.0)
     assert c["err_at_90_mm"] < 1.0
+
+
+def test_turned_with_its_handles_coming_to_its_right_a_base_driven_into_them_loses_the_corner():
+    """square2m's corners (analysis/yumi_reach.py's corner paths): in A, the base turned counter-clockwise with the
+    payload's orientation kept, the continued arms hold past 100 degrees within 0.02 m of the rest distance and
+    lose a handle before 95 at 0.1 m nearer (the heading planner's arc without follow_turn's band: 0.094 m)."""
+    reach = Reach("A")
+    near = corner(reach, 0.02, 1.0, step_deg=1.0)
+    assert near["lost_at_deg"] is None or near["lost_at_deg"] > 100.0
+    assert near["err_mm"]["100"] < 1.0
+    into = corner(reach, 0.1, 1.0, step_deg=1.0)
+    assert into["lost_at_deg"] is not None and into["lost_at_deg"] < 95.0
