@@ -57,6 +57,15 @@ def payload_poses(cell: CellModel, trajectory: str) -> list[pin.SE3]:
     return [pin.XYZQUATToSE3(np.r_[p, q]) for p, q in zip(positions, quats)]
 
 
+def cell_with_bound(name: str, bound_deg: float | None) -> CellModel:
+    """The cell with ik.free_angle_bound_deg set to ``bound_deg`` (None: the cell file's), which every scenario
+    with a free angle (B, C, D) shares."""
+    cfg = load_cell_file(name)
+    if bound_deg is not None:
+        cfg = cfg.model_copy(update={"ik": cfg.ik.model_copy(update={"free_angle_bound_deg": bound_deg})})
+    return CellModel(cfg)
+
+
 def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict) -> dict:
     cfg = load_cell_file(cell_name)
     cfg = cfg.model_copy(update={"free_angle": cfg.free_angle.model_copy(update=changes)})

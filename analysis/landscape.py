@@ -20,9 +20,13 @@ from kinematics.manipulability import manipulability
 from services.planner.core.ik import CellIK
 
 
-def sweep(cell: CellModel, payload: pin.SE3 | None = None, step_deg: float = 2.5) -> dict:
+def sweep(
+    cell: CellModel, payload: pin.SE3 | None = None, step_deg: float = 2.5, bound_deg: float | None = None
+) -> dict:
+    """``bound_deg``: the bound to measure against (default the cell's ik.free_angle_bound_deg); the sweep
+    runs 15 degrees past it."""
     payload = cell.home if payload is None else payload
-    bound = cell.config.ik.free_angle_bound_deg
+    bound = cell.config.ik.free_angle_bound_deg if bound_deg is None else bound_deg
     ik = CellIK(cell)
     targets = cell.handle_targets(payload)
     q0 = ik.solve(targets, cell.rest_q, cell.rest_q, free=False, max_iterations=300).q
@@ -91,8 +95,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="m(q) along the free rotation about each handle, at home")
     parser.add_argument("--cells", default="ur5_trio,yumi_pair")
     parser.add_argument("--out", default="out/landscape", help="directory for landscape.json and landscape.png")
+    parser.add_argument(
+        "--bound",
+        type=float,
+        default=None,
+        help="the bound [deg] (default: each cell's); swept 15 past it",
+    )
     args = parser.parse_args(argv)
-    results = [sweep(CellModel.load(c)) for c in args.cells.split(",")]
+    if args.bound is not None and not (np.isfinite(args.bound) and 0.0 < args.bound <= 165.0):
+        parser.error("--bound must be in (0, 165] degrees (the sweep goes 15 past it, log3 is singular at 180)")
+    results = [sweep(CellModel.load(c), bound_deg=args.bound) for c in args.cells.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "landscape.json").write_text(json.dumps(results, indent=1))
