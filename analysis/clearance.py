@@ -262,10 +262,10 @@ def main(argv: list[str] | None = None) -> int:
     c = along(cell, q, poses, args.every, args.mesh)
     for k, d in c.dist.items():
         f, arm, link = c.worst[k]
-        inside = np.count_nonzero((d < 0).any(axis=1))
+        inside = np.count_nonzero((d <= 0).any(axis=1))  # coal reads contact between meshes as 0
         print(
             f"{args.trajectory} {args.scenario} {k:12s} min {1e3 * d.min():7.1f} mm (frame {f}, {arm}, {link}); "
-            f"{inside} of {len(d)} checked frames below 0"
+            f"{inside} of {len(d)} checked frames at or below 0"
         )
     return 0
 
