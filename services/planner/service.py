@@ -114,16 +114,6 @@ def control_key(cell: str) -> str:
 # the newest target, the command that follows a target is as fresh (the newest is at most one input period old
 # when the step starts) for half the work. A 144 Hz stream (6.9 ms apart) never waits.
 MAX_STEP_RATE_HZ = 250.0
-# After a step's commands are put, the stepping thread sleeps this long before it builds and puts the step's handle
-# targets and diagnostics. The commands leave through zenoh's own transmit thread in this process, which on a
-# loaded machine waited for a core until this thread stopped running: building the other four messages keeps it
-# ~0.2-0.3 ms of CPU, paced at 144 Hz. The latency bench's first command after the step's stamp, 3 alternating
-# rounds at load 8-10: 1.46-1.65 ms without the sleep, 1.06-1.43 with it (docs/results.md, "latency, ninth
-# pass"). Not while targets come faster than REST_DELAY_MIN_GAP_S (1 kHz input at the step cap): there the next
-# target is due, and a sleep that a loaded core stretched would hold its step back (sleeping at every step, the
-# 1 kHz p99 was 28-39 ms in 3 rounds against 16-19 without).
-REST_DELAY_S = 0.0005
-REST_DELAY_MIN_GAP_S = 5e-3
 
 
 class PlannerServiceConfig(BaseModel):
@@ -148,12 +138,6 @@ class PlannerServiceConfig(BaseModel):
         MAX_STEP_RATE_HZ,
         description="at most this many steps a second on average, two at once (step_rate.py): a target that comes "
         "when none is allowed waits, and the newest one then is stepped; None: step every target taken",
-    )
-    rest_delay_s: float = Field(
-        REST_DELAY_S,
-        ge=0,
-        le=0.005,
-        description="after a step's commands, wait this long before its handle targets and diagnostics (0: none)",
     )
     start_payload: Pose | None = Field(
         None, description="the payload pose to settle at (a restart: the last target); None: the cell's home"
@@ -625,7 +609,6 @@ class PlannerService:
             checked = self.check_target(target.pose.position.as_list(), target.pose.orientation.as_list())
             now = time.monotonic_ns()
             last = self._target_last_ns
-            gap_s = None if last is None else (now - last) * 1e-9
             # D's steering runs on the time between targets (capped like the guard's: a pause is no leap)
             dt = NOMINAL_FRAME_S if last is None else min(max((now - last) * 1e-9, 1e-4), self.config.guard_max_dt_s)
             out = self.planner.step(checked.pose, dt, self._base_dt(time.time_ns()))
@@ -650,8 +633,6 @@ class PlannerService:
         k, scenario = self.step_index, self.planner.scenario
         self.target_seq, self.origin_stamp_ns = target.header.seq, target.origin_stamp_ns
         g = self.publish_commands(stamp)  # first: the robots wait for these, the recorder for the rest
-        if self.config.rest_delay_s > 0 and (gap_s is None or gap_s >= REST_DELAY_MIN_GAP_S):
-            time.sleep(self.config.rest_delay_s)  # the commands out of this process first (REST_DELAY_S)
         for i, a in enumerate(self.cell.arms):
             pub = self.pub_handle[a.name]
             pub.put(HandleTarget(header=_header(pub, stamp), arm=a.name, pose=pose_of(out.targets[i]), step=k))
