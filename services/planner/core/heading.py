@@ -372,31 +372,31 @@ def _frame(
 
 
 @nb.njit(cache=True)
-def _frame_arrays(positions, rot_T, carried, counts, h, last_out, follow, turn_args, frame_args, out):
+def _frame_arrays(
+    positions, rot_T, idx, consts, params, home, state, offsets_now, turned, windows, ring, ring_dt, meta, prev, h,
+    h_copy, out, follow, has_prev, dt, ref_dt,
+):  # fmt: skip
     """``HeadingPlanner.step_positions``' frame from the targets' positions ``positions`` (A, 3) and transposed
-    rotations ``rot_T`` (A, 3, 3, the IK's): the handles (``_gather``, into ``h`` and ``last_out``), with
-    ``follow`` the payload's yaw and follow_turn's offsets (``_follow_offsets``), and the bases' frame
-    (``_frame``) in one call, the same doubles as the Python path's three (the yaw's product is the same BLAS
-    call's). False (nothing moved) where a handle is not finite."""
-    if not _gather(positions, carried, counts, h):
+    rotations ``rot_T`` (A, 3, 3, the IK's): the handles (``_gather``, into ``h`` and ``h_copy``), with ``follow``
+    the payload's yaw and follow_turn's offsets (``_follow_offsets``; ``prev``: the last frame's handles, if
+    ``has_prev``), and the bases' frame (``_frame``) in one call, the same doubles as the Python path's three (the
+    yaw's product is the same BLAS call's). ``idx`` and ``consts``: the planner's constants per base, packed
+    (``HeadingPlanner._pack``: a call's arguments cost numba ~0.1 us each to type). False (nothing moved) where a
+    handle is not finite."""
+    if not _gather(positions, idx[:, 2:], idx[:, 1], h):
         return False
-    last_out[:] = h
-    turned = frame_args[6]
+    h_copy[:] = h
     if follow:
-        arms, rot_home_T, offsets, now, u, approach, gain, r_h, slope, window, standing, last, has_last = turn_args
-        windows = frame_args[7]
-        for i in range(arms.shape[0]):
-            m = np.ascontiguousarray(rot_T[arms[i]].T) @ rot_home_T[i]
+        for i in range(idx.shape[0]):
+            m = np.ascontiguousarray(rot_T[idx[i, 0]].T) @ np.ascontiguousarray(consts[i, 18:27]).reshape(3, 3)
             turned[i] = math.atan2(m[1, 0], m[0, 0])
         _follow_offsets(
-            turned, offsets, now, u, approach, gain, r_h, slope, window, standing, h, last if has_last else h,
-            has_last, windows,
+            turned, consts[:, 8:10], offsets_now, consts[:, 10:12], consts[:, 12], consts[:, 13], consts[:, 14],
+            consts[:, 15], consts[:, 16], consts[:, 17], h, prev, has_prev, windows,
         )  # fmt: skip
-    (state, bounds, offsets_now, home, towards, winds, _, windows, ring, ring_dt, meta, dt, ref_dt, params, bands,
-     band_sides) = frame_args  # fmt: skip
     _frame(
-        state, bounds, offsets_now, home, towards, winds, turned, windows, bands, band_sides, ring, ring_dt, meta, h,
-        dt, ref_dt, True, 0.0, params, out,
+        state, consts[:, 0:6], offsets_now, home, consts[:, 7] != 0.0, consts[:, 6], turned, windows, consts[:, 27],
+        consts[:, 28], ring, ring_dt, meta, h, dt, ref_dt, True, 0.0, params, out,
     )  # fmt: skip
     return True
 
@@ -536,13 +536,7 @@ class HeadingPlanner:
         self._last_handles: np.ndarray | None = None
         self._home: np.ndarray | None = None  # the first reset's headings
         self._handles: np.ndarray | None = None  # the last step's
-        # step_arrays' constants: the base arms' indices, follow_turn's home rotations transposed, its empty arguments
-        self._arms64 = self.arms.astype(np.int64)
-        self._rot_home_T: np.ndarray | None = None
-        self._no_turn = (
-            self._arms64, np.zeros((k, 3, 3)), self.offsets, self.offsets, np.zeros((k, 2)), *[np.zeros(k)] * 6,
-            np.zeros((k, 2)), False,
-        )  # fmt: skip
+        self._packed: tuple[np.ndarray, np.ndarray] | None = None  # step_arrays' constants (``_pack``)
         self._ahead = 0.0  # s advanced since the last step
 
     @property
@@ -634,31 +628,48 @@ class HeadingPlanner:
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if positions.shape[0] < self._n_arms or positions.shape[1:] != (3,) or rot_T.shape[1:] != (3, 3):
             raise ValueError(f"the handle positions must be (at least {self._n_arms}, 3) numbers")
-        h, last, out = np.empty((self.k, 2)), np.empty((self.k, 2)), np.empty((self.k, 3))
-        f = self._follow
-        if f is None:
-            turn_args = self._no_turn
-        else:
-            had = self._last_handles
-            if self._rot_home_T is None:
-                self._rot_home_T = np.ascontiguousarray(f.rot_home.transpose(0, 2, 1))
-            turn_args = (
-                self._arms64, self._rot_home_T, self.offsets, self._offsets_now, f.u, f.approach, f.gain, f.r_h,
-                f.slope, f.window, f.standing, h if had is None else had, had is not None,
-            )  # fmt: skip
-        frame_args = (
-            self._state, self._bounds, self._offsets_now, self.home_yaw, self._towards, self._winds, self._turned,
-            self._windows, self._ring, self._ring_dt, self._meta, float(dt), self._ahead + dt, self._params,
-            self._bands, self._band_sides,
-        )  # fmt: skip
-        if not _frame_arrays(positions, rot_T, self._carried, self._counts, h, last, f is not None, turn_args,
-                             frame_args, out):  # fmt: skip
+        if self._packed is None:
+            self._packed = self._pack()
+        k = self.k
+        h, h_copy, out = np.empty((k, 2)), np.empty((k, 2)), np.empty((k, 3))
+        prev = self._last_handles
+        follow = self._follow is not None
+        if not _frame_arrays(
+            positions, rot_T, *self._packed, self._params, self.home_yaw, self._state, self._offsets_now,
+            self._turned, self._windows, self._ring, self._ring_dt, self._meta, h if prev is None else prev, h,
+            h_copy, out, follow, prev is not None, float(dt), self._ahead + dt,
+        ):  # fmt: skip
             raise ValueError(f"the handles must be ({self.k}, 2) finite numbers")
         self._handles = h
-        if f is not None:
-            self._last_handles = last
+        if follow:
+            self._last_handles = h_copy
         self._ahead = 0.0
         return out
+
+    def _pack(self) -> tuple[np.ndarray, np.ndarray]:
+        """``_frame_arrays``' constants: per base its first arm, its count of arms and the arms it carries (int);
+        its bounds (6), wind, towards, rest offset (2), follow_turn's u (2), approach, gain, r_h, slope, window,
+        standing, home rotation transposed (9), band and band side (float; zeros without follow_turn)."""
+        idx = np.column_stack([self.arms, self._counts, self._carried]).astype(np.int64)
+        k, f = self.k, self._follow
+        turn = np.zeros((k, 17))
+        if f is not None:
+            turn = np.column_stack(
+                [
+                    f.u,
+                    f.approach,
+                    f.gain,
+                    f.r_h,
+                    f.slope,
+                    f.window,
+                    f.standing,
+                    f.rot_home.transpose(0, 2, 1).reshape(k, 9),
+                ]
+            )
+        consts = np.column_stack(
+            [self._bounds, self._winds, self._towards.astype(float), self.offsets, turn, self._bands, self._band_sides]
+        )
+        return np.ascontiguousarray(idx), np.ascontiguousarray(consts, dtype=float)
 
     def step(self, handles_xy: np.ndarray, dt: float) -> np.ndarray:
         """The bases' poses (k, 3) after a frame of ``dt`` seconds towards the handles at ``handles_xy``."""

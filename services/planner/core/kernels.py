@@ -554,14 +554,27 @@ def _jjt(jac_local, a, s, e):
 
 @nb.njit(cache=True)
 def jjt_into(jac_local, a, s, e, M):
-    """M (6, 6) = J J^T of arm ``a``'s LOCAL Jacobian over columns s:e (every entry written)."""
+    """M (6, 6) = J J^T of arm ``a``'s LOCAL Jacobian over columns s:e (every entry written). Each entry sums its
+    columns in their order; a column of zeros (a shared block's other arm's joints) adds nothing and is left out,
+    which gives the same doubles."""
     for i in range(6):
         for j in range(i + 1):
-            t = 0.0
-            for k in range(s, e):
-                t += jac_local[a, i, k] * jac_local[a, j, k]
-            M[i, j] = t
-            M[j, i] = t
+            M[i, j] = 0.0
+    for k in range(s, e):
+        zero = True
+        for i in range(6):
+            if jac_local[a, i, k] != 0.0:
+                zero = False
+                break
+        if zero:
+            continue
+        for i in range(6):
+            x = jac_local[a, i, k]
+            for j in range(i + 1):
+                M[i, j] += x * jac_local[a, j, k]
+    for i in range(6):
+        for j in range(i):
+            M[j, i] = M[i, j]
 
 
 @nb.njit(cache=True)
