@@ -539,6 +539,18 @@ def bus_figures(runs: list[BusRun]) -> dict:
     return out
 
 
+def warm_kernels(cell: str) -> None:
+    """Fill numba's kernel cache before the first round: after a checkout that changed a kernel file the planner
+    compiles every kernel on its first start (60-100 s here), past the round's 60 s wait for the sender's go, and
+    that round measured nothing. The planner's own standby warm-up, in a process of its own as the service's."""
+    _log("loading the planner's compiled kernels (they compile first, about a minute, after a kernel change)")
+    code = "import sys; from services.planner.service import warm_up; warm_up(sys.argv[1:])"
+    argv = [sys.executable, "-c", code, "--cell", cell, "--scenario", SCENARIO]
+    done = subprocess.run(argv, env=child_env(), capture_output=True, text=True, timeout=600, check=False)
+    if done.returncode != 0:
+        raise LaunchError(f"the planner's warm-up failed (exit {done.returncode}): {done.stderr.strip()[-500:]}")
+
+
 def run(
     seconds: float = 4.0,
     rates_hz=RATES_HZ,
@@ -552,6 +564,7 @@ def run(
     default bus's at the top level, and the logins' cost."""
     if not bus_auths or rounds < 1:
         raise ValueError("the latency bench needs at least one bus and one round")
+    warm_kernels(cell)
     load_before = _load()
     runs: dict[str, list[BusRun]] = {b: [] for b in bus_auths}
     for k in range(rounds):

@@ -280,3 +280,12 @@ def test_cpu_per_packet_takes_the_idle_rate_off_and_the_pipeline_leaves_the_benc
     pooled_figs = pooled([fig, cpu_phase_figures(phase, None, packets=50)])
     assert pooled_figs["median_of_rounds"]["planner"]["cpu_us"] == pytest.approx(180.0)  # of 120 and 240
     assert pooled_figs["median_of_rounds"]["planner"]["cpu_us_over_idle"] == pytest.approx(100.0)  # one round has it
+
+
+def test_the_kernel_warm_up_runs_the_planners_own_and_names_its_failure():
+    from bench.latency import warm_kernels
+    from services.launch import LaunchError
+
+    warm_kernels("ur5_trio")  # the cache the rounds' planner loads from, filled or already there
+    with pytest.raises(LaunchError, match="warm-up failed"):
+        warm_kernels("no_such_cell")
