@@ -24,9 +24,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
-import mcap.writer
 import zenoh
 
 from foxglove_scene.log_sink import FoxgloveLog
@@ -36,6 +34,7 @@ from schemas.messages import ControllerState, Header
 from schemas.ranges import Frames, RateHz, Rounds
 from schemas.topics import resolve, topic
 from services.recorder.service import FOXGLOVE_PERIOD_NS
+from services.runtime import mcap_log
 from services.runtime.argtypes import ranged
 from services.runtime.bus import BusConfig, open_session
 from services.runtime.mcap_log import LogWriter
@@ -72,26 +71,32 @@ def with_controller_states(stream: list[tuple[str, bytes]], cell: str) -> list[t
 
 
 class _Zstd:
-    """Times mcap's chunk compression (the writer calls ``zstandard.compress`` as it closes a chunk)."""
+    """Times the chunk compression of the LogWriters opened meanwhile (``mcap_log.chunk_compressor``'s, called
+    as a chunk closes)."""
 
     def __init__(self) -> None:
         self.ns = 0
         self.chunks = 0
-        self._compress: Callable[..., bytes] = mcap.writer.zstandard.compress
+        self._make: Callable[[], Callable[[bytes], bytes]] = mcap_log.chunk_compressor
 
-    def __call__(self, data: bytes, *args: Any, **kwargs: Any) -> bytes:
-        t0 = time.thread_time_ns()
-        out = self._compress(data, *args, **kwargs)
-        self.ns += time.thread_time_ns() - t0
-        self.chunks += 1
-        return out
+    def _timed(self) -> Callable[[bytes], bytes]:
+        compress = self._make()
+
+        def timed(data: bytes) -> bytes:
+            t0 = time.thread_time_ns()
+            out = compress(data)
+            self.ns += time.thread_time_ns() - t0
+            self.chunks += 1
+            return out
+
+        return timed
 
     def __enter__(self) -> _Zstd:
-        mcap.writer.zstandard.compress = self  # type: ignore[assignment]
+        mcap_log.chunk_compressor = self._timed
         return self
 
     def __exit__(self, *exc: object) -> None:
-        mcap.writer.zstandard.compress = self._compress
+        mcap_log.chunk_compressor = self._make
 
 
 def zenoh_samples(stream: list[tuple[str, bytes]]) -> list[zenoh.Sample]:

@@ -42,6 +42,13 @@ class FoxgloveLog:
         self._last_time = log_time_ns
         return [(t, d) for t, d, _ in self.stream.feed_step(step, stamp_ns, payload, targets, qs, log_time_ns)]
 
+    def steps_messages(self, steps, stamps_ns, payloads, targets, qs, log_times_ns) -> list[list[tuple[str, bytes]]]:
+        """:meth:`step_messages` of n steps in a row (FoxgloveStream.feed_steps), one list per step."""
+        if len(log_times_ns):
+            self._last_time = log_times_ns[-1]
+        out = self.stream.feed_steps(steps, stamps_ns, payloads, targets, qs, log_times_ns)
+        return [[(t, d) for t, d, _ in step] for step in out]
+
     def finish(self) -> None:
         """Writes the last step and a ``foxglove`` metadata record: what was written, skipped, not drawn."""
         self._write(self.stream.finish(self._last_time))

@@ -23,7 +23,7 @@ from kinematics.cell_model import CellModel
 from schemas.messages import HandleTarget, JointCommand, PayloadTarget
 
 from .channels import ROBOTS_TF, ROOT_FRAME, SCENE, STATIC_TF, TARGETS_TF
-from .frames import CellFrames, pose_transforms_json, se3_pose
+from .frames import CellFrames, pose_transforms_json, pose_transforms_json_many, se3_pose
 from .scene import scene_update
 
 Out = list[tuple[str, bytes, int]]
@@ -142,6 +142,40 @@ class FoxgloveStream:
         names = [a.name for a in self.cell.arms]
         out += self._emit(TARGETS_TF, [(self._handle_targets(step, stamp_ns, dict(zip(names, targets))), log_time_ns)])
         return out + self._emit(ROBOTS_TF, [(self._robots(step, stamp_ns, dict(zip(names, qs))), log_time_ns)])
+
+    def feed_steps(
+        self,
+        steps: list[int],
+        stamps_ns: list[int],
+        payloads: np.ndarray,
+        targets: np.ndarray,
+        qs: np.ndarray,
+        log_times_ns: list[int],
+    ) -> list[Out]:
+        """:meth:`feed_step` of n whole steps in a row, one answer per step, the same messages; the arithmetic a
+        block at a time (the offline replay's writer). ``payloads`` (n, 7), ``targets`` (n, arms, 7) in arm order,
+        ``qs`` (n, nq) cell configurations whose arms' joints (each arm's ``q_idx``) are the commands, every value
+        finite (the caller checked)."""
+        if self._commands.key is not None or self._targets.key is not None:
+            raise RuntimeError("feed_steps after an incomplete step fed message by message")
+        n = len(steps)
+        if n == 0:
+            return []
+        self._payload_posed = True
+        arms = self.cell.arms
+        payload_tf = pose_transforms_json_many([(ROOT_FRAME, "payload")], np.asarray(payloads)[:, None, :], stamps_ns)
+        target_frames = [(ROOT_FRAME, f"target/{a.name}") for a in arms]
+        targets_tf = pose_transforms_json_many(target_frames, targets, stamps_ns)
+        cell_q = np.tile(self.frames.q, (n, 1))  # joints of no arm stay where they were, as set_arm leaves them
+        for a in arms:
+            cell_q[:, a.q_idx] = qs[:, a.q_idx]
+        robots_tf = self.frames.transforms_json_many(cell_q, stamps_ns)
+        self.frames.set_cell(cell_q[-1])
+        self.steps += sum(d is not None for d in robots_tf)
+        return [
+            self._emit(TARGETS_TF, [(p, t), (h, t)]) + self._emit(ROBOTS_TF, [(r, t)])
+            for p, h, r, t in zip(payload_tf, targets_tf, robots_tf, log_times_ns)
+        ]
 
     def finish(self, log_time_ns: int = 0) -> Out:
         """The last groups, if they never completed (and the payload at home, if nothing ever posed it)."""

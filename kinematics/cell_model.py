@@ -38,7 +38,8 @@ def joint_chain(model: pin.Model, joint: int) -> list[int]:
 def se3_from_xyz_quat(xyz: ArrayLike, quat_xyzw: Iterable[float]) -> pin.SE3:
     """Normalised here: a message's (or pybullet's) quaternion is only as unit as its sender made it."""
     x, y, z, w = quat_xyzw
-    return pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(), np.asarray(xyz, dtype=float))
+    # SE3(quaternion, t) takes the quaternion's matrix() itself: the same doubles, one array fewer per call
+    return pin.SE3(pin.Quaternion(w, x, y, z).normalized(), np.asarray(xyz, dtype=float))
 
 
 def handle_in_payload(azimuth_deg: float, radius: float) -> pin.SE3:

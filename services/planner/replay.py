@@ -298,11 +298,12 @@ def _run(
         disable=not progress or not sys.stderr.isatty(),
         desc=f"{name} {scenario}",
     )
+    stamps, quats = frames.t_ns.tolist(), frames.quat_xyzw.tolist()  # Python numbers: no numpy scalar a frame
     planner_s, t_loop = 0.0, time.perf_counter()
     for k in range(len(frames)):
         _raise_if_interrupted()
-        stamp = int(frames.t_ns[k])
-        p, q = frames.position[k], frames.quat_xyzw[k]
+        stamp = stamps[k]
+        p, q = frames.position[k], quats[k]
         # the frame's duration: the stamps' own spacing (a log's targets), the rate's for the first frame
         dt = (stamp - t_prev) * 1e-9 if k > 0 and stamp > t_prev else 1.0 / frames.rate_hz
         t_prev = stamp
@@ -319,7 +320,9 @@ def _run(
             lag = step.lag
         dq = (q_cmd - q_prev) * frames.rate_hz
         q_prev = q_cmd.copy()
-        if not (np.isfinite(q_cmd).all() and np.isfinite(dq).all()):
+        # q_prev is finite (the last frame's check, or the start's nan/inf passed on into dq): a command that is
+        # not makes dq not finite, so dq's check is both
+        if not np.isfinite(dq).all():
             raise ReplayError(f"frame {k}: the planner's command is not finite")
         block = writer.add(out, q_prev, dq, lag)
         if block is not None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 import pinocchio as pin
 from pydantic import BaseModel
 from pydantic_core import to_json
@@ -42,13 +41,16 @@ def header(seq: int, stamp_ns: int) -> dict[str, int]:
     return {"seq": seq, "stamp_ns": stamp_ns}
 
 
-def payload_target(h: dict, values: list[float], source: str) -> bytes:
-    _finite(values, "payload target")
+def payload_target(h: dict, values: list[float], source: str, check: bool = True) -> bytes:
+    """``check=False``: the caller has checked the values finite (a block at a time)."""
+    if check:
+        _finite(values, "payload target")
     return to_json({"header": h, "pose": pose(values), "source": source, "origin_stamp_ns": None})
 
 
-def handle_target(h: dict, arm: str, values: list[float], step: int) -> bytes:
-    _finite(values, f"handle target of {arm}")
+def handle_target(h: dict, arm: str, values: list[float], step: int, check: bool = True) -> bytes:
+    if check:
+        _finite(values, f"handle target of {arm}")
     return to_json({"header": h, "arm": arm, "pose": pose(values), "step": step})
 
 
@@ -72,34 +74,30 @@ def joint_command(h: dict, arm: str, names: list[str], q: list[float], dq: list[
 def diagnostics_of(
     h: dict,
     arms: list[str],
-    manipulability: np.ndarray,
-    pos_err: np.ndarray,
-    rot_err: np.ndarray,
-    free_angle: np.ndarray,
-    iterations: np.ndarray,
-    choice: np.ndarray,
+    manipulability: list[float],
+    pos_err: list[float],
+    rot_err: list[float],
+    free_angle: list[float],
+    iterations: list[int],
+    choice: list[int],
     solve_time_s: float,
     frame_time_s: float,
     scenario: str,
     step: int,
     lag: float | None,
+    check: bool = True,
 ) -> bytes:
     """As the live planner's (pose_conversions.arm_diagnostics), without the velocity guard's figures: a step's
-    per-arm arrays (StepOutput's; ``choice`` the sign of its manip_choice)."""
+    per-arm values (StepOutput's arrays as lists; ``choice`` the sign of its manip_choice). ``check=False``: the
+    caller has checked every number finite, the times' microseconds too."""
     solve_us = float(solve_time_s * 1e6)
     frame_us = float(frame_time_s * 1e6)
-    per_arm = zip(
-        arms,
-        manipulability.tolist(),
-        pos_err.tolist(),
-        rot_err.tolist(),
-        free_angle.tolist(),
-        iterations.tolist(),
-        choice.astype(int).tolist(),
-    )
     rows = []
-    for arm, m, pos, rot, free, its, kind in per_arm:
-        _finite([m, pos, rot, free], f"diagnostics of {arm}")
+    for arm, m, pos, rot, free, its, kind in zip(
+        arms, manipulability, pos_err, rot_err, free_angle, iterations, choice
+    ):
+        if check:
+            _finite([m, pos, rot, free], f"diagnostics of {arm}")
         rows.append(
             {
                 "arm": arm,
@@ -112,7 +110,8 @@ def diagnostics_of(
                 "manip_step": MANIP_STEP[kind],
             }
         )
-    _finite([frame_us, solve_us] + ([] if lag is None else [lag]), "diagnostics")
+    if check:
+        _finite([frame_us, solve_us] + ([] if lag is None else [lag]), "diagnostics")
     return to_json(
         {
             "header": h,

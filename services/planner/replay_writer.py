@@ -18,12 +18,14 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
+from foxglove_scene import frame_kernel, json_kernel
+from foxglove_scene.frame_kernel import rotation_quaternions
 from foxglove_scene.log_sink import FoxgloveLog
 from kinematics.cell_model import CellModel
 from schemas.topics import topic
@@ -79,6 +81,25 @@ class Block:
         return out
 
 
+def target_poses(targets_h: np.ndarray) -> np.ndarray:
+    """(n, A, 4, 4) placements -> (n, A, 7): x, y, z, qx, qy, qz, qw, the quaternion as ``pin.Quaternion(R)``'s
+    (the same doubles, one compiled call for the block)."""
+    n, A = targets_h.shape[:2]
+    quats = np.empty((n * A, 4))
+    rotation_quaternions(np.ascontiguousarray(targets_h[:, :, :3, :3]).reshape(-1, 3, 3), quats)
+    return np.concatenate((targets_h[:, :, :3, 3], quats.reshape(n, A, 4)), axis=2)
+
+
+def _taker(idx: np.ndarray) -> Callable[[list[float]], list[float]]:
+    """An arm's joints out of a list of the cell's q, as ``q[idx].tolist()`` of the array: a slice where they are
+    contiguous (an arm sharing a mobile base with another is not)."""
+    i = [int(v) for v in idx]
+    if i == list(range(i[0], i[0] + len(i))):
+        s = slice(i[0], i[0] + len(i))
+        return lambda values: values[s]
+    return lambda values: [values[j] for j in i]
+
+
 class FrameWriter:
     """Writes the frames' messages into a new log at ``path`` (the replay's part file)."""
 
@@ -101,7 +122,7 @@ class FrameWriter:
         self.handle_keys = [topic("handle_target").key(name, a.name) for a in arms]
         self.command_keys = [topic("command").key(name, a.name) for a in arms]
         self.joint_names = [list(a.joint_names) for a in arms]
-        self.q_slices = [a.q_idx for a in arms]
+        self.q_takes = [_taker(a.q_idx) for a in arms]
         self.busy_s = 0.0  # time spent writing frames: beside the loop's, what bounds the replay
         self.log = LogWriter(path, cell.meta(), run_meta, cell.urdf_texts())
         try:
@@ -117,52 +138,72 @@ class FrameWriter:
 
     def _write(self, rows: dict[str, Any]) -> None:
         frames, log, fox, scenario = self.frames, self.log, self.fox, self.scenario
-        arm_names, q_slices = self.arm_names, self.q_slices
-        targets_h = rows["targets"]
-        for i in range(len(rows["q"])):
-            k = rows["k0"] + i
-            stamp = int(frames.t_ns[k])
+        arm_names, q_takes = self.arm_names, self.q_takes
+        k0, n = rows["k0"], len(rows["q"])
+        stamps = frames.t_ns[k0 : k0 + n].tolist()
+        payloads = np.hstack((frames.position[k0 : k0 + n], frames.quat_xyzw[k0 : k0 + n]))
+        targets = target_poses(rows["targets"])
+        diag_cols = [rows[c] for c in ("m", "pos_err", "rot_err", "free_angle")]
+        times = [rows["solve_s"] * 1e6, rows["frame_s"] * 1e6] + ([rows["lag"]] if self.limited else [])
+        # every number of the block finite: the messages need no check of their own (one that is not: the
+        # frame's own checks find it and say which)
+        check = not all(np.isfinite(a).all() for a in (payloads, targets, *diag_cols, *times))
+        # the block's numbers as Python floats at once; per frame and arm a slice of them
+        payload_l, targets_l, q_l, dq_l = payloads.tolist(), targets.tolist(), rows["q"].tolist(), rows["dq"].tolist()
+        m_l, pos_l, rot_l, free_l = (c.tolist() for c in diag_cols)
+        its_l, choice_l = rows["iterations"].tolist(), rows["choice"].tolist()
+        solve_l, frame_l = rows["solve_s"].tolist(), rows["frame_s"].tolist()
+        lag_l = rows["lag"].tolist() if self.limited else [None] * n
+        fox_msgs = None
+        if fox is not None:  # as the recorder feeds it: the step's target, then each arm's messages
+            fox_msgs = fox.steps_messages(range(k0, k0 + n), stamps, payloads, targets, rows["q"], stamps)
+        payload_key, diag_key, handle_keys, command_keys = (
+            self.payload_key,
+            self.diag_key,
+            self.handle_keys,
+            self.command_keys,
+        )
+        for i in range(n):
+            k, stamp = k0 + i, stamps[i]
             header = msg.header(k, stamp)
-            payload = frames.position[k].tolist() + frames.quat_xyzw[k].tolist()
-            targets = [h[:3, 3].tolist() + pin.Quaternion(h[:3, :3]).coeffs().tolist() for h in targets_h[i]]
-            q_cmd, dq = rows["q"][i], rows["dq"][i]
-            lag = float(rows["lag"][i]) if self.limited else None
+            q_cmd, dq, targets_i = q_l[i], dq_l[i], targets_l[i]
             try:
-                data = [("payload_target", self.payload_key, msg.payload_target(header, payload, SOURCE))]
+                batch = [(payload_key, msg.payload_target(header, payload_l[i], SOURCE, check))]
                 for a, arm in enumerate(arm_names):
-                    idx = q_slices[a]
-                    handle = msg.handle_target(header, arm, targets[a], k)
-                    data.append(("handle_target", self.handle_keys[a], handle))
-                    command = msg.joint_command(
-                        header, arm, self.joint_names[a], q_cmd[idx].tolist(), dq[idx].tolist(), scenario, k
-                    )
-                    data.append(("command", self.command_keys[a], command))
+                    take = q_takes[a]
+                    batch.append((handle_keys[a], msg.handle_target(header, arm, targets_i[a], k, check)))
+                    command = msg.joint_command(header, arm, self.joint_names[a], take(q_cmd), take(dq), scenario, k)
+                    batch.append((command_keys[a], command))
                 diag = msg.diagnostics_of(
                     header,
                     arm_names,
-                    rows["m"][i],
-                    rows["pos_err"][i],
-                    rows["rot_err"][i],
-                    rows["free_angle"][i],
-                    rows["iterations"][i],
-                    rows["choice"][i],
-                    float(rows["solve_s"][i]),
-                    float(rows["frame_s"][i]),
+                    m_l[i],
+                    pos_l[i],
+                    rot_l[i],
+                    free_l[i],
+                    its_l[i],
+                    choice_l[i],
+                    solve_l[i],
+                    frame_l[i],
                     scenario,
                     k,
-                    lag,
+                    lag_l[i],
+                    check,
                 )
-                data.append(("planner_diagnostics", self.diag_key, diag))
             except msg.NotFinite as e:
                 raise ReplayError(f"frame {k}: {e}") from None
             if k == 0:  # the models' own check, once: the dicts must stay what model_dump_json writes
-                for topic_name, _, d in data:
-                    msg.check_message(topic_name, d)
-            batch = [(key, d) for _, key, d in data[:-1]]
-            if fox is not None:  # as the recorder feeds it: the step's target, then each arm's messages
-                batch += fox.step_messages(k, stamp, payload, targets, [q_cmd[s] for s in q_slices], stamp)
-            batch.append((self.diag_key, data[-1][2]))
+                self._check_first(batch, diag)
+            if fox_msgs is not None:
+                batch += fox_msgs[i]
+            batch.append((diag_key, diag))
             log.write_many(batch, stamp)
+
+    def _check_first(self, batch: list[tuple[str, bytes]], diag: bytes) -> None:
+        topics = ["payload_target"] + ["handle_target", "command"] * len(self.arm_names)
+        for topic_name, (_, d) in zip(topics, batch):
+            msg.check_message(topic_name, d)
+        msg.check_message("planner_diagnostics", diag)
 
     def finish(self) -> int:
         """The Foxglove stream's end and the file's index; returns the registry messages written."""
@@ -204,6 +245,8 @@ class Writers:
     def __init__(self, path: Path, cell: CellModel, run_meta, frames: Frames, scenario, foxglove, limited, separate):
         self.n_arms, self.nq = len(cell.arms), cell.nq
         self.block = Block(self.n_arms, self.nq)
+        frame_kernel.load()  # here, before the fork: the child inherits the compiled kernels
+        json_kernel.load()
         args = (path, cell, run_meta, frames, scenario, foxglove, limited)
         self._proc: Any = None  # the child (a ForkProcess) and our end of its pipe, when it writes
         self._conn: Any = None

@@ -35,7 +35,7 @@ from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Me
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from pydantic import BaseModel, ValidationError
-from zstandard import ZstdError
+from zstandard import ZstdCompressor, ZstdError
 
 from schemas.topics import Topic, resolve
 from schemas.topics import topic as lookup_topic
@@ -55,6 +55,10 @@ URDF_MEDIA_TYPE = "application/xml"
 # JSON about tenfold. A flush closes the open chunk early (what a killed writer loses is what came after its last
 # flush, not a chunk's worth).
 DEFAULT_CHUNK_SIZE = 256 * 1024
+# zstd's level for the chunks. On this project's JSON (ur5_trio B's teleop replay, its 443 chunks of 256 KB) level 1
+# took 28 us a frame against mcap's default (zstd's 3) 47, to 19.6 MB against 21.4, and decompressed in 9 us a frame
+# against 17; lz4 18 us but 38 MB; zstd -3 17 us, 30 MB (docs/results.md, replay's third pass).
+ZSTD_LEVEL = 1
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CUT_REASON = (
     "its writer never closed it (a killed recorder?): it ends at the provisional footer of its last flush, "
@@ -150,6 +154,11 @@ def _provisional_tail() -> bytes:
 PROVISIONAL_TAIL = _provisional_tail()
 
 
+def chunk_compressor() -> Callable[[bytes], bytes]:
+    """A LogWriter's chunk compression, zstd at ZSTD_LEVEL: a compressor per writer (one is not for two threads)."""
+    return ZstdCompressor(level=ZSTD_LEVEL).compress
+
+
 class LogWriter:
     """Writes one run's log. Use as a context manager; the file is complete (indexed) only after close."""
 
@@ -172,13 +181,15 @@ class LogWriter:
         stream = cast(IO[bytes], self._stream)
         self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(library=LIBRARY)
-        appender = MessageAppender(self._writer, chunk_size)
+        appender = MessageAppender(self._writer, chunk_size, chunk_compressor())
         self._append, self._append_many = appender.add, appender.add_many
         self._schemas: dict[type[BaseModel], int] = {}
         self._channels: dict[str, tuple[int, Topic]] = {}
         self._extra: dict[str, int] = {}
         self.counts: Counter[str] = Counter()
         self.extra_counts: Counter[str] = Counter()
+        # key or extra topic -> (channel id, the counter of its sequence numbers): write_many's one lookup
+        self._ids: dict[str, tuple[int, Counter[str]]] = {}
         self._closed = False
         self._writer.add_metadata("cell", {"json": json.dumps(cell_meta, sort_keys=True)})
         self._writer.add_metadata("run", dict(run_meta))
@@ -216,12 +227,17 @@ class LogWriter:
     def write_many(self, items: list[tuple[str, bytes]], log_time_ns: int) -> None:
         """Messages at one log time, in order: each ``(key, data)`` as :meth:`write_json` of a registry key or
         :meth:`write_extra` of an extra channel's topic would write it (the same file), in one append."""
-        extras = self._extra
-        # every key resolved before anything is counted: a refused key leaves the counts as they were
-        ids = [extras[key] if key in extras else self._channel(key)[0] for key, _ in items]
+        ids = self._ids
+        try:
+            resolved = [ids[key] for key, _ in items]
+        except KeyError:
+            # every key resolved before anything is counted: a refused key leaves the counts as they were
+            for key, _ in items:
+                if key not in ids:
+                    self._channel(key)
+            resolved = [ids[key] for key, _ in items]
         batch = []
-        for channel_id, (key, data) in zip(ids, items):
-            counts = self.extra_counts if key in extras else self.counts
+        for (channel_id, counts), (key, data) in zip(resolved, items):
             batch.append((channel_id, data, counts[key]))
             counts[key] += 1
         self._append_many(int(log_time_ns), batch)
@@ -235,6 +251,7 @@ class LogWriter:
         self._extra[topic] = self._writer.register_channel(
             topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id, metadata=dict(metadata or {})
         )
+        self._ids[topic] = (self._extra[topic], self.extra_counts)
         return self._extra[topic]
 
     def write_extra(self, topic: str, data: bytes, log_time_ns: int) -> None:
@@ -284,6 +301,7 @@ class LogWriter:
             topic=key, message_encoding=MESSAGE_ENCODING, schema_id=schema_id, metadata=channel_meta
         )
         self._channels[key] = (channel_id, t)
+        self._ids[key] = (channel_id, self.counts)
         return self._channels[key]
 
 
