@@ -101,13 +101,27 @@ class ControllerSocket:
         del self._last_seen[source]
         log.info("unpinned idle source %s:%d", *source)
 
+    def _sweep(self, now: float) -> None:
+        """Unpins the sources silent for ``pin_idle_s``. A pin with datagrams still queued is kept: its source
+        spoke, the bridge was late to read it (a stall, a flood's backlog), and closing the socket would drop what
+        it holds."""
+        idle = [s for s, t in self._last_seen.items() if now - t > self.pin_idle_s]
+        if not idle:
+            return
+        try:
+            waiting, _, _ = select.select([self._pinned[s] for s in idle], [], [], 0.0)
+        except (OSError, ValueError):
+            waiting = []
+        for source in idle:
+            if self._pinned[source] not in waiting:
+                self._unpin(source)
+
     def receive(self, timeout: float) -> Iterator[tuple[memoryview, Address]]:
         """Waits up to ``timeout`` s, then yields one bounded batch of (datagram, source), pinned sources first.
         Each datagram view is valid only until the next one is yielded."""
         now = time.monotonic()
         if now >= self._next_sweep:
-            for source in [s for s, t in self._last_seen.items() if now - t > self.pin_idle_s]:
-                self._unpin(source)
+            self._sweep(now)
             self._next_sweep = now + self.pin_idle_s
         sockets = [*self._pinned.values(), self._shared]
         try:
