@@ -88,7 +88,9 @@ def test_a_pin_whose_datagrams_wait_unread_outlives_its_idle_time():
         for i in range(5):
             good.sendto(b"late %d" % i, port.address)
         time.sleep(0.1)  # the bridge stalls past the pin's idle time
-        got = drain(port)
+        # one read: its sweep finds the pin idle with datagrams queued (a second read could sweep it again, empty,
+        # if a slow core took the idle time between the two)
+        got = [(bytes(d), src) for d, src in port.receive(1.0)]
         assert [d for d, src in got if src == source] == [b"late %d" % i for i in range(5)]
         assert port.pinned_sources == [source]
         time.sleep(0.1)  # now silent, and nothing queued: it goes
