@@ -5,7 +5,8 @@ logs of two lengths (``bench/report_scale.py``, ``report_scale``);
 then the live pipeline's end-to-end latency (``bench/latency.py``, the ``latency_ms`` key), the WebXR page's
 load-to-motion time and drawn state rate (``bench/browser.py``, the ``browser`` key) and how fast each service
 killed with SIGKILL is back under the launcher (``bench/restart.py``, the ``restart_s`` key), and the mobile
-cells' step time against their fixed cell's (``bench/mobile.py``, the ``mobile_step_ms`` key).
+cells' step time against their fixed cell's (``bench/mobile.py``, the ``mobile_step_ms`` key), and the
+arm-against-arm check's time per command (``bench/arm_contact.py``, the ``arm_contact_us`` key).
 
 Writes only its own top-level keys of the output JSON, keeping any others. A quick run (``--frames N``) leaves the
 latency, the browser and the restarts out, and so keeps their existing keys, unless ``--latency`` / ``--browser``
@@ -296,6 +297,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the mobile cells' planner step against their fixed cell's (mobile_step_ms)",
     )
     ap.add_argument(
+        "--arm-contact",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also time the arm-against-arm check per command, consumer's and planner's (arm_contact_us)",
+    )
+    ap.add_argument(
         "--restart-rounds", type=ranged(Rounds), default=RESTART_ROUNDS, help="kills of each service (median kept)"
     )
     args = ap.parse_args(argv)
@@ -315,6 +322,13 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"mobile cells' step p50 over ur5_trio's: {results['mobile_step_ms']['ratio_p50']}")
         over_pink = results["mobile_step_ms"]["ours_over_pink_omni_p50"]
         _log(f"omni cell's step p50 over pink's OmniwheelTask peer: {over_pink}")
+    if args.arm_contact:
+        from .arm_contact import FRAMES as CONTACT_FRAMES
+        from .arm_contact import run as run_arm_contact
+
+        results["arm_contact_us"] = run_arm_contact(
+            frames=args.frames or CONTACT_FRAMES, rounds=min(args.rounds, 3), log=_log
+        )
     with_latency = args.latency if args.latency is not None else args.frames is None
     rc = 0
     if args.replay if args.replay is not None else args.frames is None:

@@ -107,6 +107,7 @@ def pair_distances(
     far: float,
     dist: np.ndarray,
     grad: np.ndarray,
+    W: np.ndarray,
 ) -> None:
     """Every pair's distance into ``dist`` (P,) and, for the pairs closer than ``grad_within``, its gradient over q
     into ``grad`` (P, nq; the other rows are left as they were: a caller reads a row only where the distance
@@ -114,8 +115,8 @@ def pair_distances(
     ``placements`` (nj, 3, 4): its rotations and translations; ``capsules`` (C, 8): a, b, radius and the radius
     of the sphere about the segment's middle that holds the capsule; ``cap_joint`` (C,); ``pairs`` (P, 2): two
     capsules, or a capsule and SPHERE. Two capsules whose spheres are further apart than ``far`` get that gap as
-    their distance (a lower bound) and no gradient. (Packed: numba's dispatch costs about as much an
-    argument as a pair's arithmetic.)"""
+    their distance (a lower bound) and no gradient. ``W`` (C, 6): each capsule's segment ends in the world, written
+    too. (Packed: numba's dispatch costs about as much an argument as a pair's arithmetic.)"""
     parent, kind, idx_q = joints[0], joints[1], joints[2]
     nj = parent.shape[0]
     o_rot = np.empty((nj, 3, 3))
@@ -127,7 +128,7 @@ def pair_distances(
             o_rot[0, r, c] = 1.0 if r == c else 0.0
     joint_jacobians(q, parent, kind, idx_q, placements[:, :, :3], placements[:, :, 3], o_rot, o_trans, J)
     C = cap_joint.shape[0]
-    W = np.empty((C, 6))  # each segment's ends in the world
+    # W (C, 6): each segment's ends in the world, written for the caller too (how far a capsule moved)
     half = np.empty(C)  # each capsule's bounding sphere about its segment's middle
     for k in range(C):
         R = o_rot[cap_joint[k]]
@@ -196,6 +197,8 @@ class CapsuleModel:
         self.dist = np.empty(c.n_pairs)
         self.grad = np.zeros((c.n_pairs, cell.model.nv))
         self._args = (self.joints, self.placements, self.capsules, self.cap_joint, self.pairs)
+        self._no_centre = np.zeros(3)
+        self.world = np.empty((len(c.joint), 6))  # every capsule's segment ends in the world at the last call
 
     def distances(
         self, q: np.ndarray, centre: np.ndarray, grad: bool = False, within: float = np.inf
@@ -210,7 +213,18 @@ class CapsuleModel:
         further than ``far`` apart by their bounding spheres: that bound."""
         pair_distances(
             np.asarray(q, dtype=float), *self._args, np.asarray(centre, dtype=float), self.sphere_r, within, far,
-            self.dist, self.grad,
+            self.dist, self.grad, self.world,
+        )  # fmt: skip
+
+    def fill_pairs(
+        self, q: np.ndarray, pairs: np.ndarray, far: float, dist: np.ndarray, within: float = -np.inf
+    ) -> None:
+        """Into ``dist`` the distances of ``pairs`` (some of the model's capsule pairs, no sphere) and, for those
+        closer than ``within``, their gradients into ``self.grad``'s first rows; further than ``far`` apart by
+        their bounding spheres: that bound."""
+        pair_distances(
+            np.asarray(q, dtype=float), *self._args[:4], pairs, self._no_centre, 0.0, within, far, dist, self.grad,
+            self.world,
         )  # fmt: skip
 
 

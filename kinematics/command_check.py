@@ -8,6 +8,11 @@ this one by their sequence numbers: each of those moved no further than the boun
 applied, not partly either: the arm holds the last applied one. Refusals are counted by reason, for the
 consumer's diagnostics and log.
 
+Arm against arm (kinematics/arm_contact.py): a command is also refused ("too_close") if it would bring one of its
+arm's watched capsules under the cell's ``arm_contact.min_distance_m`` from another arm's (at their last applied
+commands) AND closer than they are now; moving apart, or no closer, always passes, so arms that came close can be
+led out. It is looked at last, after every cheaper check passed.
+
 No network here; the consumer calls :meth:`CommandCheck.check` for each command it receives.
 """
 
@@ -19,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arm_contact import ArmContact
 from .cell_model import CellModel
 
 # Rounding slack: a command exactly at a limit or at the velocity bound passes.
@@ -26,7 +32,7 @@ RTOL = 1e-9
 ATOL = 1e-12
 # The planner's guard credits at most 0.05 s per command (guard_max_dt_s); the same here by default.
 DEFAULT_MAX_STEP_S = 0.05
-REASONS = ("unknown_arm", "joint_names", "length", "non_finite", "outside_limits", "too_fast")
+REASONS = ("unknown_arm", "joint_names", "length", "non_finite", "outside_limits", "too_fast", "too_close")
 
 
 @dataclass(frozen=True)
@@ -50,9 +56,12 @@ class _ArmBounds:
 
 
 class CommandCheck:
-    """``check = CommandCheck(cell, q0)``; then ``check(arm, names, q)`` per command: a :class:`Verdict`."""
+    """``check = CommandCheck(cell, q0)``; then ``check(arm, names, q)`` per command: a :class:`Verdict`.
+    ``arm_contact``: False leaves arm against arm unchecked (a single-arm test rig; never a real cell)."""
 
-    def __init__(self, cell: CellModel, q0: np.ndarray, max_step_s: float = DEFAULT_MAX_STEP_S):
+    def __init__(
+        self, cell: CellModel, q0: np.ndarray, max_step_s: float = DEFAULT_MAX_STEP_S, arm_contact: bool = True
+    ):
         if not max_step_s > 0:
             raise ValueError(f"max_step_s must be positive, got {max_step_s}")
         q0 = np.asarray(q0, dtype=float)
@@ -65,6 +74,9 @@ class CommandCheck:
             )
             for a in cell.arms
         }
+        self._arm_index = {a.name: a.q_idx for a in cell.arms}
+        self._q = q0.copy()  # the cell at every arm's last applied command
+        self.contact = ArmContact(cell) if arm_contact and len(cell.arms) > 1 else None
         self.accepted = 0
         self.refused: Counter[str] = Counter()
 
@@ -74,6 +86,7 @@ class CommandCheck:
         v = self._verdict(arm, names, q, max(1.0, float(commands)) if np.isfinite(commands) else 1.0)
         if v.q is not None:
             self._arms[arm].last = v.q
+            self._q[self._arm_index[arm]] = v.q
             self.accepted += 1
         else:
             self.refused[v.reason or "refused"] += 1
@@ -119,4 +132,10 @@ class CommandCheck:
                 + ("" if commands == 1 else f" x {commands:g}")
                 + ")",
             )
+        if self.contact is not None:
+            q_next = self._q.copy()
+            q_next[self._arm_index[arm]] = cmd
+            hit = self.contact.too_close(self._q, q_next, arm)
+            if hit is not None:
+                return Verdict(None, "too_close", str(hit))
         return Verdict(cmd, None)

@@ -7,6 +7,7 @@ field and the reason when something is wrong.
 from __future__ import annotations
 
 import math
+from functools import cache
 from pathlib import Path
 from typing import Literal
 
@@ -256,6 +257,62 @@ class WorkspaceBox(Strict):
         return self
 
 
+CAPSULES_DIR = Path(__file__).resolve().parent.parent / "robots" / "capsules"
+# Every link a robot kind has capsules for (robots/capsules/<kind>.yaml): the fixed base's with the arms', so an
+# arm is watched against another robot's body as well (a YuMi's; a mobile base's moves with its joints).
+DEFAULT_WATCHED_LINKS: dict[RobotKind, tuple[str, ...]] = {
+    "ur5": ("base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
+            "wrist_3_link", "ee_link"),
+    "yumi": ("yumi_body", *(f"yumi_link_{i}_{s}" for s in "lr" for i in range(1, 8)), "gripper_l_base",
+             "gripper_r_base"),
+}  # fmt: skip
+# The smallest capsule gap between two arms a command may bring closer [m] (kinematics/arm_contact.py), per robot
+# kind; a cell takes the largest of its kinds'. The capsules hold every mesh vertex, so 0 is already clear of the
+# meshes; the margin is for what the check does not see: the simulator's convex hulls of a UR5's links reach up to
+# 19 mm past its capsules (pybullet's closest points against the capsules', sampled), so 30 mm; a YuMi's hulls lie
+# inside its capsules, and its two grippers' capsules (41 mm fatter than their meshes, p90) are 22.4 mm apart at
+# rest, 20.8 mm along the start walk, so 10 mm. In normal operation the arms keep 33 mm (YuMi) and 150 mm (UR5)
+# or more: docs/results.md ("Arm against arm").
+DEFAULT_MIN_DISTANCE_M: dict[str, float] = {"ur5": 0.03, "yumi": 0.01}
+
+
+@cache
+def capsule_links(kind: str) -> frozenset[str]:
+    path = CAPSULES_DIR / f"{kind}.yaml"
+    return frozenset(c["link"] for c in yaml.safe_load(path.read_text())["capsules"]) if path.is_file() else frozenset()
+
+
+class ArmContactConfig(Strict):
+    """Arm against arm (kinematics/arm_contact.py): the capsules of ``links`` of different arms (and of an arm and
+    another robot's base) may come no closer than ``min_distance_m``, unless the move takes them no closer than they
+    are. ``exclude``: capsule pairs in contact by design, by the capsules' names (robot/capsule, e.g.
+    ``[yumi_a/gripper_l_base, yumi_a/gripper_r_base]``), none in the bundled cells (every watched pair clears the
+    minimum at the home grasp, tests/test_arm_contact.py)."""
+
+    links: dict[RobotKind, list[str]] = Field(
+        default_factory=lambda: {k: list(v) for k, v in DEFAULT_WATCHED_LINKS.items()},
+        description="per robot kind, the links whose capsules are watched (default: every link with capsules)",
+    )
+    min_distance_m: float | None = Field(
+        default=None,
+        gt=0,
+        le=0.5,
+        description="smallest capsule gap between arms [m]; default: the largest of the cell's robot kinds' "
+        f"({DEFAULT_MIN_DISTANCE_M})",
+    )
+    exclude: list[tuple[str, str]] = Field(default_factory=list, description="capsule pairs in contact by design")
+
+    @model_validator(mode="after")
+    def _known_links(self) -> ArmContactConfig:
+        for kind, links in self.links.items():
+            unknown = sorted(set(links) - capsule_links(kind))
+            if unknown:
+                raise ValueError(
+                    f"links: robot kind {kind!r} has no capsules for {unknown} (known: {sorted(capsule_links(kind))})"
+                )
+        return self
+
+
 class CellConfig(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_]+$")
     description: str = ""
@@ -265,6 +322,7 @@ class CellConfig(Strict):
     manipulability: ManipulabilityConfig
     free_angle: FreeAngleConfig = FreeAngleConfig()
     workspace: WorkspaceBox
+    arm_contact: ArmContactConfig = ArmContactConfig()
 
     @model_validator(mode="after")
     def _unique_names(self) -> CellConfig:
@@ -276,6 +334,12 @@ class CellConfig(Strict):
         if len(set(robots)) != len(robots):
             raise ValueError("robot names must be unique")
         return self
+
+    @property
+    def arm_contact_min_m(self) -> float:
+        """The arm-against-arm minimum: the cell file's, else the largest of its robot kinds' defaults."""
+        given = self.arm_contact.min_distance_m
+        return given if given is not None else max(DEFAULT_MIN_DISTANCE_M[r.kind] for r in self.robots)
 
     @property
     def arm_names(self) -> list[str]:

@@ -92,6 +92,9 @@ class PlannerDiagnostics(FiniteModel):
     arms: list[ArmDiagnostics] = Field(max_length=MAX_ARMS)
     guard_scale: float = Field(default=1.0, description="velocity guard's scale of this step (1: untouched)")
     guard_limited_total: Count = Field(default=0, description="steps the velocity guard limited so far")
+    contact_holds_total: Count = Field(
+        default=0, description="commands held so far: every arm at the last, two arms' capsules too close"
+    )
     targets_clamped: Count = Field(default=0, description="payload targets clamped to the workspace box so far")
     targets_refused: Count = Field(default=0, description="payload targets refused so far (see the planner's log)")
     reseeds: Count = Field(default=0, description="arms put back on their grasp by a reseeded solve so far")

@@ -82,6 +82,14 @@ def test_bench_json_structure_and_merge(tmp_path, capsys):
         for sc, ratio in mobile["ours_over_pink_omni_p50"][traj].items():
             assert ratio == pytest.approx(ours[sc]["p50"] / peer["p50"])
 
+    contact = data["arm_contact_us"]
+    assert set(contact["cells"]) == {"ur5_trio", "yumi_pair", "ur5_ring8"} and contact["config"]["frames"] == 20
+    for r in contact["cells"].values():
+        assert {"consumer_p50_us", "consumer_contract_p50_us", "planner_p50_us"} <= set(r) and len(r["rounds"]) == 3
+        assert 0 < r["pairs_per_arm_max"] < r["pairs"] and r["consumer_p50_us"] > 0
+    # 28 arm pairs x 14 x 14 arm capsules, and each of the 8 arms against the 7 other bases' 3 capsules
+    assert contact["cells"]["ur5_ring8"]["pairs"] == 28 * 14 * 14 + 8 * 7 * 14 * 3
+
 
 # ur5_trio: every frame sub-millimetre. yumi_pair: pink drives a yumi_a_right joint onto its limit (our
 # solver keeps it at its 0.05 rad barrier margin), and the frame on which pink lets go of it overshoots by

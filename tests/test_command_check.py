@@ -16,7 +16,9 @@ MS = 1_000_000
 def test_a_command_within_every_bound_is_applied_in_the_cell_joint_order(cell):
     check = CommandCheck(cell, cell.rest_q)
     a = cell.arms[0]
-    q = a.rest_q + 0.5 * a.velocity * check.max_step_s * np.where(np.arange(a.nq) % 2, 1.0, -1.0)
+    # the signs take yumi_a's left gripper away from its right one (at rest their capsules are 22.4 mm apart; the
+    # other signs bring them to 8.8 mm, under the cell's arm_contact minimum: tests/test_arm_contact.py)
+    q = a.rest_q + 0.5 * a.velocity * check.max_step_s * np.where(np.arange(a.nq) % 2, -1.0, 1.0)
     v = check(a.name, list(a.joint_names)[::-1], q[::-1].tolist())
     assert v.accepted and np.array_equal(v.q, q) and np.array_equal(check.last(a.name), q)
     assert check.accepted == 1 and not check.refused
@@ -38,11 +40,11 @@ def test_each_kind_of_bad_command_is_refused_and_the_arm_holds_the_last_applied(
         "outside_limits": (a.name, names, beyond),
         "too_fast": (a.name, names, jump),
     }
-    assert set(cases) == set(REASONS)
+    assert set(cases) == set(REASONS) - {"too_close"}  # two arms brought together: tests/test_arm_contact.py
     for reason, (arm, n, q) in cases.items():
         v = check(arm, n, list(q))
         assert not v.accepted and v.reason == reason and v.q is None, (reason, v)
-    assert dict(check.refused) == dict.fromkeys(REASONS, 1) and check.accepted == 0
+    assert dict(check.refused) == dict.fromkeys(cases, 1) and check.accepted == 0
     assert np.array_equal(check.last(a.name), rest)
     assert "1.5" in check(a.name, names, list(jump)).detail
 
@@ -64,8 +66,10 @@ def test_the_bound_counts_from_the_last_applied_command_not_from_the_refused_one
 
 def test_the_planner_guards_commands_always_pass(cell, rng):
     """The velocity guard (factor 1, max_dt 0.05 s) and the contract (max_step 0.05 s) agree: a random walk of
-    guarded commands with jittery stamps and pauses is never refused."""
-    check = CommandCheck(cell, cell.rest_q)
+    guarded commands with jittery stamps and pauses is never refused. Arm against arm is off: a random walk is
+    free to take two arms into each other, and the velocity guard does not look at that (the planner's contact
+    check, after it, does: tests/test_arm_contact_live.py)."""
+    check = CommandCheck(cell, cell.rest_q, arm_contact=False)
     v_max = np.concatenate([a.velocity for a in cell.arms])
     guard = VelocityGuard(v_max, 1.0, "limit", 0.05)
     t, q = 0, cell.rest_q.copy()

@@ -19,8 +19,11 @@ solution: ``planner/status`` then says ``following`` (the launcher's "up" waits 
 the planner wants them and no target comes, it publishes nothing (the simulator holds the last command).
 
 Commands: each planner solution goes through the acceleration- and jerk-limiter (``core/limiter.py``, the cell's
-per-joint limits; on by default, ``--no-limit-commands`` turns it off), then through the velocity guard, which
-stays the last check.
+per-joint limits; on by default, ``--no-limit-commands`` turns it off), then through the velocity guard, then
+through the arm-against-arm check (kinematics/arm_contact.py), the last: a command that would bring two arms'
+watched capsules under the cell's ``arm_contact.min_distance_m`` and closer than they are holds every arm at the
+last command (they hold one payload: they stop together), counted (``contact_holds_total``) and its pair logged
+once; the next step starts from the held command, as after a limited one.
 
 What it receives is checked (besides the bus's own size bound and the schemas' finite floats): a joint state
 whose names do not match its arm, or with a joint past its limit, is refused and counted (the planner waits for
@@ -43,6 +46,7 @@ import pinocchio as pin
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
+from kinematics.arm_contact import ArmContact
 from kinematics.cell_model import Arm, CellModel
 from kinematics.mobile_base import on_arcs
 from schemas.cell import CellFileError
@@ -228,6 +232,9 @@ class PlannerService:
             v_max, config.velocity_factor, config.guard_mode, config.guard_max_dt_s, reset_credit_s=frame_s
         )
         self._frame_s = frame_s
+        self.contact = ArmContact(self.cell) if len(self.cell.arms) > 1 else None
+        self.contact_holds = 0
+        self._contact_logged: set[str] = set()  # the pairs a hold was logged for
         self.limiter: JointLimiter | None = None
         self._limited_q = self.cell.limited_q()
         if config.limit_commands:
@@ -323,11 +330,12 @@ class PlannerService:
         g = self.guard
         log.info(
             "stopped at step %d: %d commands, %d limited by the velocity guard (smallest scale %.3g), "
-            "%d scenario switches",
+            "%d held for arms too close, %d scenario switches",
             self.step_index,
             g.steps,
             g.limited_steps,
             g.min_scale,
+            self.contact_holds,
             len(self.switches),
         )
 
@@ -645,6 +653,7 @@ class PlannerService:
                 arms=arm_diagnostics(self.cell, out),
                 guard_scale=g.scale,
                 guard_limited_total=self.guard.limited_steps,
+                contact_holds_total=self.contact_holds,
                 targets_clamped=self.targets_clamped,
                 targets_refused=sum(self.targets_refused.values()),
                 reseeds=self.planner.reseeds,
@@ -719,10 +728,46 @@ class PlannerService:
                 self.planner.bases_at(q)
             if self.limiter is not None:
                 self.limiter.hold(q[self._limited_q])
+        held = self._hold_if_too_close(last, q, g.dt_s)
+        if held is not None:
+            q = held
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
         self.q_command = q
-        self.behind = g.limited or limited
+        self.behind = g.limited or limited or held is not None
         return q, dq, g
+
+    def _hold_if_too_close(self, last: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray | None:
+        """The last check: ``q`` would bring two arms too close (and closer). Then every arm moves together on a
+        step steered off the pair (``ArmContact.steer``, within the guard's bound: they slide along it or
+        apart), or, where none passes, holds ``last``; the guard, the limiter and the heading planner go on from
+        there, at rest; counted and the pair logged once. None: ``q`` passes as it is."""
+        if self.contact is None:
+            return None
+        hit = self.contact.too_close(last, q)
+        if hit is None:
+            return None
+        self.contact_holds += 1
+        bound = np.zeros(self.cell.nq)  # joints the guard does not see (none today) stay where they are
+        bound[self._guard_idx] = self.guard.bound(dt_s)
+        steered = self.contact.steer(last, q, bound)
+        out = last.copy() if steered is None else steered
+        if len(self._diff_q):
+            out[self._diff_q] = last[self._diff_q]  # a diff-drive base's step off its arc: no; it holds
+            if steered is not None and self.contact.too_close(last, out) is not None:
+                out = last.copy()
+        self.guard.moved_to(out[self._guard_idx])
+        if self.limiter is not None:
+            self.limiter.hold(out[self._limited_q])
+        if len(self._diff_q):
+            self.planner.bases_at(out)
+        if hit.pair not in self._contact_logged:
+            self._contact_logged.add(hit.pair)
+            log.warning(
+                "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
+                "held at the last command" if steered is None else "steered off the pair together",
+                hit,
+            )
+        return out
 
     def poll_control(self) -> None:
         sample = self.sub_control.try_recv()

@@ -1,0 +1,226 @@
+"""Arm against arm: the capsules (kinematics/capsules.py) of different arms, and of an arm and another robot's base,
+kept apart. A move is refused if it brings a watched pair under the cell's minimum (``arm_contact.min_distance_m``,
+else its robot kinds' default, schemas/cell.py) AND closer than the pair is now; a move that takes every pair under
+it no closer always passes, so arms that came close can be led out. The simulator's command inbox checks each
+arm's command against the others' last applied ones (kinematics/command_check.py); the planner checks every arm's
+next command together before it is published (services/planner/service.py). Distances are
+capsule_kernels.pair_distances', compiled; a pair whose capsules' bounding spheres are further apart than the
+minimum gets that bound (it cannot be under it), so most pairs cost a sphere test.
+
+Pairs: two capsules on different arms (two arms of one YuMi included), an arm's capsule and another robot's base
+capsules (a YuMi's body; a mobile base's move with its joints), and two robots' bases if either moves. An arm and
+its own robot's body are its self pairs, not watched here. ``arm_contact.exclude`` names pairs in contact by design.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .capsule_kernels import CapsuleModel
+from .capsules import CellCapsules, cell_capsules
+from .cell_model import CellModel
+
+# A step steered off a pair in the way leaves it moving apart by this much [m] (72 mm/s at 144 Hz), so arms held at
+# the minimum always get out, even where their solution lies straight through each other.
+STEER_APART_M = 5e-4
+
+
+@dataclass(frozen=True)
+class TooClose:
+    """The pair that a move brings under the minimum and closer: its names and distances [m]."""
+
+    pair: str
+    arms: tuple[str, str]
+    now: float
+    then: float
+    min_distance: float
+    capsules: tuple[int, int] = (-1, -1)
+
+    def __str__(self) -> str:
+        return (
+            f"{self.pair} ({self.arms[0]} against {self.arms[1]}) would be {self.then * 1e3:.1f} mm apart, closer "
+            f"than now ({self.now * 1e3:.1f} mm) and under the {self.min_distance * 1e3:.0f} mm minimum"
+        )
+
+
+def inter_arm_capsules(cell: CellModel) -> CellCapsules:
+    """The watched capsules of the cell (its ``arm_contact.links``) and the pairs between different arms."""
+    cfg = cell.config.arm_contact
+    links = sorted({link for kind in {r.kind for r in cell.config.robots} for link in cfg.links.get(kind, [])})
+    caps = cell_capsules(cell, links)
+    robot_of = [n.split("/", 1)[0] for n in caps.names]
+    mobile = {r.name for r in cell.config.robots if r.mobile_base is not None}
+    known = set(caps.names)
+    for pair in cfg.exclude:
+        unknown = [n for n in pair if n not in known]
+        if unknown:
+            raise ValueError(f"arm_contact.exclude: no watched capsule {unknown[0]!r} (known: {sorted(known)})")
+    excluded = {frozenset(p) for p in cfg.exclude}
+    pairs: list[tuple[int, int, int]] = []
+    for i in range(len(caps.names)):
+        for j in range(i + 1, len(caps.names)):
+            ai, aj = int(caps.arm[i]), int(caps.arm[j])
+            if ai < 0 and aj < 0:  # two bases: only if one moves
+                if robot_of[i] == robot_of[j] or not ({robot_of[i], robot_of[j]} & mobile):
+                    continue
+            elif ai < 0 or aj < 0:  # an arm and a base: another robot's only
+                if robot_of[i] == robot_of[j]:
+                    continue
+            elif ai == aj:
+                continue
+            if frozenset((caps.names[i], caps.names[j])) in excluded:
+                continue
+            pairs.append((i, j, ai if ai >= 0 else aj))
+    t = np.array(pairs, dtype=np.int64).reshape(-1, 3)
+    return CellCapsules(
+        caps.joint, caps.a, caps.b, caps.radius, caps.arm, caps.names,
+        np.ascontiguousarray(t[:, 0]), np.ascontiguousarray(t[:, 1]), np.ascontiguousarray(t[:, 2]),
+        np.zeros(len(t), dtype=bool),
+    )  # fmt: skip
+
+
+class ArmContact:
+    """``contact.too_close(q_now, q_next, arm=None)``: the watched pair ``q_next`` brings under the minimum and
+    closer than at ``q_now``, or None. ``arm``: only the pairs that arm's joints move (the others cannot change
+    between the two, every joint but the arm's being the same); None: every pair."""
+
+    def __init__(self, cell: CellModel):
+        self.cell = cell
+        self.min_distance = cell.config.arm_contact_min_m
+        self.caps = inter_arm_capsules(cell)
+        self.model = CapsuleModel(cell, self.caps)
+        self._all = self.model.pairs
+        model = cell.model
+        moved = np.zeros((len(cell.arms), len(self.caps.names)), dtype=bool)  # the capsules an arm's joints move
+        for k, j in enumerate(self.caps.joint.tolist()):
+            chain: set[int] = set()
+            while j > 0:
+                chain.add(int(model.joints[j].idx_q))
+                j = model.parents[j]
+            for a, arm in enumerate(cell.arms):
+                moved[a, k] = bool(chain & set(arm.q_idx.tolist()))
+        self._moves = moved
+        self._arm_q = [arm.q_idx for arm in cell.arms]
+        ends = self._all.T
+        self._of_arm = {arm.name: self._all[moved[a][ends[0]] | moved[a][ends[1]]] for a, arm in enumerate(cell.arms)}
+        self._now = np.empty(len(self._all))
+        self._next = np.empty(len(self._all))
+        self.names = [f"{self.caps.names[i]}-{self.caps.names[j]}" for i, j in self._all]
+        # Compiled (or loaded from numba's cache) here, not at the first command: a simulator whose first check
+        # took a second then found every arm's newest command a second's motion from its start and refused it.
+        self.model.fill_pairs(cell.rest_q, self._all, self.min_distance, self._next)
+        self.checks = 0
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self._all)
+
+    def pairs_of(self, arm: str | None) -> np.ndarray:
+        return self._all if arm is None else self._of_arm[arm]
+
+    def distances(self, q: np.ndarray, arm: str | None = None) -> np.ndarray:
+        """Every watched pair's distance [m] (``arm``'s pairs only if given), exact: no bounding-sphere cut."""
+        pairs = self.pairs_of(arm)
+        out = np.empty(len(pairs))
+        self.model.fill_pairs(q, pairs, np.inf, out)
+        return out
+
+    def too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None = None) -> TooClose | None:
+        """``arm``: that arm's command against the others' (a consumer's check). None: every arm's together, and
+        (what a consumer applying them one at a time, in any order, would see) each arm's alone against the
+        others at either command: the planner's commands then pass every consumer's check."""
+        self.checks += 1
+        if arm is not None:
+            return self._closer(q_now, q_next, self._of_arm[arm])
+        # A pair at (one arm's next, the other's now) is no nearer than at both next less how far the other's
+        # capsules moved (a segment's points move no further than its ends): only where some pair is that near
+        # can an order of the commands bring it under the minimum.
+        self.model.fill_pairs(q_now, self._all[:1], np.inf, self._now[:1])
+        w_now = self.model.world.copy()
+        self.model.fill_pairs(q_next, self._all[:1], np.inf, self._now[:1])
+        moved = float(np.sqrt(np.max(((self.model.world - w_now).reshape(-1, 3) ** 2).sum(axis=1))))
+        hit = self._closer(q_now, q_next, self._all, self.min_distance + moved)
+        if hit is not None or moved == 0.0:
+            return hit
+        near = self._next[: len(self._all)] < self.min_distance + moved
+        if not near.any():
+            return None
+        caps = np.unique(self._all[near])
+        for a, arm_ in enumerate(self.cell.arms):
+            if not self._moves[a][caps].any():
+                continue
+            mine = self._of_arm[arm_.name]
+            alone = q_now.copy()
+            alone[arm_.q_idx] = q_next[arm_.q_idx]  # this arm first: the others still at now
+            hit = self._closer(q_now, alone, mine)
+            if hit is None:
+                rest = q_next.copy()
+                rest[arm_.q_idx] = q_now[arm_.q_idx]  # this arm last: the others already at next
+                hit = self._closer(rest, q_next, mine)
+            if hit is not None:
+                return hit
+        return None
+
+    def _closer(
+        self, q_now: np.ndarray, q_next: np.ndarray, pairs: np.ndarray, far: float | None = None
+    ) -> TooClose | None:
+        """The pair of ``pairs`` under the minimum at ``q_next`` and closer than at ``q_now`` (the nearest), or
+        None; ``self._next`` keeps the distances at ``q_next`` (bounds past ``far``, default the minimum)."""
+        d_next = self._next[: len(pairs)]
+        self.model.fill_pairs(q_next, pairs, self.min_distance if far is None else far, d_next)
+        under = np.flatnonzero(d_next < self.min_distance)
+        if not len(under):
+            return None
+        d_now = self._now[: len(pairs)]
+        self.model.fill_pairs(q_now, pairs, np.inf, d_now)  # exact: the refusal says how far apart they are
+        closer = under[d_next[under] < d_now[under]]
+        if not len(closer):
+            return None
+        k = int(closer[np.argmin(d_next[closer])])
+        i, j = pairs[k]
+        arms = tuple(self._owner(int(c)) for c in (i, j))
+        name = f"{self.caps.names[i]}-{self.caps.names[j]}"
+        return TooClose(
+            name, (arms[0], arms[1]), float(d_now[k]), float(d_next[k]), self.min_distance, (int(i), int(j))
+        )
+
+    def steer(self, q_now: np.ndarray, q_next: np.ndarray, bound: np.ndarray, tries: int = 4) -> np.ndarray | None:
+        """A step from ``q_now`` towards ``q_next`` that ``too_close`` lets through, or None: the step less what
+        takes the pairs in the way closer (each arm's share projected off their distances' gradients at ``q_now``,
+        leaving it moving them apart by ``STEER_APART_M``), scaled into ``bound`` (per joint, the velocity
+        guard's). Arms held at the minimum on a straight way to their solution that first closes a pair would
+        otherwise wait for ever; this slides them along the pair, or apart."""
+        dq = np.array(q_next - q_now, dtype=float)
+        blocking: set[tuple[int, int]] = set()
+        for _ in range(tries):
+            q = q_now + dq
+            hit = self.too_close(q_now, q)
+            if hit is None:
+                return q
+            d = self._next[: len(self._all)]
+            self.model.fill_pairs(q, self._all, self.min_distance, d)
+            blocking |= {(int(i), int(j)) for i, j in self._all[d < self.min_distance]} | {hit.capsules}
+            pairs = np.array(sorted(blocking), dtype=np.int64).reshape(-1, 2)
+            self.model.fill_pairs(q_now, pairs, np.inf, self._now[: len(pairs)], np.inf)
+            grads = self.model.grad[: len(pairs)]
+            # each arm's own share moves the pair apart: a consumer may apply any arm's command first
+            for _pass in range(3):  # a few rounds: one pair's correction may close another
+                for g in grads:
+                    for idx in self._arm_q:
+                        ga = g[idx]
+                        gg, gd = float(ga @ ga), float(ga @ dq[idx])
+                        if gg > 1e-18 and gd < STEER_APART_M:
+                            dq[idx] += (STEER_APART_M - gd) / gg * ga
+            over = float(np.max(np.abs(dq) / np.maximum(bound, 1e-12)))
+            if over > 1.0:
+                dq = dq / over
+        return None
+
+    def _owner(self, c: int) -> str:
+        a = int(self.caps.arm[c])
+        return self.cell.arms[a].name if a >= 0 else self.caps.names[c].split("/", 1)[0] + " base"
+
+
+__all__ = ["ArmContact", "TooClose", "inter_arm_capsules"]
