@@ -141,7 +141,7 @@ class CellFrames:
         qs = np.ascontiguousarray(qs, dtype=float).reshape(-1, model.nq)
         out = np.empty((len(qs), 7 * len(self._moving)))
         if self._kernel_args is not None:
-            frame_poses(qs, *self._kernel_args, out)  # type: ignore[call-arg]
+            frame_poses(qs, *self._kernel_args, out)
             return out
         for s, q in enumerate(qs):
             pin.forwardKinematics(model, data, q)

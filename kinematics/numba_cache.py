@@ -63,7 +63,7 @@ def configure(packages: Iterable[Path] = KERNEL_PACKAGES, root: Path | None = No
         keyed.mkdir(parents=True, exist_ok=True)
     if own_root:
         _prune(keyed.parent, keyed)
-    numba.config.CACHE_DIR = str(keyed)  # type: ignore[attr-defined]  # set from the environment at import
+    numba.config.CACHE_DIR = str(keyed)  # set from the environment at import
     return keyed
 
 
