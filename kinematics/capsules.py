@@ -15,24 +15,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cache
-from pathlib import Path
 
 import numpy as np
-import yaml
+
+from schemas.cell import capsule_table
 
 from .cell_model import CellModel, placement_se3
 
-CAPSULES_DIR = Path(__file__).resolve().parents[1] / "robots" / "capsules"
 SPHERE = -1  # a pair's second member: the payload sphere
-
-
-@cache
-def capsule_table(kind: str) -> tuple[dict, ...]:
-    path = CAPSULES_DIR / f"{kind}.yaml"
-    if not path.is_file():
-        raise FileNotFoundError(f"no capsules for robot kind {kind!r} at {path} (scripts/fit_capsules.py)")
-    return tuple(yaml.safe_load(path.read_text())["capsules"])
 
 
 @dataclass(frozen=True, eq=False)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from functools import cache
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -258,28 +258,30 @@ class WorkspaceBox(Strict):
 
 
 CAPSULES_DIR = Path(__file__).resolve().parent.parent / "robots" / "capsules"
-# Every link a robot kind has capsules for (robots/capsules/<kind>.yaml): the fixed base's with the arms', so an
-# arm is watched against another robot's body as well (a YuMi's; a mobile base's moves with its joints).
-DEFAULT_WATCHED_LINKS: dict[RobotKind, tuple[str, ...]] = {
-    "ur5": ("base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
-            "wrist_3_link", "ee_link"),
-    "yumi": ("yumi_body", *(f"yumi_link_{i}_{s}" for s in "lr" for i in range(1, 8)), "gripper_l_base",
-             "gripper_r_base"),
-}  # fmt: skip
 # The smallest capsule gap between two arms a command may bring closer [m] (kinematics/arm_contact.py), per robot
 # kind; a cell takes the largest of its kinds'. The capsules hold every mesh vertex, so 0 is already clear of the
 # meshes; the margin is for what the check does not see: the simulator's convex hulls of a UR5's links reach up to
 # 19 mm past its capsules (pybullet's closest points against the capsules', sampled), so 30 mm; a YuMi's hulls lie
 # inside its capsules, and its two grippers' capsules (41 mm fatter than their meshes, p90) are 22.4 mm apart at
-# rest, 20.8 mm along the start walk, so 10 mm. In normal operation the arms keep 33 mm (YuMi) and 150 mm (UR5)
-# or more: docs/results.md ("Arm against arm").
+# rest, 20.8 mm along the start walk, so 10 mm. In scenario D the arms keep 33 mm (YuMi cells) and 38 mm (the UR5
+# ring; 134 mm on the trios) or more: docs/results.md ("Arm against arm").
 DEFAULT_MIN_DISTANCE_M: dict[str, float] = {"ur5": 0.03, "yumi": 0.01}
 
 
 @cache
-def capsule_links(kind: str) -> frozenset[str]:
+def capsule_table(kind: str) -> tuple[dict, ...]:
+    """The capsules fitted for a robot kind (robots/capsules/<kind>.yaml, scripts/fit_capsules.py)."""
     path = CAPSULES_DIR / f"{kind}.yaml"
-    return frozenset(c["link"] for c in yaml.safe_load(path.read_text())["capsules"]) if path.is_file() else frozenset()
+    if not path.is_file():
+        raise FileNotFoundError(f"no capsules for robot kind {kind!r} at {path} (scripts/fit_capsules.py)")
+    return tuple(yaml.safe_load(path.read_text())["capsules"])
+
+
+@cache
+def capsule_links(kind: str) -> frozenset[str]:
+    """The links a robot kind has capsules for (none if it has no capsule file)."""
+    path = CAPSULES_DIR / f"{kind}.yaml"
+    return frozenset(c["link"] for c in capsule_table(kind)) if path.is_file() else frozenset()
 
 
 class ArmContactConfig(Strict):
@@ -290,7 +292,7 @@ class ArmContactConfig(Strict):
     minimum at the home grasp, tests/test_arm_contact.py)."""
 
     links: dict[RobotKind, list[str]] = Field(
-        default_factory=lambda: {k: list(v) for k, v in DEFAULT_WATCHED_LINKS.items()},
+        default_factory=lambda: {k: sorted(capsule_links(k)) for k in get_args(RobotKind)},
         description="per robot kind, the links whose capsules are watched (default: every link with capsules)",
     )
     min_distance_m: float | None = Field(
