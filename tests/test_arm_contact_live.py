@@ -10,11 +10,10 @@ import numpy as np
 import pinocchio as pin
 import pybullet
 import pytest
-from support import free_port, until
-from test_consumer_attacks import CELL, Observer, _stream, service, stop
+from support import until
+from test_consumer_attacks import CELL, _stream, live_cell, stop
 
 from kinematics.cell_model import CellModel
-from services.runtime.bus import BusConfig, TypedPublisher, open_session
 from services.simulator.world import World
 
 
@@ -32,23 +31,13 @@ def _arm_contacts(world: World, q: np.ndarray) -> int:
 @pytest.mark.slow
 def test_an_upside_down_target_holds_the_arms_apart_and_they_come_back(tmp_path):
     cell = CellModel.load(CELL)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     home = cell.home
     upside_down = pin.SE3(home.rotation @ pin.AngleAxis(np.pi, np.array([0.0, 1.0, 0.0])).matrix(), home.translation)
-    with (
-        service(tmp_path, "services.simulator.service", "--cell", CELL, "--bus-rendezvous", endpoint) as sim,
-        service(
-            tmp_path, "services.planner.service", "--cell", CELL, "--bus-rendezvous", endpoint, "--state-timeout", "120"
-        ) as planner,
-        open_session(BusConfig(rendezvous=endpoint)) as session,
-        World(cell, gravity=False) as world,
-    ):
-        obs = Observer(session, cell)
-        targets = TypedPublisher(session, "payload_target", CELL)
-        assert until(lambda: len(obs.states) == len(cell.arms), timeout=60), sim.err()
-        assert until(lambda: obs.commands and obs.tool_error_m(home) < 2e-3, timeout=120), planner.err()
+    with live_cell(tmp_path, cell) as (sim, planner, obs, targets), World(cell, gravity=False) as world:
         seen = len(obs.history)
-        _stream(targets, upside_down, 2.0)
+        # until the first hold (a slow core takes longer to get the arms there), then a second more of it held
+        _stream(targets, upside_down, 30.0, stop_when=lambda: obs.planner and obs.planner[-1].contact_holds_total > 0)
+        _stream(targets, upside_down, 1.0)
         assert until(lambda: obs.planner and obs.planner[-1].contact_holds_total > 0, timeout=10), obs.planner[-1:]
         held = obs.history[seen:]
         assert len(held) > 100

@@ -301,11 +301,11 @@ def _assert_commands_within_bounds(cell: CellModel, commands: list[JointCommand]
     return worst
 
 
-@pytest.mark.slow
-def test_targets_below_the_box_far_away_or_upside_down_leave_the_arms_bounded_and_back_on_their_grasp(tmp_path, cell):
+@contextmanager
+def live_cell(tmp_path: Path, cell: CellModel):
+    """A simulator and a planner on a bus of their own, the arms on their grasp at home: (sim, planner, obs,
+    targets), ``targets`` a payload-target publisher."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    home = cell.home
-    box = cell.config.workspace
     with (
         service(tmp_path, "services.simulator.service", "--cell", CELL, "--bus-rendezvous", endpoint) as sim,
         service(
@@ -316,8 +316,15 @@ def test_targets_below_the_box_far_away_or_upside_down_leave_the_arms_bounded_an
         obs = Observer(session, cell)
         targets = TypedPublisher(session, "payload_target", CELL)
         assert until(lambda: len(obs.states) == len(cell.arms), timeout=60), sim.err()
-        assert until(lambda: obs.commands and obs.tool_error_m(home) < 2e-3, timeout=120), planner.err()
+        assert until(lambda: obs.commands and obs.tool_error_m(cell.home) < 2e-3, timeout=120), planner.err()
+        yield sim, planner, obs, targets
 
+
+@pytest.mark.slow
+def test_targets_below_the_box_far_away_or_upside_down_leave_the_arms_bounded_and_back_on_their_grasp(tmp_path, cell):
+    home = cell.home
+    box = cell.config.workspace
+    with live_cell(tmp_path, cell) as (sim, planner, obs, targets):
         # below the box: the planner follows the payload clamped onto the box's floor, not below it
         low = pin.SE3(home.rotation, np.array([home.translation[0], home.translation[1], 0.02]))
         clamped = pin.SE3(home.rotation, np.array([home.translation[0], home.translation[1], box.min[2]]))
