@@ -242,6 +242,24 @@ class FreeAngleConfig(Strict):
         description="objective: log m linearised about the last solution (one gradient a frame) rather than "
         "evaluated at every Newton trial point",
     )
+    range_deg: tuple[float, float] | None = Field(
+        default=None,
+        description="the free angles D may steer to [deg], low and high, within ik.free_angle_bound_deg (none: "
+        "the whole bound); a side of the grasp that is not safe stays out of it (ur5_trio: the UR5's own links "
+        "and the payload, docs/results.md). Needs formulation: state and switching: false",
+    )
+
+    @model_validator(mode="after")
+    def _range(self) -> FreeAngleConfig:
+        if self.range_deg is not None:
+            lo, hi = self.range_deg
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"range_deg must be two finite angles, low before high, got {list(self.range_deg)}")
+            if self.switching:
+                raise ValueError("range_deg needs switching: false (a switch goes to the bound's other end)")
+            if self.formulation != "state":
+                raise ValueError("range_deg needs formulation: state (the objective moves the angle itself)")
+        return self
 
 
 class WorkspaceBox(Strict):
@@ -335,6 +353,10 @@ class CellConfig(Strict):
         robots = [r.name for r in self.robots]
         if len(set(robots)) != len(robots):
             raise ValueError("robot names must be unique")
+        span = self.free_angle.range_deg
+        bound = self.ik.free_angle_bound_deg
+        if span is not None and (span[0] < -bound or span[1] > bound):
+            raise ValueError(f"free_angle.range_deg {list(span)} reaches past ik.free_angle_bound_deg ({bound})")
         return self
 
     @property

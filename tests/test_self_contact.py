@@ -105,3 +105,19 @@ def test_a_table_whose_joints_are_not_the_arms_is_refused(monkeypatch):
     monkeypatch.setattr(sc, "robot_table", lambda kind: wrong)
     with pytest.raises(ValueError, match="shoulder_pan_joint"):
         sc.cell_self_pairs(CellModel.load("ur5_trio"))
+
+
+def test_the_band_summary_counts_blocked_ways_pockets_and_onsets():
+    from analysis.self_band import summary
+
+    angles = np.array([-45.0, 0.0, 45.0])
+    clear, band = [0.014, 0.014, 0.014], [0.014, 0.0, 0.014]  # band: the middle angle in contact
+    frames = [clear] * 4 + [[0.014, 0.004, 0.014]] + [band] * 3 + [clear] * 2  # clear, closing, blocked, clear
+    dmap = np.array(frames)[:, :, None]
+    phi_d = np.full((len(frames), 1), 45.0)
+    phi_d[5:8] = 0.0  # D in the band's middle while it lasts
+    s = summary({"map": dmap, "angles": angles, "phi": {"D": phi_d, "B": -phi_d}, "arms": ["a"]})["a"]
+    assert s["way_blocked_share"] == pytest.approx(4 / 10)
+    assert s["pocket_share"] == pytest.approx(4 / 10)  # +45 itself stayed clear while the way was blocked
+    assert s["d_frames_touching"] == 3
+    assert s["onsets"] == 1 and s["onset_frames_median"] == 2  # clear at frame 3, touching at frame 5

@@ -134,8 +134,13 @@ class Planner:
             own_start=self.ik.arm_start + np.array([a.n_base for a in cell.arms], dtype=np.int64),
         )
         self.free = scenario in ("B", "C", "D")
+        # D's free angles: the bound's +-free_bound, or the cell's range_deg; the controller steers phi - centre
+        # within +-(its half width), so a range off the middle is the same controller shifted
+        span = cell.config.free_angle.range_deg
+        lo, hi = (-self.ik.params.free_bound, self.ik.params.free_bound) if span is None else np.deg2rad(span)
+        self._phi_c = float(0.5 * (lo + hi))
         self.fa = FreeAngleParams.from_config(
-            cell.config.free_angle, self.ik.params.free_bound, self.ik.params.w_reg, mp.damping
+            cell.config.free_angle, float(0.5 * (hi - lo)), self.ik.params.w_reg, mp.damping
         )
         self.steer = FreeAngleController(self.fa, len(cell.arms))
         self.phi_ref = np.zeros(len(cell.arms))
@@ -304,7 +309,7 @@ class Planner:
     def _start_d(self, targets: list[pin.SE3], payload: pin.SE3, settle_steps: int) -> None:
         """Sweep the free angle over the bound from where the free solve left it, keep per arm the angle with
         the best m, then steer there until the controller comes to rest."""
-        ik, b = self.ik, self.steer.p.bound
+        ik, b, c = self.ik, self.steer.p.bound, self._phi_c
         step = np.deg2rad(self.cell.config.free_angle.sweep_step_deg)
         if self.q is None:
             raise RuntimeError("D's start needs the free solve's solution")
@@ -316,7 +321,7 @@ class Planner:
         for sign in (1.0, -1.0):
             q = q0
             for k in range(1, int(np.ceil(2 * b / step)) + 1):
-                phi = np.clip(phi0 + sign * k * step, -b, b)
+                phi = np.clip(phi0 + sign * k * step, c - b, c + b)
                 r = ik.solve(targets, q, q, True, max_iterations=100, terms=self._terms(phi, self._stiff()))
                 q = r.q
                 m = bl.sum(self.manip.m_of(r.evaluation.jac_local))
@@ -324,10 +329,10 @@ class Planner:
                 best_m = np.where(better, m, best_m)
                 best_phi = np.where(better[bl.arm_block], r.free_angle, best_phi)
                 best_q = np.where(better[ik.block_of], q, best_q)
-                if np.all(np.abs(phi) >= b):
+                if np.all(np.abs(phi - c) >= b):
                     break
         self.q, self.q_guess = best_q, best_q.copy()
-        self.phi_ref = np.clip(best_phi, -b, b)
+        self.phi_ref = np.clip(best_phi, c - b, c + b)
         self.steer.reset()
         self.q_probe, self._tangent, self._probe_clock = None, None, -1
         for _ in range(settle_steps):
@@ -366,8 +371,8 @@ class Planner:
         if self.heading is not None:  # the bases drive on as they were
             nxt.heading = self.heading.copy()
             nxt.ik.hold = None if self.ik.hold is None else self.ik.hold.copy()
-        b = nxt.steer.p.bound
-        nxt.phi_ref = np.clip(self.free_angle, -b, b)  # D's steering starts where the free angle is
+        b, c = nxt.steer.p.bound, nxt._phi_c
+        nxt.phi_ref = np.clip(self.free_angle, c - b, c + b)  # D's steering starts where the free angle is
         return nxt
 
     # --- step ------------------------------------------------------------------------------------------
@@ -560,8 +565,9 @@ class Planner:
         r, reseeded = self._recover(r, targets, q_guess)
         self._objective = (targets, q_guess, terms)
         rates, m_arm = None, None
+        phi = r.free_angle - self._phi_c if self._phi_c else r.free_angle  # as the controller steers it
         if self._compiled_steer:
-            logm, grad, slope, rates = self._state_frame(r)
+            logm, grad, slope, rates = self._state_frame(r, phi)
         else:
             if self.mobile:  # the arms' own m with it (``_finish`` reports it), in one call
                 logm, grad, m_arm = manip_gradient.log_manipulability_and_own(
@@ -575,7 +581,9 @@ class Planner:
         if self.fa.switching:
             # changes no rate: the controller's rates stay as the frame found them
             self._probe(targets, r, m, dt, arrays)
-        self.phi_ref = self.steer.update(r.free_angle, slope, dt, rates)
+        self.phi_ref = self.steer.update(phi, slope, dt, rates)
+        if self._phi_c:
+            self.phi_ref = self.phi_ref + self._phi_c
         self.q_guess = r.q
         omega = self.steer.omega
         if self._compiled_steer:  # the state formulation is always busy
@@ -586,16 +594,21 @@ class Planner:
             choice = self._no_choice  # the objective alone moves the free angle: no steering to report
         return self._finish(r, targets, m, choice, t0, reseeded, r.evaluation.jac_local, m_arm)
 
-    def _state_frame(self, r: IKResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _state_frame(
+        self, r: IKResult, phi: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(log m, its gradient, the slope, the controller's wanted rates): ``_log_m``, ``_slope`` and
         ``steer.wanted_rates`` in one compiled call (steer_kernels.py), the same doubles. All but the gradient
-        are the planner's buffers, written again at the next frame."""
+        are the planner's buffers, written again at the next frame. ``phi``: the free angle as the controller
+        steers it (less the range's centre; default from ``r``)."""
+        if phi is None:
+            phi = r.free_angle - self._phi_c
         logm, slope, rates = self._steer_buffers
         grad = np.zeros(self.cell.nq)  # a new array each frame: the tangent keeps it
         steer_kernels.state_frame(
             r.evaluation.jac_local,
             *self._steer_cell,
-            r.free_angle,
+            phi,
             self.steer.omega,
             *self._steer_params,
             logm,
