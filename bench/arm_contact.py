@@ -1,8 +1,10 @@
 """``python -m bench.arm_contact``: what the arm-against-arm check (kinematics/arm_contact.py) costs per command, on
 the planner's own solutions along a trajectory (circle, scenario D): the consumer's (one arm's command against the
 others' last applied: that arm's pairs; the whole contract of kinematics/command_check.py beside it) and the
-planner's last check (every arm's next command together: every pair). Per cell, the median round of ``rounds``
-alternating ones; microseconds, perf_counter around each call. Writes the ``arm_contact_us`` key of bench.json.
+planner's last check (every arm's next command together: every pair). The same for an arm against its own links
+(kinematics/self_contact.py, the ``self_*`` keys; none on a YuMi cell, which has no table), and the whole contract
+without it, command by command in turn with the one with it. Per cell, the median round of ``rounds`` alternating
+ones; microseconds, perf_counter around each call. Writes the ``arm_contact_us`` key of bench.json.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from kinematics.arm_contact import ArmContact
 from kinematics.cell_model import CellModel
 from kinematics.command_check import CommandCheck
+from kinematics.self_contact import SelfContact
 from schemas.ranges import Frames, Rounds
 from services.planner.core.planner import Planner
 from services.runtime.argtypes import ranged
@@ -37,23 +40,37 @@ def _solutions(cell: CellModel, frames: int) -> list[np.ndarray]:
     return [start.copy(), *(planner.step(p, 1 / 144).q.copy() for p in payload_poses(cell, "circle", frames))]
 
 
-def _round(cell: CellModel, contact: ArmContact, qs: list[np.ndarray]) -> dict[str, list[float]]:
+def _round(cell: CellModel, contact: ArmContact, own: SelfContact, qs: list[np.ndarray]) -> dict[str, list[float]]:
     check = CommandCheck(cell, qs[0])
-    consumer, contract, planner = [], [], []
+    without = CommandCheck(cell, qs[0], self_contact=False)
+    t: dict[str, list[float]] = {
+        k: [] for k in ("consumer", "contract", "contract_no_self", "planner", "self_consumer", "self_planner")
+    }
     for prev, q in itertools.pairwise(qs):
         t0 = time.perf_counter()
         contact.too_close(prev, q)
-        planner.append(time.perf_counter() - t0)
+        t["planner"].append(time.perf_counter() - t0)
+        if own.n_pairs:
+            t0 = time.perf_counter()
+            own.too_close(prev, q)
+            t["self_planner"].append(time.perf_counter() - t0)
         for a in cell.arms:
             nxt = prev.copy()
             nxt[a.q_idx] = q[a.q_idx]
             t0 = time.perf_counter()
             contact.too_close(prev, nxt, a.name)
-            consumer.append(time.perf_counter() - t0)
+            t["consumer"].append(time.perf_counter() - t0)
+            if own.n_pairs:
+                t0 = time.perf_counter()
+                own.too_close(prev, nxt, a.name)
+                t["self_consumer"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             check(a.name, a.joint_names, q[a.q_idx])
-            contract.append(time.perf_counter() - t0)
-    return {"consumer": consumer, "contract": contract, "planner": planner}
+            t["contract"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            without(a.name, a.joint_names, q[a.q_idx])
+            t["contract_no_self"].append(time.perf_counter() - t0)
+    return {k: v for k, v in t.items() if v}
 
 
 def run(cells: tuple[str, ...] = CELLS, frames: int = FRAMES, rounds: int = ROUNDS, log=print) -> dict:
@@ -61,19 +78,22 @@ def run(cells: tuple[str, ...] = CELLS, frames: int = FRAMES, rounds: int = ROUN
     setup = {}
     for name in cells:
         cell = CellModel.load(name)
-        contact = ArmContact(cell)
-        setup[name] = (cell, contact, _solutions(cell, frames))
+        setup[name] = (cell, ArmContact(cell), SelfContact(cell), _solutions(cell, frames))
     by: dict[str, list[dict]] = {name: [] for name in cells}
     for k in range(rounds):
-        for name, (cell, contact, qs) in setup.items():
-            r = {kind: float(np.median(t) * 1e6) for kind, t in _round(cell, contact, qs).items()}
+        for name, (cell, contact, own, qs) in setup.items():
+            r = {kind: float(np.median(t) * 1e6) for kind, t in _round(cell, contact, own, qs).items()}
             by[name].append(r)
+            mine = (
+                f", own links consumer {r['self_consumer']:.1f} planner {r['self_planner']:.1f}" if own.n_pairs else ""
+            )
             log(
                 f"arm contact {name} [{k + 1}/{rounds}]: consumer p50 {r['consumer']:.1f} us (whole contract "
-                f"{r['contract']:.1f}), planner {r['planner']:.1f} us"
+                f"{r['contract']:.1f}, {r['contract_no_self']:.1f} without own links), planner {r['planner']:.1f} us"
+                + mine
             )
     out = {}
-    for name, (cell, contact, _) in setup.items():
+    for name, (cell, contact, own, _) in setup.items():
         rs = by[name]
         mid = {kind: sorted(r[kind] for r in rs)[(len(rs) - 1) // 2] for kind in rs[0]}
         out[name] = {
@@ -82,7 +102,11 @@ def run(cells: tuple[str, ...] = CELLS, frames: int = FRAMES, rounds: int = ROUN
             "pairs_per_arm_max": max(len(contact.pairs_of(a.name)) for a in cell.arms),
             "consumer_p50_us": mid["consumer"],
             "consumer_contract_p50_us": mid["contract"],
+            "consumer_contract_without_self_p50_us": mid["contract_no_self"],
             "planner_p50_us": mid["planner"],
+            "self_pairs": own.n_pairs,
+            "self_consumer_p50_us": mid.get("self_consumer"),
+            "self_planner_p50_us": mid.get("self_planner"),
             "rounds": rs,
         }
     return {

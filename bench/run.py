@@ -300,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
         "--arm-contact",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="also time the arm-against-arm check per command, consumer's and planner's (arm_contact_us)",
+        help="also time the arm-against-arm and own-links checks per command, consumer's and planner's "
+        "(arm_contact_us)",
     )
     ap.add_argument(
         "--restart-rounds", type=ranged(Rounds), default=RESTART_ROUNDS, help="kills of each service (median kept)"

@@ -13,6 +13,12 @@ arm's watched capsules under the cell's ``arm_contact.min_distance_m`` from anot
 commands) AND closer than they are now; moving apart, or no closer, always passes, so arms that came close can be
 led out. It is looked at last, after every cheaper check passed.
 
+An arm against its own links (kinematics/self_contact.py): a command is refused ("self_contact") if it would bring
+one of its arm's tabulated pairs (two links two joints apart, e.g. a UR5's forearm and wrist_2, as exact mesh
+distances from a table) under the cell's ``arm_contact.self_min_distance_m`` (else its robot kind's) AND closer
+than they are now; the same rule, so an arm that got close can be led out. Looked at before arm against arm (it
+costs less).
+
 No network here; the consumer calls :meth:`CommandCheck.check` for each command it receives.
 """
 
@@ -26,13 +32,16 @@ import numpy as np
 
 from .arm_contact import ArmContact
 from .cell_model import CellModel
+from .self_contact import SelfContact
 
 # Rounding slack: a command exactly at a limit or at the velocity bound passes.
 RTOL = 1e-9
 ATOL = 1e-12
 # The planner's guard credits at most 0.05 s per command (guard_max_dt_s); the same here by default.
 DEFAULT_MAX_STEP_S = 0.05
-REASONS = ("unknown_arm", "joint_names", "length", "non_finite", "outside_limits", "too_fast", "too_close")
+REASONS = (
+    "unknown_arm", "joint_names", "length", "non_finite", "outside_limits", "too_fast", "self_contact", "too_close",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -57,10 +66,16 @@ class _ArmBounds:
 
 class CommandCheck:
     """``check = CommandCheck(cell, q0)``; then ``check(arm, names, q)`` per command: a :class:`Verdict`.
-    ``arm_contact``: False leaves arm against arm unchecked (a single-arm test rig; never a real cell)."""
+    ``arm_contact``: False leaves arm against arm unchecked, ``self_contact``: False an arm against its own links
+    (a single-arm test rig, a test's random walk; never a real cell)."""
 
     def __init__(
-        self, cell: CellModel, q0: np.ndarray, max_step_s: float = DEFAULT_MAX_STEP_S, arm_contact: bool = True
+        self,
+        cell: CellModel,
+        q0: np.ndarray,
+        max_step_s: float = DEFAULT_MAX_STEP_S,
+        arm_contact: bool = True,
+        self_contact: bool = True,
     ):
         if not max_step_s > 0:
             raise ValueError(f"max_step_s must be positive, got {max_step_s}")
@@ -77,6 +92,8 @@ class CommandCheck:
         self._arm_index = {a.name: a.q_idx for a in cell.arms}
         self._q = q0.copy()  # the cell at every arm's last applied command
         self.contact = ArmContact(cell) if arm_contact and len(cell.arms) > 1 else None
+        own = SelfContact(cell) if self_contact else None
+        self.self_contact = own if own is not None and own.n_pairs else None
         self.accepted = 0
         self.refused: Counter[str] = Counter()
 
@@ -132,9 +149,15 @@ class CommandCheck:
                 + ("" if commands == 1 else f" x {commands:g}")
                 + ")",
             )
+        if self.contact is None and self.self_contact is None:
+            return Verdict(cmd, None)
+        q_next = self._q.copy()
+        q_next[self._arm_index[arm]] = cmd
+        if self.self_contact is not None:
+            own = self.self_contact.too_close(self._q, q_next, arm)
+            if own is not None:
+                return Verdict(None, "self_contact", str(own))
         if self.contact is not None:
-            q_next = self._q.copy()
-            q_next[self._arm_index[arm]] = cmd
             hit = self.contact.too_close(self._q, q_next, arm)
             if hit is not None:
                 return Verdict(None, "too_close", str(hit))

@@ -193,6 +193,33 @@ def pair_distances(
         d[p], grad_a[p], grad_b[p] = table_distance(tables[table[p]], q[qa[p]], q[qb[p]], start, step)
 
 
+@nb.njit(cache=True)
+def closer_pair(
+    q_now: np.ndarray,
+    q_next: np.ndarray,
+    qa: np.ndarray,
+    qb: np.ndarray,
+    table: np.ndarray,
+    tables: np.ndarray,
+    start: float,
+    step: float,
+    min_distance: np.ndarray,
+    d_now: np.ndarray,
+    d_next: np.ndarray,
+) -> int:
+    """The pair ``q_next`` brings under its ``min_distance`` AND closer than at ``q_now`` (the nearest at
+    ``q_next`` of those), or -1; ``d_next`` (P,) every pair's distance at ``q_next``, ``d_now`` at ``q_now`` where
+    one is under (the others untouched). One call a command: the distances at ``q_now`` only where needed."""
+    best = -1
+    for p in range(qa.shape[0]):
+        d_next[p] = table_distance(tables[table[p]], q_next[qa[p]], q_next[qb[p]], start, step)[0]
+        if d_next[p] < min_distance[p]:
+            d_now[p] = table_distance(tables[table[p]], q_now[qa[p]], q_now[qb[p]], start, step)[0]
+            if d_next[p] < d_now[p] and (best < 0 or d_next[p] < d_next[best]):
+                best = p
+    return best
+
+
 def distances(pairs: CellSelfPairs, q: np.ndarray) -> np.ndarray:
     """Every pair's distance [m] at the cell's configuration ``q`` (nq,)."""
     d, ga, gb = np.empty(pairs.n_pairs), np.empty(pairs.n_pairs), np.empty(pairs.n_pairs)
@@ -202,3 +229,93 @@ def distances(pairs: CellSelfPairs, q: np.ndarray) -> np.ndarray:
             d, ga, gb,
         )  # fmt: skip
     return d
+
+
+@dataclass(frozen=True)
+class SelfTooClose:
+    """The pair of an arm's own links that a move brings under the minimum and closer: names, distances [m]."""
+
+    arm: str
+    pair: str  # "link_a-link_b"
+    now: float
+    then: float
+    min_distance: float
+
+    def __str__(self) -> str:
+        return (
+            f"{self.arm}'s own {self.pair} would be {self.then * 1e3:.2f} mm apart, closer than now "
+            f"({self.now * 1e3:.2f} mm) and under the {self.min_distance * 1e3:.1f} mm minimum"
+        )
+
+
+class SelfContact:
+    """An arm against its own links, the rule of kinematics/arm_contact.py on the tabulated pairs:
+    ``check.too_close(q_now, q_next, arm=None)`` is the pair ``q_next`` brings under its arm's minimum (the cell's
+    ``arm_contact.self_min_distance_m``, else its robot kind's, schemas/cell.py) AND closer than at ``q_now``, or
+    None; moving apart, or no closer, always passes. ``arm``: that arm's pairs only (a consumer's check of its
+    command); None: every arm's. A pair reads its own arm's two joints only, so arms' commands cannot interact here
+    and the order a consumer applies them in does not matter."""
+
+    def __init__(self, cell: CellModel):
+        self.pairs = pairs = cell_self_pairs(cell)
+        self.names = pairs.names
+        self.min_distance = np.array(
+            [cell.config.self_contact_min_m(cell.arms[a].kind) for a in pairs.arm.tolist()], dtype=np.float64
+        )
+        self._arm_names = [a.name for a in cell.arms]
+        every = np.arange(pairs.n_pairs)
+        self._subsets: dict[str | None, tuple[np.ndarray, ...]] = {None: self._subset(every)}
+        for a, arm in enumerate(cell.arms):
+            self._subsets[arm.name] = self._subset(np.flatnonzero(pairs.arm == a))
+        self._now = np.empty(pairs.n_pairs)
+        self._next = np.empty(pairs.n_pairs)
+        # Compiled (or loaded from numba's cache) here, not at the first command (kinematics/arm_contact.py: a
+        # consumer whose first check took a second refused the commands that came meanwhile).
+        self.checks = 0
+        self.too_close(cell.rest_q, cell.rest_q)
+        self.checks = 0
+
+    def _subset(self, idx: np.ndarray) -> tuple[np.ndarray, ...]:
+        p = self.pairs
+        return (
+            np.ascontiguousarray(p.qa[idx]), np.ascontiguousarray(p.qb[idx]), np.ascontiguousarray(p.table[idx]),
+            np.ascontiguousarray(self.min_distance[idx]), idx,
+        )  # fmt: skip
+
+    @property
+    def n_pairs(self) -> int:
+        return self.pairs.n_pairs
+
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """Every pair's distance [m] at the cell's ``q`` (as ``distances`` above)."""
+        return distances(self.pairs, q)
+
+    def too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None = None) -> SelfTooClose | None:
+        self.checks += 1
+        qa, qb, table, mins, idx = self._subsets[arm]
+        if not len(idx):
+            return None
+        p = self.pairs
+        k = closer_pair(
+            np.asarray(q_now, dtype=np.float64), np.asarray(q_next, dtype=np.float64), qa, qb, table, p.tables,
+            p.start, p.step, mins, self._now, self._next,
+        )  # fmt: skip
+        if k < 0:
+            return None
+        i = int(idx[k])
+        owner, links = self.names[i].split("/", 1)
+        return SelfTooClose(owner, links, float(self._now[k]), float(self._next[k]), float(mins[k]))
+
+
+__all__ = [
+    "CellSelfPairs",
+    "SelfContact",
+    "SelfContactTable",
+    "SelfTooClose",
+    "cell_self_pairs",
+    "closer_pair",
+    "distances",
+    "pair_distances",
+    "robot_table",
+    "table_distance",
+]

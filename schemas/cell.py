@@ -284,6 +284,12 @@ CAPSULES_DIR = Path(__file__).resolve().parent.parent / "robots" / "capsules"
 # rest, 20.8 mm along the start walk, so 10 mm. In scenario D the arms keep 33 mm (YuMi cells) and 38 mm (the UR5
 # ring; 134 mm on the trios) or more: docs/results.md ("Arm against arm").
 DEFAULT_MIN_DISTANCE_M: dict[str, float] = {"ur5": 0.03, "yumi": 0.01}
+# The smallest mesh distance between two of an arm's own tabulated links (kinematics/self_contact.py: pairs two
+# joints apart, exact mesh distances from a table) a command may bring closer [m], per robot kind. The table is
+# within 1.4 mm of coal's mesh distance (shoulder-forearm; 0.22 mm on forearm-wrist_2, tests/test_self_contact.py),
+# so the UR5's 3 mm keeps its meshes 1.6 mm apart or more; its pairs are 13-15 mm apart at rest and at the home
+# grasp (tests/test_self_contact_check.py). A YuMi has no table: its own links are not checked (the value is unused).
+DEFAULT_SELF_MIN_DISTANCE_M: dict[str, float] = {"ur5": 0.003, "yumi": 0.003}
 
 
 @cache
@@ -307,7 +313,8 @@ class ArmContactConfig(Strict):
     another robot's base) may come no closer than ``min_distance_m``, unless the move takes them no closer than they
     are. ``exclude``: capsule pairs in contact by design, by the capsules' names (robot/capsule, e.g.
     ``[yumi_a/gripper_l_base, yumi_a/gripper_r_base]``), none in the bundled cells (every watched pair clears the
-    minimum at the home grasp, tests/test_arm_contact.py)."""
+    minimum at the home grasp, tests/test_arm_contact.py). ``self_min_distance_m``: an arm against its own links
+    (kinematics/self_contact.py), the same rule on the tabulated pairs' mesh distances."""
 
     links: dict[RobotKind, list[str]] = Field(
         default_factory=lambda: {k: sorted(capsule_links(k)) for k in get_args(RobotKind)},
@@ -321,6 +328,14 @@ class ArmContactConfig(Strict):
         f"({DEFAULT_MIN_DISTANCE_M})",
     )
     exclude: list[tuple[str, str]] = Field(default_factory=list, description="capsule pairs in contact by design")
+    self_min_distance_m: float | None = Field(
+        default=None,
+        gt=0,
+        le=0.1,
+        description="an arm against its own links (kinematics/self_contact.py): the smallest mesh distance [m] a "
+        "command may bring a tabulated pair (two links two joints apart, e.g. a UR5's forearm and wrist_2) closer "
+        f"under; default: the arm's robot kind's ({DEFAULT_SELF_MIN_DISTANCE_M}; the table errs by up to 1.4 mm)",
+    )
 
     @model_validator(mode="after")
     def _known_links(self) -> ArmContactConfig:
@@ -364,6 +379,11 @@ class CellConfig(Strict):
         """The arm-against-arm minimum: the cell file's, else the largest of its robot kinds' defaults."""
         given = self.arm_contact.min_distance_m
         return given if given is not None else max(DEFAULT_MIN_DISTANCE_M[r.kind] for r in self.robots)
+
+    def self_contact_min_m(self, kind: str) -> float:
+        """An arm's own-links minimum (kinematics/self_contact.py): the cell file's, else its robot kind's."""
+        given = self.arm_contact.self_min_distance_m
+        return given if given is not None else DEFAULT_SELF_MIN_DISTANCE_M[kind]
 
     @property
     def arm_names(self) -> list[str]:

@@ -95,6 +95,11 @@ class PlannerDiagnostics(FiniteModel):
     contact_holds_total: Count = Field(
         default=0, description="commands held so far: every arm at the last, two arms' capsules too close"
     )
+    self_contact_holds_total: Count = Field(
+        default=0,
+        description="commands held so far: every arm at the last, two of an arm's own links too close "
+        "(kinematics/self_contact.py)",
+    )
     targets_clamped: Count = Field(default=0, description="payload targets clamped to the workspace box so far")
     targets_refused: Count = Field(default=0, description="payload targets refused so far (see the planner's log)")
     reseeds: Count = Field(default=0, description="arms put back on their grasp by a reseeded solve so far")

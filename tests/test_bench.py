@@ -87,6 +87,10 @@ def test_bench_json_structure_and_merge(tmp_path, capsys):
     for r in contact["cells"].values():
         assert {"consumer_p50_us", "consumer_contract_p50_us", "planner_p50_us"} <= set(r) and len(r["rounds"]) == 3
         assert 0 < r["pairs_per_arm_max"] < r["pairs"] and r["consumer_p50_us"] > 0
+    for name, r in contact["cells"].items():  # an arm against its own links: 5 pairs an arm on a UR5, no YuMi table
+        assert r["self_pairs"] == (0 if name == "yumi_pair" else 5 * r["arms"]), (name, r["self_pairs"])
+        assert (r["self_planner_p50_us"] is None) == (name == "yumi_pair")
+        assert r["consumer_contract_without_self_p50_us"] > 0
     # 28 arm pairs x 14 x 14 arm capsules, and each of the 8 arms against the 7 other bases' 3 capsules
     assert contact["cells"]["ur5_ring8"]["pairs"] == 28 * 14 * 14 + 8 * 7 * 14 * 3
 

@@ -40,7 +40,8 @@ def test_each_kind_of_bad_command_is_refused_and_the_arm_holds_the_last_applied(
         "outside_limits": (a.name, names, beyond),
         "too_fast": (a.name, names, jump),
     }
-    assert set(cases) == set(REASONS) - {"too_close"}  # two arms brought together: tests/test_arm_contact.py
+    # two arms brought together: tests/test_arm_contact.py; an arm into its own links: tests/test_self_contact_check.py
+    assert set(cases) == set(REASONS) - {"too_close", "self_contact"}
     for reason, (arm, n, q) in cases.items():
         v = check(arm, n, list(q))
         assert not v.accepted and v.reason == reason and v.q is None, (reason, v)
@@ -66,10 +67,11 @@ def test_the_bound_counts_from_the_last_applied_command_not_from_the_refused_one
 
 def test_the_planner_guards_commands_always_pass(cell, rng):
     """The velocity guard (factor 1, max_dt 0.05 s) and the contract (max_step 0.05 s) agree: a random walk of
-    guarded commands with jittery stamps and pauses is never refused. Arm against arm is off: a random walk is
-    free to take two arms into each other, and the velocity guard does not look at that (the planner's contact
-    check, after it, does: tests/test_arm_contact_live.py)."""
-    check = CommandCheck(cell, cell.rest_q, arm_contact=False)
+    guarded commands with jittery stamps and pauses is never refused. Arm against arm and an arm against its own
+    links are off: a random walk is free to take two arms into each other, or an arm into itself, and the velocity
+    guard does not look at that (the planner's contact checks, after it, do: tests/test_arm_contact_live.py,
+    tests/test_self_contact_check.py)."""
+    check = CommandCheck(cell, cell.rest_q, arm_contact=False, self_contact=False)
     v_max = np.concatenate([a.velocity for a in cell.arms])
     guard = VelocityGuard(v_max, 1.0, "limit", 0.05)
     t, q = 0, cell.rest_q.copy()

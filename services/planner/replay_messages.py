@@ -122,6 +122,7 @@ def diagnostics_of(
             "guard_scale": 1.0,
             "guard_limited_total": 0,
             "contact_holds_total": 0,  # the live planner's arm-against-arm holds: offline nothing is held
+            "self_contact_holds_total": 0,  # and its holds for an arm's own links
             "targets_clamped": 0,
             "targets_refused": 0,
             "reseeds": 0,

@@ -23,7 +23,11 @@ per-joint limits; on by default, ``--no-limit-commands`` turns it off), then thr
 through the arm-against-arm check (kinematics/arm_contact.py), the last: a command that would bring two arms'
 watched capsules under the cell's ``arm_contact.min_distance_m`` and closer than they are holds every arm at the
 last command (they hold one payload: they stop together), counted (``contact_holds_total``) and its pair logged
-once; the next step starts from the held command, as after a limited one.
+once; the next step starts from the held command, as after a limited one. With it, an arm against its own links
+(kinematics/self_contact.py): a command that would bring a tabulated pair of one arm (a UR5's forearm and wrist_2,
+two links two joints apart, exact mesh distances) under ``arm_contact.self_min_distance_m`` and closer holds every
+arm at the last command too (a pair of one arm cannot be steered apart without leaving the grasp), counted
+(``self_contact_holds_total``) and logged once per pair.
 
 What it receives is checked (besides the bus's own size bound and the schemas' finite floats): a joint state
 whose names do not match its arm, or with a joint past its limit, is refused and counted (the planner waits for
@@ -49,6 +53,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from kinematics.arm_contact import ArmContact
 from kinematics.cell_model import Arm, CellModel
 from kinematics.mobile_base import on_arcs
+from kinematics.self_contact import SelfContact
 from schemas.cell import CellFileError
 from schemas.geometry import Pose
 from schemas.messages import (
@@ -235,6 +240,9 @@ class PlannerService:
         self.contact = ArmContact(self.cell) if len(self.cell.arms) > 1 else None
         self.contact_holds = 0
         self._contact_logged: set[str] = set()  # the pairs a hold was logged for
+        own = SelfContact(self.cell)
+        self.self_contact = own if own.n_pairs else None  # a YuMi has no table: its own links are not checked
+        self.self_contact_holds = 0
         self.limiter: JointLimiter | None = None
         self._limited_q = self.cell.limited_q()
         if config.limit_commands:
@@ -330,12 +338,13 @@ class PlannerService:
         g = self.guard
         log.info(
             "stopped at step %d: %d commands, %d limited by the velocity guard (smallest scale %.3g), "
-            "%d held for arms too close, %d scenario switches",
+            "%d held for arms too close, %d for an arm's own links too close, %d scenario switches",
             self.step_index,
             g.steps,
             g.limited_steps,
             g.min_scale,
             self.contact_holds,
+            self.self_contact_holds,
             len(self.switches),
         )
 
@@ -654,6 +663,7 @@ class PlannerService:
                 guard_scale=g.scale,
                 guard_limited_total=self.guard.limited_steps,
                 contact_holds_total=self.contact_holds,
+                self_contact_holds_total=self.self_contact_holds,
                 targets_clamped=self.targets_clamped,
                 targets_refused=sum(self.targets_refused.values()),
                 reseeds=self.planner.reseeds,
@@ -731,9 +741,12 @@ class PlannerService:
         held = self._hold_if_too_close(last, q, g.dt_s)
         if held is not None:
             q = held
+        held_self = self._hold_if_self_contact(last, q)  # after: a step steered off two arms' pair is checked too
+        if held_self is not None:
+            q = held_self
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
         self.q_command = q
-        self.behind = g.limited or limited or held is not None
+        self.behind = g.limited or limited or held is not None or held_self is not None
         return q, dq, g
 
     def _hold_if_too_close(self, last: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray | None:
@@ -765,6 +778,33 @@ class PlannerService:
             log.warning(
                 "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
                 "held at the last command" if steered is None else "steered off the pair together",
+                hit,
+            )
+        return out
+
+    def _hold_if_self_contact(self, last: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+        """With the arm-contact check: ``q`` would bring a tabulated pair of an arm's own links under the minimum
+        and closer. Then every arm holds ``last`` (they hold one payload; the pair's two joints cannot be turned
+        apart without taking the tool off its grasp, so no step is steered); the guard, the limiter and the
+        heading planner go on from there, at rest; counted and the pair logged once. None: ``q`` passes."""
+        if self.self_contact is None:
+            return None
+        hit = self.self_contact.too_close(last, q)
+        if hit is None:
+            return None
+        self.self_contact_holds += 1
+        out = last.copy()
+        self.guard.moved_to(out[self._guard_idx])
+        if self.limiter is not None:
+            self.limiter.hold(out[self._limited_q])
+        if len(self._diff_q):
+            self.planner.bases_at(out)
+        key = f"{hit.arm}/{hit.pair}"
+        if key not in self._contact_logged:
+            self._contact_logged.add(key)
+            log.warning(
+                "an arm's own links too close: every arm held at the last command: %s (this pair is logged "
+                "once; holds counted)",
                 hit,
             )
         return out
