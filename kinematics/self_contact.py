@@ -24,6 +24,7 @@ import numpy as np
 
 from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 
+from .arm_contact import STEER_APART_M
 from .cell_model import CellModel
 
 TABLES_DIR = Path(__file__).resolve().parents[1] / "robots" / "self_contact"
@@ -289,6 +290,37 @@ class SelfContact:
     def distances(self, q: np.ndarray) -> np.ndarray:
         """Every pair's distance [m] at the cell's ``q`` (as ``distances`` above)."""
         return distances(self.pairs, q)
+
+    def steer(self, q_now: np.ndarray, q_next: np.ndarray, bound: np.ndarray, tries: int = 4) -> np.ndarray | None:
+        """A step from ``q_now`` towards ``q_next`` that ``too_close`` lets through, or None: the step less what takes
+        the pairs in the way closer (in each pair's own two joints, projected off its distance's gradient at
+        ``q_now``, leaving it moving apart by ``STEER_APART_M``, as kinematics/arm_contact.py steers two arms),
+        scaled into ``bound`` (per joint, the velocity guard's). Only the pairs' joints change. Held instead, an arm
+        whose straight way to the planner's solution first closes a pair waits for ever (live: the consumer
+        attacks' far target left the arms 0.23 m off their grasp after 60 s of home targets)."""
+        p = self.pairs
+        dq = np.array(q_next - q_now, dtype=float)
+        d, ga, gb = np.empty(p.n_pairs), np.empty(p.n_pairs), np.empty(p.n_pairs)
+        pair_distances(np.asarray(q_now, dtype=np.float64), p.qa, p.qb, p.table, p.tables, p.start, p.step, d, ga, gb)
+        blocking: set[int] = set()
+        for _ in range(tries):
+            q = q_now + dq
+            if self.too_close(q_now, q) is None:
+                return q
+            blocking |= set(np.flatnonzero(self.distances(q) < self.min_distance).tolist())
+            for _pass in range(3):  # a few rounds: two pairs of one arm share a joint
+                for k in sorted(blocking):
+                    a, b = p.qa[k], p.qb[k]
+                    gg = ga[k] * ga[k] + gb[k] * gb[k]
+                    gd = ga[k] * dq[a] + gb[k] * dq[b]
+                    if gg > 1e-18 and gd < STEER_APART_M:
+                        c = (STEER_APART_M - gd) / gg
+                        dq[a] += c * ga[k]
+                        dq[b] += c * gb[k]
+            over = float(np.max(np.abs(dq) / np.maximum(bound, 1e-12)))
+            if over > 1.0:
+                dq = dq / over
+        return None
 
     def too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None = None) -> SelfTooClose | None:
         self.checks += 1

@@ -10,6 +10,7 @@ import pytest
 from test_e2e import _finish, env, launch_argv
 
 from kinematics.cell_model import CellModel
+from kinematics.self_contact import SelfContact
 from kinematics.trajectory import Trajectory, load_trajectory, save_trajectory
 
 CELL = "ur5_ring8"
@@ -50,6 +51,22 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
         cmd_err[arm.name] = float(np.linalg.norm(cell.tool_poses(qc)[i].translation - target) * 1e3)
     print("simulated tool to last handle target at the end, mm:", last_err)
     print("commanded tool to last handle target at the end, mm:", cmd_err)
-    assert max(cmd_err.values()) < 1.0, cmd_err
+    # An arm whose solution is in its own links is kept at the self-contact minimum, short of it: at the end of
+    # this cut D's solution has ur5_6's forearm in its wrist_2 (the table: 0 mm from frame 864 on), and the
+    # planner steers its command along the 3 mm minimum (docs/results.md, "An arm against its own links"). Every
+    # other arm reaches its handle. When D keeps clear of itself there, ``kept_off`` is empty again.
+    own = SelfContact(cell)
+    kept_off = set()
+    for i, arm in enumerate(cell.arms):
+        qc = cell.rest_q.copy()
+        qc[arm.q_idx] = list(log.messages("command", arm.name))[-1].msg.q
+        mine = own.distances(qc)[own.pairs.arm == i]
+        assert mine.min() >= own.min_distance.min() - 1e-9, (arm.name, mine)
+        if mine.min() < own.min_distance.min() + 5e-4:
+            kept_off.add(arm.name)
+    holds = max(d.msg.self_contact_holds_total for d in log.messages("planner_diagnostics"))
+    print("kept off their own links:", sorted(kept_off), f"({holds} commands steered or held)")
+    assert (holds > 0) == bool(kept_off) and kept_off <= {"ur5_6"}, (kept_off, holds)
+    assert max(e for a, e in cmd_err.items() if a not in kept_off) < 1.0, cmd_err
     # the simulated arms follow (a ring where neighbours' links touched left one 10 mm short, blocked)
-    assert max(last_err.values()) < 2.0, last_err
+    assert max(e for a, e in last_err.items() if a not in kept_off) < 2.0, last_err

@@ -1,9 +1,9 @@
 """An arm against its own links in the command contract and the planner's last check (kinematics/self_contact.py,
 the cell's ``arm_contact.self_min_distance_m``): a command bringing a UR5's forearm and wrist_2 under the minimum
 and closer is refused (coal's meshes are that close there), one leading them apart passes, in the contract and in
-the simulator's inbox over a real zenoh session; the planner holds every arm at its last command instead of
-sending it, counted and logged; every bundled cell starts clear (rest, the start walk, the home grasp); a bad
-minimum names its field.
+the simulator's inbox over a real zenoh session; the planner steers the command off the pair in its two joints
+instead (or holds every arm), counted and logged; every bundled cell starts clear (rest, the start walk, the home
+grasp); a bad minimum names its field.
 
 The configurations are the table's: ur5_0's wrist_1 at -270 deg, its wrist_2 at -60 deg leaves the two links
 5.7 mm apart, at -55 deg 1.8 mm, from -52 deg on they touch."""
@@ -91,17 +91,18 @@ def test_a_yumi_cell_has_no_own_link_check():
     assert CommandCheck(CellModel.load("yumi_pair"), CellModel.load("yumi_pair").rest_q).self_contact is None
 
 
-def test_the_planner_holds_every_arm_instead_of_commanding_one_into_its_own_links(ur5, caplog):
-    """The planner's solution taken to ur5_0's forearm in its wrist_2 (and ur5_1 a little along): the commands
-    walk towards it until the next would bring the pair under the minimum, then every arm holds the last command,
-    counted; a solution leading out moves them again. Every command passes the consumer's contract."""
+def test_the_planner_steers_a_command_off_the_arms_own_links_and_leads_it_out(ur5, caplog):
+    """The planner's solution taken to ur5_0's forearm in its wrist_2 (and ur5_1 a little along): the commands walk
+    towards it until the next would bring the pair under the minimum, then go on steered off it in the pair's two
+    joints (the other arms as commanded: ur5_1 gets where its solution is), counted and logged once, never under
+    the minimum; a solution out of it is reached, not waited for. Every command passes the consumer's contract."""
     near = _at(ur5, -62.0)
     svc = PlannerService(PlannerServiceConfig(cell=CELL, scenario="B"), cell=ur5)
     svc.settle(near, stamp_ns=0)
     check = CommandCheck(ur5, near)
     own = SelfContact(ur5)
     pair = own.names.index(f"ur5_0/{PAIR}")
-    b = ur5.arms[1]
+    a, b = ur5.arms[0], ur5.arms[1]
     into = _at(ur5, -50.0, near)
     into[b.q_idx[0]] += 0.02
     out = _at(ur5, -75.0, near)
@@ -113,22 +114,25 @@ def test_the_planner_holds_every_arm_instead_of_commanding_one_into_its_own_link
             svc.planner.q = solution.copy()  # the planner's current solution, as a step would leave it
             q, _, _ = svc.next_command((len(commands) + 1) * STEP_NS)
             commands.append(q.copy())
-            for a in ur5.arms:
-                v = check(a.name, a.joint_names, q[a.q_idx].tolist())
-                assert v.accepted, (a.name, v.reason, v.detail)
+            for arm in ur5.arms:
+                v = check(arm.name, arm.joint_names, q[arm.q_idx].tolist())
+                assert v.accepted, (arm.name, v.reason, v.detail)
 
     walk(into, 300)
     held = svc.self_contact_holds
-    assert held > 100  # the commands stopped short and stay there while the solution is in contact
+    assert held > 10
     d = np.array([own.distances(q)[pair] for q in commands])
-    assert d.min() >= 0.003 and d[0] > d[-1]  # they closed in, and stopped at the minimum
-    last = commands[-1]
-    np.testing.assert_array_equal(commands[-2], last)  # every arm held, ur5_1 too
-    assert abs(last[b.q_idx[0]] - into[b.q_idx[0]]) > 1e-3
-    assert svc.behind and svc.contact_holds == 0
-    assert sum("own links too close" in r.message and f"ur5_0's own {PAIR}" in r.message for r in caplog.records) == 1
+    assert d.min() >= 0.003 and d[0] > 0.006  # it closed in from 7 mm and stopped at the minimum
+    assert np.abs(own.distances(commands[-1]) - own.distances(near)).max() > 1e-3
+    # ur5_1 went on, and ur5_0's other joints (slower: the limiter starts from rest after each steered command)
+    others = np.r_[b.q_idx, np.setdiff1d(a.q_idx, a.q_idx[3:5])]
+    assert np.abs(commands[-1][others] - into[others]).max() < 1e-3
+    assert abs(commands[-1][b.q_idx[0]] - near[b.q_idx[0]]) > 0.019
+    assert svc.contact_holds == 0
+    logged = [r.message for r in caplog.records if "own links too close" in r.message]
+    assert len(logged) == 1 and f"ur5_0's own {PAIR}" in logged[0], logged
     walk(out, 300)
-    assert svc.self_contact_holds == held  # out of it: none held
+    assert svc.self_contact_holds <= held + 3  # the first steps out may still be steered
     np.testing.assert_allclose(commands[-1], out, atol=1e-6)
 
 

@@ -741,7 +741,7 @@ class PlannerService:
         held = self._hold_if_too_close(last, q, g.dt_s)
         if held is not None:
             q = held
-        held_self = self._hold_if_self_contact(last, q)  # after: a step steered off two arms' pair is checked too
+        held_self = self._hold_if_self_contact(last, q, g.dt_s)  # after: a step steered off two arms' pair too
         if held_self is not None:
             q = held_self
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
@@ -782,18 +782,26 @@ class PlannerService:
             )
         return out
 
-    def _hold_if_self_contact(self, last: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+    def _hold_if_self_contact(self, last: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray | None:
         """With the arm-contact check: ``q`` would bring a tabulated pair of an arm's own links under the minimum
-        and closer. Then every arm holds ``last`` (they hold one payload; the pair's two joints cannot be turned
-        apart without taking the tool off its grasp, so no step is steered); the guard, the limiter and the
-        heading planner go on from there, at rest; counted and the pair logged once. None: ``q`` passes."""
+        and closer. Then the step goes on steered off the pair in its two joints (``SelfContact.steer``, within
+        the guard's bound: the pair slides along or apart, the other joints as commanded) if that passes both
+        checks, else every arm holds ``last``; the guard, the limiter and the heading planner go on from there, at
+        rest; counted and the pair logged once. None: ``q`` passes. Steering takes that arm's tool off the grasp
+        by what the pair's joints give up; holding alone, arms whose straight way back first closes the pair
+        waited for ever (tests/test_consumer_attacks.py's far target, D's teleop run on the ring)."""
         if self.self_contact is None:
             return None
         hit = self.self_contact.too_close(last, q)
         if hit is None:
             return None
         self.self_contact_holds += 1
-        out = last.copy()
+        bound = np.zeros(self.cell.nq)
+        bound[self._guard_idx] = self.guard.bound(dt_s)
+        steered = self.self_contact.steer(last, q, bound)
+        if steered is not None and self.contact is not None and self.contact.too_close(last, steered) is not None:
+            steered = None
+        out = last.copy() if steered is None else steered
         self.guard.moved_to(out[self._guard_idx])
         if self.limiter is not None:
             self.limiter.hold(out[self._limited_q])
@@ -803,8 +811,8 @@ class PlannerService:
         if key not in self._contact_logged:
             self._contact_logged.add(key)
             log.warning(
-                "an arm's own links too close: every arm held at the last command: %s (this pair is logged "
-                "once; holds counted)",
+                "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
+                "every arm held at the last command" if steered is None else "steered off the pair",
                 hit,
             )
         return out
