@@ -66,7 +66,8 @@ def service_run(cell: CellModel, scenario: Scenario, trajectory: str, self_check
     step_ns = round(DT * 1e9)
     svc.settle(cell.rest_q, stamp_ns=0)
     sha = hashlib.sha256()
-    held_frames, first_hold, holds_before = [], -1, 0
+    held_frames, first_hold, holds_before, all_held, offset = [], -1, 0, 0, 0.0
+    last = np.array(svc.q_command)
     for k, pose in enumerate(payload_poses(cell, trajectory)):
         stamp = (k + 1) * step_ns
         svc.planner.step(pose, DT, svc._base_dt(stamp))
@@ -76,6 +77,13 @@ def service_run(cell: CellModel, scenario: Scenario, trajectory: str, self_check
             held_frames.append(k)
             first_hold = k if first_hold < 0 else first_hold
             holds_before = svc.self_contact_holds
+            all_held += bool(np.array_equal(q, last))  # else steered off the pair
+        # how far the commanded tools are from the solution's, every frame (the limiter's lag included)
+        solution = svc.planner.q
+        assert solution is not None
+        ours, theirs = cell.tool_poses(q), cell.tool_poses(solution)
+        offset = max(offset, *(float(np.linalg.norm(a.translation - b.translation)) for a, b in zip(ours, theirs)))
+        last = q.copy()
     runs, start, length, longest = 0, -2, 0, 0
     for k in held_frames:  # stretches of consecutive held frames
         length = length + 1 if k == start + 1 else 1
@@ -83,7 +91,8 @@ def service_run(cell: CellModel, scenario: Scenario, trajectory: str, self_check
         longest = max(longest, length)
         start = k
     return {
-        "self_holds": svc.self_contact_holds, "held_stretches": runs, "longest_s": round(longest * DT, 2),
+        "self_holds": svc.self_contact_holds, "all_held": all_held, "tool_offset_max_mm": round(offset * 1e3, 1),
+        "held_stretches": runs, "longest_s": round(longest * DT, 2),
         "first_hold": first_hold,
         "last_hold": held_frames[-1] if held_frames else -1, "arm_holds": svc.contact_holds,
         "sha256": sha.hexdigest()[:16],

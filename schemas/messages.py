@@ -97,8 +97,8 @@ class PlannerDiagnostics(FiniteModel):
     )
     self_contact_holds_total: Count = Field(
         default=0,
-        description="commands held so far: every arm at the last, two of an arm's own links too close "
-        "(kinematics/self_contact.py)",
+        description="commands steered off or held so far for two of an arm's own links too close "
+        "(kinematics/self_contact.py): steered in the pair's two joints, or every arm held at the last",
     )
     targets_clamped: Count = Field(default=0, description="payload targets clamped to the workspace box so far")
     targets_refused: Count = Field(default=0, description="payload targets refused so far (see the planner's log)")

@@ -25,8 +25,9 @@ watched capsules under the cell's ``arm_contact.min_distance_m`` and closer than
 last command (they hold one payload: they stop together), counted (``contact_holds_total``) and its pair logged
 once; the next step starts from the held command, as after a limited one. With it, an arm against its own links
 (kinematics/self_contact.py): a command that would bring a tabulated pair of one arm (a UR5's forearm and wrist_2,
-two links two joints apart, exact mesh distances) under ``arm_contact.self_min_distance_m`` and closer holds every
-arm at the last command too (a pair of one arm cannot be steered apart without leaving the grasp), counted
+two links two joints apart, exact mesh distances) under ``arm_contact.self_min_distance_m`` and closer is steered
+off the pair in its two joints (the pair slides along the minimum or apart; that arm's tool leaves its grasp by
+what the two joints give up), or where that does not pass, every arm holds the last command; counted
 (``self_contact_holds_total``) and logged once per pair.
 
 What it receives is checked (besides the bus's own size bound and the schemas' finite floats): a joint state
@@ -786,10 +787,11 @@ class PlannerService:
         """With the arm-contact check: ``q`` would bring a tabulated pair of an arm's own links under the minimum
         and closer. Then the step goes on steered off the pair in its two joints (``SelfContact.steer``, within
         the guard's bound: the pair slides along or apart, the other joints as commanded) if that passes both
-        checks, else every arm holds ``last``; the guard, the limiter and the heading planner go on from there, at
-        rest; counted and the pair logged once. None: ``q`` passes. Steering takes that arm's tool off the grasp
-        by what the pair's joints give up; holding alone, arms whose straight way back first closes the pair
-        waited for ever (tests/test_consumer_attacks.py's far target, D's teleop run on the ring)."""
+        checks, else every arm holds ``last``; the guard, the limiter and the heading planner go on from there (at
+        rest after a hold; after a steered step only the joints it changed); counted and the pair logged once.
+        None: ``q`` passes. Steering takes that arm's tool off the grasp by what the pair's joints give up;
+        holding alone, arms whose straight way back first closes the pair waited for ever
+        (tests/test_consumer_attacks.py's far target, D's teleop run on the ring)."""
         if self.self_contact is None:
             return None
         hit = self.self_contact.too_close(last, q)
@@ -804,7 +806,17 @@ class PlannerService:
         out = last.copy() if steered is None else steered
         self.guard.moved_to(out[self._guard_idx])
         if self.limiter is not None:
-            self.limiter.hold(out[self._limited_q])
+            lim = self._limited_q
+            if steered is None or self.limiter.q is None:
+                self.limiter.hold(out[lim])
+            else:
+                # The joints the steering changed go on from rest there, the others at the limiter's own pace:
+                # restarting every joint at rest after each steered command made every arm crawl (jerk-limited
+                # from rest, ~0.02 rad in the 0.1 s to the next one) and lag D's teleop solution by up to 2 rad.
+                moved = out[lim] != q[lim]
+                state = [self.limiter.q.copy(), self.limiter.v.copy(), self.limiter.a.copy()]
+                state[0][moved], state[1][moved], state[2][moved] = out[lim][moved], 0.0, 0.0
+                self.limiter.q, self.limiter.v, self.limiter.a = state
         if len(self._diff_q):
             self.planner.bases_at(out)
         key = f"{hit.arm}/{hit.pair}"
