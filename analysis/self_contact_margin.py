@@ -28,6 +28,7 @@ from .d_candidates import DT, payload_poses
 
 CELLS = ("ur5_trio", "ur5_ring8", "ur5_trio_omni", "ur5_trio_diffdrive")
 TRAJECTORIES = ("circle", "square", "teleop")
+AFTER_WALK = 432  # frames: 3 s, the start walk from the rest pose is over (1.7 s on ur5_trio)
 
 
 def core_margin(cell: CellModel, check: SelfContact, scenario: Scenario, trajectory: str) -> dict:
@@ -78,11 +79,12 @@ def service_run(cell: CellModel, scenario: Scenario, trajectory: str, self_check
             first_hold = k if first_hold < 0 else first_hold
             holds_before = svc.self_contact_holds
             all_held += bool(np.array_equal(q, last))  # else steered off the pair
-        # how far the commanded tools are from the solution's, every frame (the limiter's lag included)
+        # how far the commanded tools are from the solution's after the start walk (the limiter's lag included)
         solution = svc.planner.q
         assert solution is not None
-        ours, theirs = cell.tool_poses(q), cell.tool_poses(solution)
-        offset = max(offset, *(float(np.linalg.norm(a.translation - b.translation)) for a, b in zip(ours, theirs)))
+        if k >= AFTER_WALK:
+            ours, theirs = cell.tool_poses(q), cell.tool_poses(solution)
+            offset = max(offset, *(float(np.linalg.norm(a.translation - b.translation)) for a, b in zip(ours, theirs)))
         last = q.copy()
     runs, start, length, longest = 0, -2, 0, 0
     for k in held_frames:  # stretches of consecutive held frames
