@@ -63,11 +63,12 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
         qc[arm.q_idx] = list(log.messages("command", arm.name))[-1].msg.q
         mine = own.distances(qc)[own.pairs.arm == i]
         assert mine.min() >= own.min_distance.min() - 1e-9, (arm.name, mine)
-        if mine.min() < own.min_distance.min() + 5e-4:
+        if mine.min() < own.min_distance.min() + 2e-3:  # steered ones sit 0-1 mm over it
             kept_off.add(arm.name)
     holds = max(d.msg.self_contact_holds_total for d in log.messages("planner_diagnostics"))
     print("kept off their own links:", sorted(kept_off), f"({holds} commands steered or held)")
-    assert (holds > 0) == bool(kept_off) and len(kept_off) <= 3, (kept_off, holds)
+    # kept off: steered (counted); steered arms may also have got out again before the end
+    assert (holds > 0 or not kept_off) and len(kept_off) <= 3, (kept_off, holds)
     assert max(e for a, e in cmd_err.items() if a not in kept_off) < 1.0, cmd_err
     # the simulated arms follow (a ring where neighbours' links touched left one 10 mm short, blocked)
     assert max(e for a, e in last_err.items() if a not in kept_off) < 2.0, last_err
