@@ -29,7 +29,12 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
     cut = save_trajectory(Trajectory("teleop_cut", t, position, quat), tmp_path / "teleop_cut.csv")
     argv = launch_argv(tmp_path, "--trajectory", str(cut))
     argv[argv.index("--cell") + 1] = CELL
-    argv[argv.index("--scenario") + 1] = "D"  # the live default
+    # B, not the live default D: D's solutions on this cell take an arm's forearm into its wrist_2 (ur5_6 from 6 s
+    # of teleop on, offline; live, while the headset holds still too), where the planner's self-contact check
+    # steers it along the minimum, 24-51 mm short of its handle (docs/results.md, "An arm against its own links";
+    # tests/test_self_contact_check.py holds that behaviour). B stays 13.5 mm or more clear; this test is the
+    # eight-arm pipeline end to end, every arm on its handle
+    argv[argv.index("--scenario") + 1] = "B"
     proc = subprocess.run(argv, cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, f"launcher exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
     log = _finish(proc, tmp_path).log
@@ -51,24 +56,13 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
         cmd_err[arm.name] = float(np.linalg.norm(cell.tool_poses(qc)[i].translation - target) * 1e3)
     print("simulated tool to last handle target at the end, mm:", last_err)
     print("commanded tool to last handle target at the end, mm:", cmd_err)
-    # An arm whose solution is in its own links is kept at the self-contact minimum, short of it: at the end of
-    # this cut D's solution has ur5_6's forearm in its wrist_2 (offline, the table: 0 mm from frame 864 on; live,
-    # where the steps fall differently, ur5_4 too in one run, 51 mm short), and the planner steers its command
-    # along the 3 mm minimum (docs/results.md, "An arm against its own links"). Every other arm reaches its
-    # handle. When D keeps clear of itself there, ``kept_off`` is empty again.
     own = SelfContact(cell)
-    kept_off = set()
+    holds = max(d.msg.self_contact_holds_total for d in log.messages("planner_diagnostics"))
+    assert holds == 0, f"{holds} commands steered or held off an arm's own links: B stays clear"
     for i, arm in enumerate(cell.arms):
         qc = cell.rest_q.copy()
         qc[arm.q_idx] = list(log.messages("command", arm.name))[-1].msg.q
-        mine = own.distances(qc)[own.pairs.arm == i]
-        assert mine.min() >= own.min_distance.min() - 1e-9, (arm.name, mine)
-        if mine.min() < own.min_distance.min() + 2e-3:  # steered ones sit 0-1 mm over it
-            kept_off.add(arm.name)
-    holds = max(d.msg.self_contact_holds_total for d in log.messages("planner_diagnostics"))
-    print("kept off their own links:", sorted(kept_off), f"({holds} commands steered or held)")
-    # kept off: steered (counted); steered arms may also have got out again before the end
-    assert (holds > 0 or not kept_off) and len(kept_off) <= 3, (kept_off, holds)
-    assert max(e for a, e in cmd_err.items() if a not in kept_off) < 1.0, cmd_err
+        assert own.distances(qc)[own.pairs.arm == i].min() > 0.008, arm.name
+    assert max(cmd_err.values()) < 1.0, cmd_err
     # the simulated arms follow (a ring where neighbours' links touched left one 10 mm short, blocked)
-    assert max(e for a, e in last_err.items() if a not in kept_off) < 2.0, last_err
+    assert max(last_err.values()) < 2.0, last_err
