@@ -761,9 +761,7 @@ class PlannerService:
         if hit is None:
             return None
         self.contact_holds += 1
-        bound = np.zeros(self.cell.nq)  # joints the guard does not see (none today) stay where they are
-        bound[self._guard_idx] = self.guard.bound(dt_s)
-        steered = self.contact.steer(last, q, bound)
+        steered = self.contact.steer(last, q, self._step_bound(dt_s))
         out = last.copy() if steered is None else steered
         if len(self._diff_q):
             out[self._diff_q] = last[self._diff_q]  # a diff-drive base's step off its arc: no; it holds
@@ -774,13 +772,12 @@ class PlannerService:
             self.limiter.hold(out[self._limited_q])
         if len(self._diff_q):
             self.planner.bases_at(out)
-        if hit.pair not in self._contact_logged:
-            self._contact_logged.add(hit.pair)
-            log.warning(
-                "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
-                "held at the last command" if steered is None else "steered off the pair together",
-                hit,
-            )
+        self._log_once(
+            hit.pair,
+            "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
+            "held at the last command" if steered is None else "steered off the pair together",
+            hit,
+        )
         return out
 
     def _hold_if_self_contact(self, last: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray | None:
@@ -798,36 +795,38 @@ class PlannerService:
         if hit is None:
             return None
         self.self_contact_holds += 1
-        bound = np.zeros(self.cell.nq)
-        bound[self._guard_idx] = self.guard.bound(dt_s)
-        steered = self.self_contact.steer(last, q, bound)
+        steered = self.self_contact.steer(last, q, self._step_bound(dt_s))
         if steered is not None and self.contact is not None and self.contact.too_close(last, steered) is not None:
             steered = None
         out = last.copy() if steered is None else steered
         self.guard.moved_to(out[self._guard_idx])
         if self.limiter is not None:
+            # after a steered step only the joints it changed go on from rest: restarting every joint at rest after
+            # each one made every arm crawl (jerk-limited from rest, ~0.02 rad in the 0.1 s to the next one) and
+            # lag D's teleop solution by up to 2 rad
             lim = self._limited_q
-            if steered is None or self.limiter.q is None:
-                self.limiter.hold(out[lim])
-            else:
-                # The joints the steering changed go on from rest there, the others at the limiter's own pace:
-                # restarting every joint at rest after each steered command made every arm crawl (jerk-limited
-                # from rest, ~0.02 rad in the 0.1 s to the next one) and lag D's teleop solution by up to 2 rad.
-                moved = out[lim] != q[lim]
-                state = [self.limiter.q.copy(), self.limiter.v.copy(), self.limiter.a.copy()]
-                state[0][moved], state[1][moved], state[2][moved] = out[lim][moved], 0.0, 0.0
-                self.limiter.q, self.limiter.v, self.limiter.a = state
+            self.limiter.hold(out[lim], None if steered is None else out[lim] != q[lim])
         if len(self._diff_q):
             self.planner.bases_at(out)
-        key = f"{hit.arm}/{hit.pair}"
-        if key not in self._contact_logged:
-            self._contact_logged.add(key)
-            log.warning(
-                "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
-                "every arm held at the last command" if steered is None else "steered off the pair",
-                hit,
-            )
+        self._log_once(
+            f"{hit.arm}/{hit.pair}",
+            "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
+            "every arm held at the last command" if steered is None else "steered off the pair",
+            hit,
+        )
         return out
+
+    def _step_bound(self, dt_s: float) -> np.ndarray:
+        """The velocity guard's bound on a step of ``dt_s``, per joint of the cell (joints the guard does not see,
+        none today, 0: they stay where they are)."""
+        bound = np.zeros(self.cell.nq)
+        bound[self._guard_idx] = self.guard.bound(dt_s)
+        return bound
+
+    def _log_once(self, pair: str, fmt: str, *args: object) -> None:
+        if pair not in self._contact_logged:
+            self._contact_logged.add(pair)
+            log.warning(fmt, *args)
 
     def poll_control(self) -> None:
         sample = self.sub_control.try_recv()

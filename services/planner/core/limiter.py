@@ -329,9 +329,16 @@ class JointLimiter:
             return True
         return self._plan_brake(p, v, a)
 
-    def hold(self, q: np.ndarray) -> None:
-        """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command)."""
-        self.reset(q)
+    def hold(self, q: np.ndarray, joints: np.ndarray | None = None) -> None:
+        """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command). ``joints``
+        (bool, n): only those go on from ``q`` at rest, the others keep their state and history (a step steered in
+        a few joints: restarting every joint from rest after each one made every arm crawl); before a first step,
+        or without ``joints``, every joint does."""
+        if joints is None or self.q is None:
+            self.reset(q)
+            return
+        self.q, self.v, self.a = self.q.copy(), self.v.copy(), self.a.copy()
+        self.q[joints], self.v[joints], self.a[joints] = np.asarray(q, dtype=float)[joints], 0.0, 0.0
 
     def target_derivatives(
         self, q_target: np.ndarray, dt: float, window: int | None = None
