@@ -48,14 +48,13 @@ ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1
      limit_margin: 0.05, free_angle_bound_deg: 45.0, regularization: rest}
 manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
 # Scenario D (services/planner/core/free_angle.py; the choice among the formulations: docs/results.md).
-# yumi_pair's rate, acceleration and jerk bounds; the formulation and switching differ, for one reason: a UR5's
-# only redundancy is the free angle, so the explicit state (phi, its rate and acceleration, one jerk-limited ruckig
-# profile per arm, a spring holding the IK there) is all of its null space, and every motion of it, the side
-# switches included, keeps that profile's jerk bound. m along the free angle is U-shaped with the better side
-# moving as the payload does, so a twin held at the opposite bound has exactly the m the arm would have there.
-# A YuMi arm has a second redundancy (the elbow), which only the objective formulation moves (4-5 % more m); its
-# twin's elbow is not where the arm's would arrive, and switching lowered its m (docs/results.md).
+# yumi_pair's rate, acceleration and jerk bounds; the formulation and range differ, for two reasons. A UR5's only
+# redundancy is the free angle, so the explicit state (phi, its rate and acceleration, one jerk-limited ruckig
+# profile per arm, a spring holding the IK there) is all of its null space (a YuMi arm also has its elbow, which
+# only the objective formulation moves: 4-5 % more m). And a UR5's + side of the grasp is not safe: under a
+# tilting payload it brings the arm's forearm into its wrist_2 and into the payload (docs/results.md, "Where a
+# UR5's own links meet"), so D stays on B's side, within [-45, -40] deg; switching to the other side (the most
+# m, +0.7-3 % over B) needs `range_deg` removed and `switching: true`, and is for paths that keep the payload level.
 free_angle: {formulation: state, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: true, switch_margin: 0.1,
-             switch_valley: 0.15}
+             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: false, range_deg: [-45.0, -40.0]}
 workspace: {min: [-0.3, -0.3, 0.1], max: [0.3, 0.3, 0.5]}

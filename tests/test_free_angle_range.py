@@ -24,8 +24,9 @@ def _ur5_trio_held(span: tuple[float, float]) -> CellModel:
 def test_d_held_to_bs_side_stays_there_and_clear_of_its_own_links_on_teleop():
     """Unheld, D's UR5 arms take the +45 degree side and bring forearm and wrist_2 into contact on teleop
     (the tables: under 0.5 mm in 245-274 frames on the UR5 cells); held to [-45, -40] every frame's free angle
-    stays in the range and the pairs keep B's clearance, with D's tracking."""
-    cell = _ur5_trio_held((-45.0, -40.0))
+    stays in the range and the pairs keep B's clearance, with D's tracking. That is the cell file's D."""
+    cell = CellModel.load("ur5_trio")
+    assert cell.config.free_angle.range_deg == (-45.0, -40.0) and not cell.config.free_angle.switching
     pairs = sc.cell_self_pairs(cell)
     d = Planner(cell, "D")
     d.start()
@@ -44,7 +45,8 @@ def test_the_whole_bound_as_a_range_is_d_as_it_was():
     """A range equal to the IK's bound centres the controller on 0 with the bound's half width, so D's solutions
     are the same doubles as without one (the committed D figures stand), on circle's first second and a half."""
     cfg = load_cell_file("ur5_trio")
-    plain = CellModel(cfg.model_copy(update={"free_angle": cfg.free_angle.model_copy(update={"switching": False})}))
+    plain_fa = cfg.free_angle.model_copy(update={"switching": False, "range_deg": None})
+    plain = CellModel(cfg.model_copy(update={"free_angle": plain_fa}))
     whole = _ur5_trio_held((-45.0, 45.0))
     a, b = Planner(plain, "D"), Planner(whole, "D")
     assert b._phi_c == 0.0 and b.fa.bound == a.fa.bound
@@ -63,7 +65,7 @@ def _write(tmp_path, data) -> str:
 @pytest.mark.parametrize(
     ("free_angle", "message"),
     [
-        ({"range_deg": [-45.0, -40.0]}, "switching: false"),
+        ({"range_deg": [-45.0, -40.0], "switching": True}, "switching: false"),
         ({"range_deg": [-40.0, -45.0], "switching": False}, "low before high"),
         ({"range_deg": [-60.0, -40.0], "switching": False}, "ik.free_angle_bound_deg"),
         ({"range_deg": [-45.0], "switching": False}, "range_deg"),

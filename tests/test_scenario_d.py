@@ -10,6 +10,7 @@ from services.planner.core.free_angle import FreeAngleController, FreeAngleParam
 from services.planner.core.ik import CellIK, FreeAngleTerms
 from services.planner.core.manip_gradient import log_manipulability
 from services.planner.core.planner import Planner
+from tests.unheld import unheld
 
 DT = 1.0 / 144.0
 
@@ -59,6 +60,8 @@ def _run(planner, payload, frames):
 
 
 def test_d_raises_m_over_b_at_home_and_the_solve_does_not_undo_it(cell):
+    """On the D the UR5 cell holds to B's side by default (tests/test_free_angle_range.py holds that one)."""
+    cell = unheld(cell)
     b, d = Planner(cell, "B"), Planner(cell, "D")
     b.start(), d.start()
     home = cell.home
@@ -182,9 +185,8 @@ def test_d_on_the_ur5_switches_sides_smoothly_and_keeps_m_above_b():
     B's or more, the switches are few (each earns the margin), and D's commands stay within the UR5's joint
     acceleration and jerk limits, so the limiter has nothing to change (B's commands on this path do the same)."""
     from bench.common import payload_poses
-    from kinematics.cell_model import CellModel
 
-    cell = CellModel.load("ur5_trio")
+    cell = unheld("ur5_trio")
     poses = payload_poses(cell, "circle", 2200)
     b, d = Planner(cell, "B"), Planner(cell, "D")
     b.start(), d.start()
@@ -207,7 +209,8 @@ def test_continue_as_d_starts_steering_where_the_free_angle_is(cell):
     b.start()
     b.step(cell.home, DT)
     d = b.continue_as("D")
-    np.testing.assert_allclose(d.phi_ref, np.clip(b.free_angle, -d.steer.p.bound, d.steer.p.bound))
+    c, bound = d._phi_c, d.steer.p.bound  # a range's centre and half width (ur5_trio: [-45, -40] degrees)
+    np.testing.assert_allclose(d.phi_ref, np.clip(b.free_angle, c - bound, c + bound))
     out = d.step(cell.home, DT)
     # no jump on the switch: D's first frame is one step of the objective's gradient ascent from B's solution
     # (about objective_gain x |grad log m|, here up to ~0.01 rad; the live limiter smooths it)

@@ -13,6 +13,7 @@ from services.planner.core import steer_kernels
 from services.planner.core.free_angle import FreeAngleController, FreeAngleParams
 from services.planner.core.ik import IKParams
 from services.planner.core.planner import SETTLED_RATE, Planner
+from tests.unheld import unheld
 
 DT = 1.0 / 144.0
 
@@ -46,11 +47,13 @@ def test_reduceat_sum_is_numpys_to_the_bit():
 
 
 def _planner_pair(name: str) -> tuple[Planner, Planner]:
-    """``name``, or "<cell>:state": the cell with D's state formulation (a mobile cell's bases held by the
-    heading planner then reach the compiled steering)."""
+    """``name``; "<cell>:state": the cell with D's state formulation (a mobile cell's bases held by the heading
+    planner then reach the compiled steering); "<cell>:unheld": the cell's D over the whole bound, switching."""
     name, _, formulation = name.partition(":")
     cell = CellModel.load(name)
-    if formulation:
+    if formulation == "unheld":
+        cell = unheld(cell)
+    elif formulation:
         fa = cell.config.free_angle.model_copy(update={"formulation": formulation})
         cell = CellModel(cell.config.model_copy(update={"free_angle": fa}))
     return Planner(cell, "D"), Planner(cell, "D", compiled_steer=False)
@@ -71,7 +74,8 @@ def test_the_compiled_frame_is_the_python_steering_to_the_bit():
         logm_py, grad_py = p._log_m(r)
         slope_py = p._slope(r, grad_py)
         assert _bits_equal(logm, logm_py) and _bits_equal(grad, grad_py) and _bits_equal(slope, slope_py)
-        assert _bits_equal(rates, np.array(p.steer.wanted_rates(r.free_angle, slope_py)))
+        # the controller steers the angle less the range's centre (ur5_trio holds D to [-45, -40] degrees)
+        assert _bits_equal(rates, np.array(p.steer.wanted_rates(r.free_angle - p._phi_c, slope_py)))
         p.step(pose, DT)
         checked += 1
     assert checked == 1500
@@ -106,11 +110,17 @@ def test_wanted_rates_and_the_tail_are_the_pythons_on_edge_states():
 
 
 @pytest.mark.parametrize(
-    "cell, trajectory", [("ur5_trio", "circle"), ("ur5_trio", "square"), ("ur5_trio_diffdrive:state", "circle")]
+    "cell, trajectory",
+    [
+        ("ur5_trio", "square"),
+        ("ur5_trio:unheld", "circle"),
+        ("ur5_trio:unheld", "square"),
+        ("ur5_trio_diffdrive:state", "circle"),
+    ],
 )
 def test_the_planner_with_compiled_steering_is_the_python_path_to_the_bit(cell, trajectory):
-    """Its twins too (steer_kernels.twin_solve: their solutions, m and gradients), on a cell whose bases the
-    heading planner holds as well (the twin's held joints)."""
+    """Its twins too (steer_kernels.twin_solve: their solutions, m and gradients) where D switches sides, on a
+    cell whose bases the heading planner holds as well (the twin's held joints), and D held to a range."""
     compiled, python = _planner_pair(cell)
     assert compiled._compiled_steer and compiled._twin_compiled and not python._compiled_steer
     assert _bits_equal(compiled.start(), python.start())
@@ -122,13 +132,16 @@ def test_the_planner_with_compiled_steering_is_the_python_path_to_the_bit(cell, 
         for f in ("omega", "accel", "switching", "target", "better_for"):
             assert _bits_equal(getattr(compiled.steer, f), getattr(python.steer, f)), f
         assert _bits_equal(compiled.phi_ref, python.phi_ref)
+        if not compiled.fa.switching:  # ur5_trio's D held to [-45, -40] degrees: no twins
+            assert compiled.q_probe is None and python.q_probe is None
+            continue
         assert compiled.q_probe is not None and python.q_probe is not None
         for j in (0, 1):
             assert _bits_equal(compiled.q_probe[j], python.q_probe[j])
             assert _bits_equal(compiled.m_probe[j], python.m_probe[j])
             assert _bits_equal(compiled._probe_tangent[j][1], python._probe_tangent[j][1])
     assert compiled.steer.switches == python.steer.switches
-    if cell == "ur5_trio":
+    if cell == "ur5_trio:unheld":
         assert compiled.steer.switches > 0  # side switches were among the frames
 
 
