@@ -4,7 +4,9 @@ planner's own solutions (no limiter). The figures behind the choice in docs/resu
 
     python -m analysis.d_candidates --out docs/results/d_candidates.md [--json docs/results/d_candidates.json]
 
-Each candidate is the cells' ``free_angle`` section with a few fields changed (``CANDIDATES``); B is the reference.
+Each candidate is the cells' ``free_angle`` section over the whole bound (a cell's ``range_deg`` removed, its
+switching on: the UR5's D before it was held to B's side) with a few fields changed (``CANDIDATES``), except
+``held``, the cell files as they are; B is the reference.
 """
 
 from __future__ import annotations
@@ -29,8 +31,14 @@ CELLS = ("ur5_trio", "yumi_pair")
 TRAJECTORIES = ("circle", "square", "teleop")
 # name -> (what it is, changes to the cell's free_angle section)
 CANDIDATES: dict[str, tuple[str, dict]] = {
+    "held": (
+        "the cell files as they are: the UR5's explicit state held to [-45, -44] deg (its own links, "
+        "docs/results.md), the YuMi's objective over the whole bound",
+        {},
+    ),
     "cells": (
-        "the cells' choice: UR5 the explicit state with side switches, YuMi the objective without (the choice)",
+        "the cells' formulations over the whole bound: UR5 the explicit state with side switches, YuMi the "
+        "objective without",
         {},
     ),
     "objective": (
@@ -66,9 +74,12 @@ def cell_with_bound(name: str, bound_deg: float | None) -> CellModel:
     return CellModel(cfg)
 
 
-def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict) -> dict:
+def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict, *, whole_bound: bool = True) -> dict:
     cfg = load_cell_file(cell_name)
-    cfg = cfg.model_copy(update={"free_angle": cfg.free_angle.model_copy(update=changes)})
+    fa = cfg.free_angle
+    if whole_bound and fa.range_deg is not None:
+        fa = fa.model_copy(update={"range_deg": None, "switching": True})
+    cfg = cfg.model_copy(update={"free_angle": fa.model_copy(update=changes)})
     cell = CellModel(cfg)
     planner = Planner(cell, scenario)
     planner.start()
@@ -104,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             results[(cell, traj, "B")] = run(cell, traj, "B", {})
             for name, (_, changes) in CANDIDATES.items():
-                results[(cell, traj, name)] = run(cell, traj, "D", changes)
+                results[(cell, traj, name)] = run(cell, traj, "D", changes, whole_bound=name != "held")
             print(f"{cell} {traj}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     lines = [
         "# Scenario D: the candidate formulations",

@@ -52,9 +52,10 @@ manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
 # redundancy is the free angle, so the explicit state (phi, its rate and acceleration, one jerk-limited ruckig
 # profile per arm, a spring holding the IK there) is all of its null space (a YuMi arm also has its elbow, which
 # only the objective formulation moves: 4-5 % more m). And a UR5's + side of the grasp is not safe: under a
-# tilting payload it brings the arm's forearm into its wrist_2 and into the payload (docs/results.md, "Where a
-# UR5's own links meet"), so D stays on B's side, within [-45, -40] deg; switching to the other side (the most
-# m, +0.7-3 % over B) needs `range_deg` removed and `switching: true`, and is for paths that keep the payload level.
+# tilting payload (teleop) it brings the arm's forearm into its wrist_2 and into the payload, and on circle and
+# square it passes 2-6 mm from them (docs/results.md, "Where a UR5's own links meet"). So D stays on B's side,
+# within [-45, -44] deg (m climbs towards -45 there; a wider range only moves more: more jerk, no more m). The
+# other side's m (+0.7-3 % over B) needs `range_deg` removed and `switching: true`.
 free_angle: {formulation: state, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: false, range_deg: [-45.0, -40.0]}
+             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: false, range_deg: [-45.0, -44.0]}
 workspace: {min: [-0.3, -0.3, 0.1], max: [0.3, 0.3, 0.5]}

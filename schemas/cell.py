@@ -204,7 +204,7 @@ class ManipulabilityConfig(Strict):
 
 class FreeAngleConfig(Strict):
     """Scenario D: the free angle steered up log m (services/planner/core/free_angle.py says how). ur5_trio and
-    yumi_pair differ from each other in the formulation and switching only (their cell files say why)."""
+    yumi_pair differ from each other in the formulation, switching and range only (their cell files say why)."""
 
     formulation: Literal["objective", "state"] = Field(
         default="objective",

@@ -26,7 +26,7 @@ def test_d_held_to_bs_side_stays_there_and_clear_of_its_own_links_on_teleop():
     (the tables: under 0.5 mm in 245-274 frames on the UR5 cells); held to [-45, -40] every frame's free angle
     stays in the range and the pairs keep B's clearance, with D's tracking. That is the cell file's D."""
     cell = CellModel.load("ur5_trio")
-    assert cell.config.free_angle.range_deg == (-45.0, -40.0) and not cell.config.free_angle.switching
+    assert cell.config.free_angle.range_deg == (-45.0, -44.0) and not cell.config.free_angle.switching
     pairs = sc.cell_self_pairs(cell)
     d = Planner(cell, "D")
     d.start()
