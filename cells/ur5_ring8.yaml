@@ -78,6 +78,11 @@ payload:
 ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1.0e-5,
      limit_margin: 0.05, free_angle_bound_deg: 45.0, regularization: rest}
 manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
+# Scenario D: the objective formulation without side switches, so it climbs m on the side it starts on, B's (-45
+# deg, every arm, from the home grasp): switching took an arm's forearm into its wrist_2 on teleop (ur5_6 in
+# contact, 33 commands steered off it). Not ur5_trio's state formulation held to [-45, -40] (range_deg): on this
+# ring's square its arm ur5_5 passes a singularity and then its upper arm goes into the payload (41 mm as
+# meshes), held or not (docs/mobile_bases.md, "D held to B's side").
 free_angle: {formulation: objective, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 600.0, switching: true, switch_margin: 0.1, switch_valley: 0.15}
+             max_jerk_deg_s3: 600.0, switching: false, switch_margin: 0.1, switch_valley: 0.15}
 workspace: {min: [-0.3, -0.3, 0.35], max: [0.3, 0.3, 0.75]}

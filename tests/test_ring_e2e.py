@@ -29,12 +29,9 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
     cut = save_trajectory(Trajectory("teleop_cut", t, position, quat), tmp_path / "teleop_cut.csv")
     argv = launch_argv(tmp_path, "--trajectory", str(cut))
     argv[argv.index("--cell") + 1] = CELL
-    # B, not the live default D: D's solutions on this cell take an arm's forearm into its wrist_2 (ur5_6 from 6 s
-    # of teleop on, offline; live, while the headset holds still too), where the planner's self-contact check
-    # steers it along the minimum, 24-51 mm short of its handle (docs/results.md, "An arm against its own links";
-    # tests/test_self_contact_check.py holds that behaviour). B stays 13.5 mm or more clear; this test is the
-    # eight-arm pipeline end to end, every arm on its handle
-    argv[argv.index("--scenario") + 1] = "B"
+    # D, the live default, held to B's side of the grasp (cells/ur5_ring8.yaml's range_deg): unheld, D's solutions
+    # took ur5_6's forearm into its wrist_2 on this cut and the self-contact check kept it 24-51 mm short
+    argv[argv.index("--scenario") + 1] = "D"
     proc = subprocess.run(argv, cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, f"launcher exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
     log = _finish(proc, tmp_path).log
@@ -58,7 +55,7 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
     print("commanded tool to last handle target at the end, mm:", cmd_err)
     own = SelfContact(cell)
     holds = max(d.msg.self_contact_holds_total for d in log.messages("planner_diagnostics"))
-    assert holds == 0, f"{holds} commands steered or held off an arm's own links: B stays clear"
+    assert holds == 0, f"{holds} commands steered or held off an arm's own links: held D stays clear"
     for i, arm in enumerate(cell.arms):
         qc = cell.rest_q.copy()
         qc[arm.q_idx] = list(log.messages("command", arm.name))[-1].msg.q
