@@ -65,12 +65,10 @@ payload:
 ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1.0e-5,
      limit_margin: 0.05, free_angle_bound_deg: 45.0, regularization: rest}
 manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
-# Scenario D (services/planner/core/free_angle.py; the choice among the formulations: docs/results.md).
-# The same values as yumi_pair's except switching: a UR5's only redundancy is the free angle, so a twin held
-# at the opposite bound has exactly the m the arm would have there, and its m along the free angle is U-shaped
-# with the better side moving as the payload does. A YuMi arm has a second redundancy (the elbow), its twin's
-# elbow is not where the arm's would arrive, and switching lowered its m (docs/results.md).
-free_angle: {formulation: objective, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
-             max_jerk_deg_s3: 600.0, switching: true, switch_margin: 0.1, switch_valley: 0.15}
+# Scenario D: ur5_trio's (its cell file says why the state formulation), held to B's side of the grasp, [-45,
+# -40] deg: the + side brings a UR5's forearm into its wrist_2 under a tilting payload. Held, D keeps B's m and
+# clearance with D's tracking (docs/mobile_bases.md, "D held to B's side").
+free_angle: {formulation: state, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
+             max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: false, range_deg: [-45.0, -40.0]}
 # The bases carry the reach along (travel 10 m).
 workspace: {min: [-8.0, -8.0, 0.1], max: [8.0, 8.0, 0.5]}

@@ -1,6 +1,6 @@
-"""The UR5 cells' D kept on B's side of the grasp (docs/mobile_bases.md, "D held to B's side"): the omni trio held
-to free_angle.range_deg [-45, -40] as ur5_trio, the ring without side switches; and on a base the heading planner
-holds (the diff-drive trio), the free rotation is taken over the joints the IK moves."""
+"""The UR5 cells' D kept on B's side of the grasp (docs/mobile_bases.md, "D held to B's side"): the mobile trios
+held to free_angle.range_deg [-45, -40], the ring without side switches; and on a base the heading planner holds
+(the diff-drive trio), the free rotation is taken over the joints the IK moves."""
 
 import numpy as np
 import pytest
@@ -10,17 +10,7 @@ from kinematics import self_contact as sc
 from kinematics.cell_model import CellModel
 from services.planner.core.planner import Planner
 
-CELLS = ("ur5_ring8", "ur5_trio_omni")
-HELD = {"formulation": "state", "switching": False, "range_deg": (-45.0, -40.0), "max_jerk_deg_s3": 300.0,
-        "bound_margin_deg": 0.1}  # fmt: skip
-
-
-def _held(name: str) -> CellModel:
-    """The cell with ur5_trio_omni's held D (ur5_trio_diffdrive's default once its compiled-steering test runs
-    the cell's own held D)."""
-    cfg = CellModel.load(name).config
-    fa = type(cfg.free_angle).model_validate({**cfg.free_angle.model_dump(), **HELD})
-    return CellModel(cfg.model_copy(update={"free_angle": fa}))
+CELLS = ("ur5_ring8", "ur5_trio_omni", "ur5_trio_diffdrive")
 
 
 @pytest.mark.parametrize("name", CELLS)
@@ -51,7 +41,7 @@ def test_on_held_bases_d_climbs_to_bs_m():
     """ur5_trio_diffdrive's bases are held by the heading planner while the IK solves the arms. Taken over the
     bases' columns too, the slope of log m pointed along a motion the arm cannot make, and D held to [-45, -40]
     climbed to -41..-40 degrees, 1.3 % of m under B's on circle; over the arm's joints it goes to -45 as B's."""
-    cell = _held("ur5_trio_diffdrive")
+    cell = CellModel.load("ur5_trio_diffdrive")
     fa, m, _ = _run(cell, "D", "circle", slice(0, 1500))
     _, m_b, _ = _run(cell, "B", "circle", slice(0, 1500))
     assert np.all(fa >= -45.0 - 0.06) and np.all(fa <= -40.0 + 0.06)
