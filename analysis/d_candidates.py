@@ -76,9 +76,7 @@ def cell_with_bound(name: str, bound_deg: float | None) -> CellModel:
 
 def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict, *, whole_bound: bool = True) -> dict:
     cfg = load_cell_file(cell_name)
-    fa = cfg.free_angle
-    if whole_bound and fa.range_deg is not None:
-        fa = fa.model_copy(update={"range_deg": None, "switching": True})
+    fa = cfg.free_angle.over_whole_bound() if whole_bound else cfg.free_angle
     cfg = cfg.model_copy(update={"free_angle": fa.model_copy(update=changes)})
     cell = CellModel(cfg)
     planner = Planner(cell, scenario)

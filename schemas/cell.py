@@ -249,6 +249,13 @@ class FreeAngleConfig(Strict):
         "and the payload, docs/results.md). Needs formulation: state and switching: false",
     )
 
+    def over_whole_bound(self) -> FreeAngleConfig:
+        """This section with its range removed and switching on (D over the whole bound), or itself if it sets
+        no range: the D the UR5 cells hold off (docs/results.md, "Where a UR5's own links meet")."""
+        if self.range_deg is None:
+            return self
+        return self.model_copy(update={"range_deg": None, "switching": True})
+
     @model_validator(mode="after")
     def _range(self) -> FreeAngleConfig:
         if self.range_deg is not None:

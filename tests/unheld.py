@@ -11,5 +11,4 @@ def unheld(cell: CellModel | str) -> CellModel:
     fa = cell.config.free_angle
     if fa.range_deg is None:
         return cell
-    fa = fa.model_copy(update={"range_deg": None, "switching": True})
-    return CellModel(cell.config.model_copy(update={"free_angle": fa}))
+    return CellModel(cell.config.model_copy(update={"free_angle": fa.over_whole_bound()}))
