@@ -49,9 +49,11 @@ MEDIAN_TRACKING_MM = 0.5
 # while it lasts (measured 6.3-8.1 mm mean, 0.27-0.31 mm median, 54-57 mm max per arm); still or slow, the
 # arms are back on the targets.
 MEAN_TARGET_MM = 15.0
-# ... and their median, which counts the pipeline's latency times the handle's speed (each state against the
-# newest handle target the recorder had): 0.30-0.56 mm per arm on a quiet machine (session 14, D held to B's side
-# and D over the whole bound alike), 0.53 in a fresh clone's CI run; the command's 0.5 mm bound left no margin
+# ... and their median. Each state is compared with the handle target of the command it follows, not with the
+# newest one the recorder had: that takes the pipeline's latency out, and moved the median by 0.01 mm at most (7
+# runs, load 6-9). What is left is the limiter's: the states sit within 0.03 mm of their commands at the median, the
+# commands behind their own targets while the reach lasts, by how the live steps fall: 0.04-0.45 mm per arm
+# over those runs (0.53 against the newest target in a fresh clone's CI run); the command's 0.5 mm left no margin
 MEDIAN_TARGET_MM = 1.0
 STOP_ORDER = ("input_bridge", "planner", "simulator", "recorder")
 
@@ -246,27 +248,26 @@ def test_simulated_arms_track_the_handle_targets(headset_run):
     cell = CellModel.from_meta(log.cell_meta, log.urdf_texts)
     summary = {}
     for i, arm in enumerate(cell.arms):
-        handles = list(log.messages("handle_target", arm.name))
-        t_handle = np.array([m.log_time_ns for m in handles])
-        xyz_handle = np.array([m.msg.pose.position.as_list() for m in handles])
-        commands = list(log.messages("command", arm.name))
-        t_command = np.array([m.log_time_ns for m in commands])
+        handle_of_step = {m.step: m.pose.position.as_list() for m in log.by_topic("handle_target", arm.name)}
+        commands = sorted(log.by_topic("command", arm.name), key=lambda m: m.header.stamp_ns)
+        t_command = np.array([m.header.stamp_ns for m in commands])
         q = cell.rest_q.copy()
         xyz_command = []
         for m in commands:
-            q[arm.q_idx] = [m.msg.q[m.msg.names.index(n)] for n in arm.joint_names]
+            q[arm.q_idx] = [m.q[m.names.index(n)] for n in arm.joint_names]
             xyz_command.append(cell.tool_poses(q)[i].translation.copy())
         to_target, to_command = [], []
-        # The launcher starts the headset only once the planner's start walk is over, so from the first handle
-        # target on, each state is compared with the newest handle target and command the recorder had by then.
-        for m in log.messages("state", arm.name):
-            if m.log_time_ns < max(t_handle[0], t_command[0]):
+        # Each state against the command it follows and that command's own handle target (its step's), so the
+        # pipeline's latency times the handle's speed is not counted. Nothing in a joint state says which command
+        # the simulator had applied, so it is the newest command stamped before the state (planner and simulator
+        # stamp with the same machine's clock). States before the first handle target (the start walk) are left out.
+        for m in log.by_topic("state", arm.name):
+            c = int(np.searchsorted(t_command, m.header.stamp_ns, side="right")) - 1
+            if c < 0 or commands[c].step not in handle_of_step:
                 continue
-            k = int(np.searchsorted(t_handle, m.log_time_ns, side="right")) - 1
-            c = int(np.searchsorted(t_command, m.log_time_ns, side="right")) - 1
-            q[arm.q_idx] = [m.msg.q[m.msg.names.index(n)] for n in arm.joint_names]
+            q[arm.q_idx] = [m.q[m.names.index(n)] for n in arm.joint_names]
             tool = cell.tool_poses(q)[i].translation
-            to_target.append(np.linalg.norm(tool - xyz_handle[k]))
+            to_target.append(np.linalg.norm(tool - handle_of_step[commands[c].step]))
             to_command.append(np.linalg.norm(tool - xyz_command[c]))
         mm, cmd_mm = np.array(to_target) * 1e3, np.array(to_command) * 1e3
         assert len(mm) > 125 * SECONDS, arm.name  # states (250 Hz) over the whole motion, even on a busy machine
