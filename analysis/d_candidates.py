@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -74,32 +75,57 @@ def cell_with_bound(name: str, bound_deg: float | None) -> CellModel:
     return CellModel(cfg)
 
 
+@dataclass
+class Solved:
+    """The planner core's solutions over a run, frame by frame (no limiter): joints, m (the block the planner
+    climbs: arm + base on a mobile cell), m of the arm's own joints, position error, step time; its side
+    switches."""
+
+    q: np.ndarray  # (frames, nq)
+    m: np.ndarray  # (frames, arms)
+    m_arm: np.ndarray  # (frames, arms): m on a fixed cell
+    pos_err: np.ndarray  # (frames, arms) m
+    frame_time_s: np.ndarray  # (frames,)
+    switches: int
+
+    def figures(self, cell: CellModel, m: np.ndarray) -> dict:
+        """Mean and minimum of ``m`` (the run's ``m`` or ``m_arm``), mean position error, jerk p99 (every arm's
+        joints, pooled), step p50 and the side switches."""
+        q = self.q
+        jerk = np.concatenate([np.linalg.norm(np.diff(q[:, a.q_idx], 3, axis=0) / DT**3, axis=1) for a in cell.arms])
+        return {
+            "m_mean": float(m.mean()),
+            "m_min": float(m.min()),
+            "pos_err_mm": float(np.mean(self.pos_err) * 1e3),
+            "jerk_p99": float(np.percentile(jerk, 99)),
+            "step_ms_p50": float(np.median(self.frame_time_s) * 1e3),
+            "switches": self.switches,
+        }
+
+
+def solve(cell: CellModel, scenario: Scenario, poses: list[pin.SE3]) -> Solved:
+    """The planner core started at home and stepped through ``poses`` at 144 Hz."""
+    planner = Planner(cell, scenario)
+    planner.start()
+    q, m, m_arm, err, ft = [], [], [], [], []
+    for pose in poses:
+        out = planner.step(pose, DT)
+        q.append(out.q)
+        m.append(out.manipulability)
+        m_arm.append(out.manipulability if out.manipulability_arm is None else out.manipulability_arm)
+        err.append(out.pos_err)
+        ft.append(out.frame_time_s)
+    switches = int(getattr(getattr(planner, "steer", None), "switches", 0)) if scenario == "D" else 0
+    return Solved(np.array(q), np.array(m), np.array(m_arm), np.array(err), np.array(ft), switches)
+
+
 def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict, *, whole_bound: bool = True) -> dict:
     cfg = load_cell_file(cell_name)
     fa = cfg.free_angle.over_whole_bound() if whole_bound else cfg.free_angle
     cfg = cfg.model_copy(update={"free_angle": fa.model_copy(update=changes)})
     cell = CellModel(cfg)
-    planner = Planner(cell, scenario)
-    planner.start()
-    poses = payload_poses(cell, trajectory)
-    q, m, err, ft = [], [], [], []
-    for pose in poses:
-        out = planner.step(pose, DT)
-        q.append(out.q)
-        m.append(out.manipulability)
-        err.append(out.pos_err)
-        ft.append(out.frame_time_s)
-    Q = np.array(q)
-    jerk = np.concatenate([np.linalg.norm(np.diff(Q[:, a.q_idx], 3, axis=0) / DT**3, axis=1) for a in cell.arms])
-    M = np.array(m)
-    return {
-        "m_mean": float(M.mean()),
-        "m_min": float(M.min()),
-        "pos_err_mm": float(np.mean(err) * 1e3),
-        "jerk_p99": float(np.percentile(jerk, 99)),
-        "step_ms_p50": float(np.median(ft) * 1e3),
-        "switches": int(getattr(getattr(planner, "steer", None), "switches", 0)) if scenario == "D" else 0,
-    }
+    solved = solve(cell, scenario, payload_poses(cell, trajectory))
+    return solved.figures(cell, solved.m)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,10 +24,9 @@ import numpy as np
 from kinematics.cell_model import CellModel
 from kinematics.self_contact import SelfContact
 from schemas.cell import load_cell_file
-from services.planner.core.planner import Planner
 
 from .clearance import along
-from .d_candidates import DT, payload_poses
+from .d_candidates import payload_poses, solve
 from .self_contact_margin import service_run
 
 CELLS = ("ur5_ring8", "ur5_trio_omni", "ur5_trio_diffdrive")
@@ -56,37 +55,18 @@ def variant_cell(name: str, changes: dict) -> CellModel:
 
 
 def core_run(cell: CellModel, scenario: str, trajectory: str, every: int) -> dict:
-    planner = Planner(cell, scenario)  # type: ignore[arg-type]
-    planner.start()
-    check = SelfContact(cell)
     poses = payload_poses(cell, trajectory)
-    q, m, m_block, err, ft, own = [], [], [], [], [], []
-    under = 0
-    for pose in poses:
-        out = planner.step(pose, DT)
-        q.append(out.q)
-        m.append(out.manipulability if out.manipulability_arm is None else out.manipulability_arm)
-        m_block.append(out.manipulability)  # arm + base on a mobile cell (what D climbs)
-        err.append(out.pos_err)
-        ft.append(out.frame_time_s)
-        d = check.distances(out.q)
-        own.append(d.min())
-        under += bool((d < check.min_distance).any())
-    Q, M = np.array(q), np.array(m)
-    jerk = np.concatenate([np.linalg.norm(np.diff(Q[:, a.q_idx], 3, axis=0) / DT**3, axis=1) for a in cell.arms])
+    solved = solve(cell, scenario, poses)  # type: ignore[arg-type]
+    check = SelfContact(cell)
+    own = [check.distances(q) for q in solved.q]
     row = {
-        "m_mean": float(M.mean()),
-        "m_min": float(M.min()),
-        "m_with_base_mean": float(np.mean(m_block)),
-        "pos_err_mm": float(np.mean(err) * 1e3),
-        "jerk_p99": float(np.percentile(jerk, 99)),
-        "own_min_mm": float(np.min(own) * 1e3),
-        "own_frames_under_min": under,
-        "step_ms_p50": float(np.median(ft) * 1e3),
-        "switches": int(planner.steer.switches) if scenario == "D" else 0,
+        **solved.figures(cell, solved.m_arm),
+        "m_with_base_mean": float(np.mean(solved.m)),  # arm + base on a mobile cell (what D climbs)
+        "own_min_mm": float(min(d.min() for d in own) * 1e3),
+        "own_frames_under_min": sum(bool((d < check.min_distance).any()) for d in own),
     }
     fixed = all(r.mobile_base is None for r in cell.config.robots)
-    c = along(cell, Q, poses, every=every, mesh=fixed)
+    c = along(cell, solved.q, poses, every=every, mesh=fixed)
     row["payload_hull_mm"] = float(c.dist["payload"].min() * 1e3)
     row["self_hull_mm"] = float(c.dist["self"].min() * 1e3)
     if fixed:
