@@ -106,15 +106,20 @@ IDLE, RAMP_ON, MOVE, RAMP_OFF = 0, 1, 2, 3
 
 
 def free_angle_slope(
-    jac_local: np.ndarray, blocks: Blocks, damping: float, grad: np.ndarray | None = None
+    jac_local: np.ndarray,
+    blocks: Blocks,
+    damping: float,
+    grad: np.ndarray | None = None,
+    held: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(m (A,), d log m / d phi (A,)): the slope of log m (summed over the arm's block; ``grad``, its gradient,
     if the caller has it) along the joint motion J+ e_x that turns each tool by one radian about its bar and
-    holds the block's other tools (to first order only that)."""
+    holds the block's other tools (to first order only that); with ``held`` (nv, bool: a base the IK holds) that
+    motion and the m returned are J's less those columns (``grad``, if not given, is over every column)."""
     A = len(blocks.arm_block)
     m, t = np.empty(A), np.zeros((A, jac_local.shape[2]))
     kernels.free_rotation_step(
-        jac_local, blocks.arm_start, blocks.arm_stop, blocks.arm_ptr, blocks.arms, damping, 1.0, m, t
+        jac_local, blocks.arm_start, blocks.arm_stop, blocks.arm_ptr, blocks.arms, damping, 1.0, m, t, held
     )
     if grad is None:
         grad = manip_gradient.log_manipulability(jac_local, blocks.arm_start, blocks.arm_stop)[1]

@@ -586,12 +586,15 @@ def manipulability(jac_local, arm_start, arm_stop, out):
 
 
 @nb.njit(cache=True)
-def free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, scale, m_out, dq_out):
+def free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, scale, m_out, dq_out, held=None):
     """Per arm: m at q, and dq_out[a] = scale * J^T (J J^T + damping^2 I)^-1 E_a, with J the stacked LOCAL
     Jacobians of the arm's block (6 rows per arm of the block, over the block's joints) and E_a the unit
     rotation about arm a's local x: the joint motion that turns tool a about its bar and, to first order,
     holds every other tool of the block where it is. On a block of one arm J is the arm's own (the paper's
-    J+ M). ``dq_out`` (A, nv) is zero outside each arm's block only if the caller zeroed it."""
+    J+ M). ``dq_out`` (A, nv) is zero outside each arm's block only if the caller zeroed it. ``held`` (nv,
+    bool): columns J leaves out (a base the IK holds), as if they were zero: their terms are skipped, each a
+    signed zero that changes no sum, so m and dq_out are the doubles of a copy with those columns zeroed
+    (dq_out 0.0 there); None (numba prunes the test then): every column."""
     for b in range(arm_ptr.shape[0] - 1):
         p0, p1 = arm_ptr[b], arm_ptr[b + 1]
         k = p1 - p0
@@ -605,6 +608,8 @@ def free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damp
                 aj, rc = block_arms[p0 + rj // 6], rj % 6
                 t = 0.0
                 for c in range(s, e):
+                    if held is not None and held[c]:
+                        continue
                     t += jac_local[ai, rr, c] * jac_local[aj, rc, c]
                 M[ri, rj] = t
                 M[rj, ri] = t
@@ -626,6 +631,9 @@ def free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damp
                 _solve_factored(M, rhs, y)
             for c in range(s, e):
                 t = 0.0
+                if held is not None and held[c]:
+                    dq_out[a, c] = scale * t
+                    continue
                 for ri in range(N):
                     t += jac_local[block_arms[p0 + ri // 6], ri % 6, c] * y[ri]
                 dq_out[a, c] = scale * t

@@ -177,10 +177,13 @@ class Planner:
         )
         self._hold_idx = self.ik.diff_q.ravel().astype(np.int64)
         # D's state formulation turns each tool about its bar by the joints the IK moves: a base the heading planner
-        # holds is left out of that motion (its Jacobian columns zeroed in a copy), or the slope is taken along a
-        # motion the arm cannot make (on ur5_trio_diffdrive held to B's side, D climbed away from it: m 1.3 % under
-        # B's on circle; docs/mobile_bases.md). Only the direction: log m and its gradient stay over the block
-        self._turn_jac = np.empty((A, 6, nq)) if len(self._hold_idx) and self.fa.formulation == "state" else None
+        # holds is left out of that motion (the compiled step skips its Jacobian columns), or the slope is taken
+        # along a motion the arm cannot make (on ur5_trio_diffdrive held to B's side, D climbed away from it: m 1.3 %
+        # under B's on circle; docs/mobile_bases.md). Only the direction: log m and its gradient stay over the block
+        self._held_cols: np.ndarray | None = None
+        if len(self._hold_idx):
+            self._held_cols = np.zeros(nq, dtype=np.bool_)
+            self._held_cols[self._hold_idx] = True
         self._no_hold_idx, self._no_hold = np.zeros(0, dtype=np.int64), np.zeros(0)
         self.q_probe: list[np.ndarray] | None = None  # D: each arm's twins (free_angle.py, _probe)
         self.m_probe: list[np.ndarray] = []
@@ -612,7 +615,7 @@ class Planner:
         grad = np.zeros(self.cell.nq)  # a new array each frame: the tangent keeps it
         steer_kernels.state_frame(
             r.evaluation.jac_local,
-            self._turning(r),
+            self._turning(),
             *self._steer_cell,
             phi,
             self.steer.omega,
@@ -627,17 +630,12 @@ class Planner:
     def _slope(self, r: IKResult, grad: np.ndarray) -> np.ndarray:
         """d log m / d phi per arm: the gradient (of the block's summed log m) along the joint motion J+ e_x
         turning each tool about its bar (holding the block's other tools)."""
-        return free_angle_slope(self._turning(r), self.blocks, self.fa.damping, grad)[1]
+        return free_angle_slope(r.evaluation.jac_local, self.blocks, self.fa.damping, grad, self._turning())[1]
 
-    def _turning(self, r: IKResult) -> np.ndarray:
-        """The LOCAL Jacobians the free rotation's joint motion is taken over: the solution's, less the columns of
-        the bases the IK holds (``_turn_jac``)."""
-        jac = r.evaluation.jac_local
-        if self._turn_jac is None or self.ik.hold is None:
-            return jac
-        np.copyto(self._turn_jac, jac)
-        self._turn_jac[:, :, self._hold_idx] = 0.0
-        return self._turn_jac
+    def _turning(self) -> np.ndarray | None:
+        """The Jacobian columns the free rotation's joint motion leaves out (nq, bool): the bases the IK holds
+        this frame; None: none."""
+        return None if self.ik.hold is None else self._held_cols
 
     def _probe(
         self,

@@ -94,7 +94,7 @@ def wanted_rates(phi, omega, slope, gain, rate_max, acc_max, jerk_max, taper, bo
 @nb.njit(cache=True)
 def state_frame(
     jac_local,
-    jac_turn,
+    held,
     arm_start,
     arm_stop,
     arm_ptr,
@@ -117,13 +117,13 @@ def state_frame(
     """Into ``logm`` (A,), ``grad`` (nq,, zeroed by the caller), ``slope`` (A,) and ``rates`` (A,): log m, the
     gradient of sum_a log m_a, d log m / d phi and the wanted rates at a solution whose LOCAL Jacobians are
     ``jac_local`` and free angles ``phi``, the controller's rates being ``omega``, the free rotation's joint motion
-    taken over ``jac_turn`` (``jac_local`` itself, or less a held base's columns): the planner's ``_log_m``,
-    ``_slope`` and the controller's ``wanted_rates`` in one call, every block one arm. (Written in place: a
-    returned array costs its boxing, a few tenths of a microsecond each.)"""
+    taken over every column but those ``held`` marks (nq, bool: a base the IK holds; None: none): the planner's
+    ``_log_m``, ``_slope`` and the controller's ``wanted_rates`` in one call, every block one arm. (Written in
+    place: a returned array costs its boxing, a few tenths of a microsecond each.)"""
     A, nq = jac_local.shape[0], jac_local.shape[2]
     log_m_and_grad(jac_local, arm_start, arm_stop, 0.0, logm, grad)
     m, t = np.empty(A), np.zeros((A, nq))
-    free_rotation_step(jac_turn, arm_start, arm_stop, arm_ptr, block_arms, damping, 1.0, m, t)
+    free_rotation_step(jac_local, arm_start, arm_stop, arm_ptr, block_arms, damping, 1.0, m, t, held)
     # grad * t.sum(axis=0): numpy sums the rows in order
     g = np.empty(nq)
     for j in range(nq):
