@@ -63,7 +63,7 @@ def service_run(cell: CellModel, scenario: Scenario, trajectory: str, self_check
 
     svc = PlannerService(PlannerServiceConfig(cell=cell.config.name, scenario=scenario), cell=cell)
     if not self_check:
-        svc.self_contact = None
+        svc.commands.self_contact = None
     step_ns = round(DT * 1e9)
     svc.settle(cell.rest_q, stamp_ns=0)
     sha = hashlib.sha256()

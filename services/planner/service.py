@@ -51,10 +51,7 @@ import pinocchio as pin
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from kinematics.arm_contact import ArmContact
 from kinematics.cell_model import Arm, CellModel
-from kinematics.mobile_base import on_arcs
-from kinematics.self_contact import SelfContact
 from schemas.cell import CellFileError
 from schemas.geometry import Pose
 from schemas.messages import (
@@ -96,6 +93,7 @@ from services.runtime.bus import (
 from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, freeze_heap, setup_logging
 
 from .catch_up import catch_up_in
+from .command_path import CommandPath, LimitsMissing
 from .core.limiter import JointLimiter, LimiterError
 from .core.planner import NOMINAL_FRAME_S, RESEED_AFTER, SEED_TOLERANCE, Planner, PlannerStepError, StepOutput
 from .core.targets import TargetCheck, TargetRefused
@@ -221,47 +219,19 @@ class PlannerService:
             )
         except ValueError as exc:  # the core's message names the valid options
             raise PlannerServiceError(str(exc)) from None
-        # every joint once, in the arms' order (a base under two arms is theirs both: one joint to the guard)
-        self._guard_idx = np.array(list(dict.fromkeys(np.concatenate([a.q_idx for a in self.cell.arms]).tolist())))
-        v_cell = np.empty(self.cell.nq)
-        for a in self.cell.arms:
-            v_cell[a.q_idx] = a.velocity
-        v_max = v_cell[self._guard_idx]
-        diff = [b for b in self.cell.bases if b.config.kind == "diff_drive"]  # one a robot, whatever its arms
-        self._diff_q = np.array([b.q_idx for b in diff], dtype=int).reshape(-1, 3)
-        self._diff_velocity = (
-            np.array([self.cell.arms[b.arms[0]].velocity[:3] for b in diff]).reshape(-1, 3) * config.velocity_factor
-        )
-        # After a (re)start the first command is credited one frame at most, however long the settling took.
-        frame_s = min(1.0 / config.catch_up_rate_hz, config.guard_max_dt_s)
-        self.guard = VelocityGuard(
-            v_max, config.velocity_factor, config.guard_mode, config.guard_max_dt_s, reset_credit_s=frame_s
-        )
-        self._frame_s = frame_s
-        self.contact = ArmContact(self.cell) if len(self.cell.arms) > 1 else None
-        self.contact_holds = 0
-        self._contact_logged: set[str] = set()  # the pairs a hold was logged for
-        own = SelfContact(self.cell)
-        self.self_contact = own if own.n_pairs else None  # a YuMi has no table: its own links are not checked
-        self.self_contact_holds = 0
-        self.limiter: JointLimiter | None = None
-        self._limited_q = self.cell.limited_q()
-        if config.limit_commands:
-            try:
-                v, acc, jerk = self.cell.joint_limits()
-            except ValueError as exc:
-                raise PlannerServiceError(f"{exc}; or run with --no-limit-commands") from None
-            # every joint but the differential-drive bases', which the heading planner bounds (core/limiter.py)
-            idx = self._limited_q
-            lower, upper = self.cell.lower[idx], self.cell.upper[idx]
-            self.limiter = JointLimiter(config.velocity_factor * v[idx], acc[idx], jerk[idx], lower=lower, upper=upper)
-        self._stamp_last: int | None = None  # of the last command; None: none since the (re)start
+        try:
+            self.commands = CommandPath(
+                self.cell,
+                velocity_factor=config.velocity_factor,
+                guard_mode=config.guard_mode,
+                guard_max_dt_s=config.guard_max_dt_s,
+                frame_s=min(1.0 / config.catch_up_rate_hz, config.guard_max_dt_s),
+                limit_commands=config.limit_commands,
+            )
+        except LimitsMissing as exc:
+            raise PlannerServiceError(f"{exc}; or run with --no-limit-commands") from None
         self._target_last_ns: int | None = None  # when the last target was stepped
-        self._command_last_ns: int | None = None  # when the last command was made (monotonic; catch_up.py)
-        self._lag: float | None = None
         self.step_index = 0  # 0: the start solution; then one per payload target
-        self.behind = True  # the last command was limited: the arms still lag the planner's solution
-        self.q_command: np.ndarray | None = None
         self.started = threading.Event()
         self._driver_gone = False  # the driver's health token went
         self.driver_back = threading.Event()  # ... and came back: resync() before the next command
@@ -291,6 +261,33 @@ class PlannerService:
         self._walk: tuple[WalkCause, float, float, int] | None = None
         self._status: tuple[PlannerStatus, float] | None = None  # the last status sent, and when (monotonic)
         self.walks: list[PlannerStatus] = []  # the "following" status of every walk that ended
+
+    # the command path's state (command_path.py), as the service's
+    @property
+    def guard(self) -> VelocityGuard:
+        return self.commands.guard
+
+    @property
+    def limiter(self) -> JointLimiter | None:
+        return self.commands.limiter
+
+    @property
+    def q_command(self) -> np.ndarray | None:
+        """The last command."""
+        return self.commands.q
+
+    @property
+    def behind(self) -> bool:
+        """The arms still lag the planner's solution (the last command was limited or held)."""
+        return self.commands.behind
+
+    @property
+    def contact_holds(self) -> int:
+        return self.commands.contact_holds
+
+    @property
+    def self_contact_holds(self) -> int:
+        return self.commands.self_contact_holds
 
     # --- setup --------------------------------------------------------------------------------------------
     def __enter__(self) -> PlannerService:
@@ -441,12 +438,8 @@ class PlannerService:
         """The planner settled at ``payload`` (default: home) seeded from the ``measured`` configuration, and the
         commands set to go on from ``measured`` (the guard's and the limiter's state). Returns the settled q."""
         settled = self.planner.start(payload=payload, q_seed=measured)
-        self.guard.reset(measured[self._guard_idx], time.time_ns() if stamp_ns is None else stamp_ns)
-        if self.limiter is not None:
-            self.limiter.reset(measured[self._limited_q])
-        self._stamp_last = self._target_last_ns = self._command_last_ns = None
-        self.q_command = measured
-        self.behind = True
+        self.commands.reset(measured, time.time_ns() if stamp_ns is None else stamp_ns)
+        self._target_last_ns = None
         return settled
 
     # --- running ------------------------------------------------------------------------------------------
@@ -468,12 +461,7 @@ class PlannerService:
             return None
         last = self.q_command
         self.planner.bases_at(measured)  # the differential-drive bases drive on from where they stand
-        self.guard.reset(measured[self._guard_idx], time.time_ns())
-        if self.limiter is not None:
-            self.limiter.reset(measured[self._limited_q])
-        self._stamp_last = self._command_last_ns = None
-        self.q_command = measured
-        self.behind = True
+        self.commands.reset(measured, time.time_ns())
         self.driver_resyncs += 1
         self._begin_walk("driver_restart", measured)
         log.warning(
@@ -579,7 +567,7 @@ class PlannerService:
                 self._stepping = False
 
     def _catch_up_in(self, period_s: float) -> float:
-        return catch_up_in(time.monotonic_ns(), self._command_last_ns, self._target_last_ns, period_s)
+        return catch_up_in(time.monotonic_ns(), self.commands.command_last_ns, self._target_last_ns, period_s)
 
     def _on_target_message(self, target: PayloadTarget) -> None:
         """The target subscriber's thread, for every target it takes (the newest; it keeps no other). Sooner than
@@ -668,7 +656,7 @@ class PlannerService:
                 targets_clamped=self.targets_clamped,
                 targets_refused=sum(self.targets_refused.values()),
                 reseeds=self.planner.reseeds,
-                limiter_lag_rad=self._lag,
+                limiter_lag_rad=self.commands.lag,
             )
         )
         return out
@@ -676,10 +664,7 @@ class PlannerService:
     def _base_dt(self, stamp_ns: int) -> float:
         """The time the differential-drive bases drive before a command at ``stamp_ns``: since the last command,
         as the guard credits it (one frame after a (re)start, at most ``guard_max_dt_s``)."""
-        prev = self._stamp_last
-        if prev is None:
-            return self._frame_s
-        return min(max((stamp_ns - prev) * 1e-9, 1e-4), self.config.guard_max_dt_s)
+        return self.commands.dt(stamp_ns)
 
     def publish_commands(self, stamp_ns: int) -> GuardStep:
         """Commands towards the planner's current solution, through the limiter and then the guard."""
@@ -706,127 +691,10 @@ class PlannerService:
     def next_command(self, stamp_ns: int) -> tuple[np.ndarray, np.ndarray, GuardStep]:
         """The next command (q, dq over the cell's q) towards the planner's current solution, through the
         limiter and then the guard, at ``stamp_ns``; it becomes the last command (no bus)."""
-        solution, last = self.planner.q, self.q_command
-        if solution is None or last is None:
-            raise RuntimeError("start() the planner service before it publishes commands")
-        wanted = solution
-        limited = False
-        self._lag = None
-        if self.limiter is not None:
-            # after a (re)start one frame's credit, as the guard's; then the commands' own spacing, capped as its
-            prev = self._stamp_last
-            dt = self._frame_s if prev is None else min(max((stamp_ns - prev) * 1e-9, 1e-4), self.config.guard_max_dt_s)
-            try:
-                step = self.limiter(solution[self._limited_q], dt)
-            except LimiterError as exc:
-                raise PlannerServiceError(f"the command limiter failed: {exc}") from None
-            wanted = solution.copy()
-            wanted[self._limited_q] = step.q  # the differential-drive bases as the heading planner drove them
-            limited, self._lag = step.limited, step.lag
-        self._stamp_last = stamp_ns
-        self._command_last_ns = time.monotonic_ns()
-        g = self.guard(wanted[self._guard_idx], stamp_ns)
-        q = last.copy()
-        q[self._guard_idx] = g.q
-        if g.limited:
-            if len(self._diff_q):
-                # The guard scales the whole step, which takes a differential-drive base's arc off its arc: back
-                # on it (kinematics/mobile_base.py), within the guard's bounds. The guard, the limiter and the
-                # heading planner go on from there, at rest (the guard's cut stops the arms).
-                d = self._diff_q
-                q[d], _ = on_arcs(last[d], q[d], self._diff_velocity * g.dt_s)
-                self.guard.moved_to(q[self._guard_idx])
-                self.planner.bases_at(q)
-            if self.limiter is not None:
-                self.limiter.hold(q[self._limited_q])
-        held = self._hold_if_too_close(last, q, g.dt_s)
-        if held is not None:
-            q = held
-        held_self = self._hold_if_self_contact(last, q, g.dt_s)  # after: a step steered off two arms' pair too
-        if held_self is not None:
-            q = held_self
-        dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
-        self.q_command = q
-        self.behind = g.limited or limited or held is not None or held_self is not None
-        return q, dq, g
-
-    def _hold_if_too_close(self, last: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray | None:
-        """The last check: ``q`` would bring two arms too close (and closer). Then every arm moves together on a
-        step steered off the pair (``ArmContact.steer``, within the guard's bound: they slide along it or
-        apart), or, where none passes, holds ``last``; the guard, the limiter and the heading planner go on from
-        there, at rest; counted and the pair logged once. None: ``q`` passes as it is."""
-        if self.contact is None:
-            return None
-        hit = self.contact.too_close(last, q)
-        if hit is None:
-            return None
-        self.contact_holds += 1
-        steered = self.contact.steer(last, q, self._step_bound(dt_s))
-        out = last.copy() if steered is None else steered
-        if len(self._diff_q):
-            out[self._diff_q] = last[self._diff_q]  # a diff-drive base's step off its arc: no; it holds
-            if steered is not None and self.contact.too_close(last, out) is not None:
-                out = last.copy()
-        self.guard.moved_to(out[self._guard_idx])
-        if self.limiter is not None:
-            self.limiter.hold(out[self._limited_q])
-        if len(self._diff_q):
-            self.planner.bases_at(out)
-        self._log_once(
-            hit.pair,
-            "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
-            "held at the last command" if steered is None else "steered off the pair together",
-            hit,
-        )
-        return out
-
-    def _hold_if_self_contact(self, last: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray | None:
-        """With the arm-contact check: ``q`` would bring a tabulated pair of an arm's own links under the minimum
-        and closer. Then the step goes on steered off the pair in its two joints (``SelfContact.steer``, within
-        the guard's bound: the pair slides along or apart, the other joints as commanded) if that passes both
-        checks, else every arm holds ``last``; the guard, the limiter and the heading planner go on from there (at
-        rest after a hold; after a steered step only the joints it changed); counted and the pair logged once.
-        None: ``q`` passes. Steering takes that arm's tool off the grasp by what the pair's joints give up;
-        holding alone, arms whose straight way back first closes the pair waited for ever
-        (tests/test_consumer_attacks.py's far target, D's teleop run on the ring)."""
-        if self.self_contact is None:
-            return None
-        hit = self.self_contact.too_close(last, q)
-        if hit is None:
-            return None
-        self.self_contact_holds += 1
-        steered = self.self_contact.steer(last, q, self._step_bound(dt_s))
-        if steered is not None and self.contact is not None and self.contact.too_close(last, steered) is not None:
-            steered = None
-        out = last.copy() if steered is None else steered
-        self.guard.moved_to(out[self._guard_idx])
-        if self.limiter is not None:
-            # after a steered step only the joints it changed go on from rest: restarting every joint at rest after
-            # each one made every arm crawl (jerk-limited from rest, ~0.02 rad in the 0.1 s to the next one) and
-            # lag D's teleop solution by up to 2 rad
-            lim = self._limited_q
-            self.limiter.hold(out[lim], None if steered is None else out[lim] != q[lim])
-        if len(self._diff_q):
-            self.planner.bases_at(out)
-        self._log_once(
-            f"{hit.arm}/{hit.pair}",
-            "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
-            "every arm held at the last command" if steered is None else "steered off the pair",
-            hit,
-        )
-        return out
-
-    def _step_bound(self, dt_s: float) -> np.ndarray:
-        """The velocity guard's bound on a step of ``dt_s``, per joint of the cell (joints the guard does not see,
-        none today, 0: they stay where they are)."""
-        bound = np.zeros(self.cell.nq)
-        bound[self._guard_idx] = self.guard.bound(dt_s)
-        return bound
-
-    def _log_once(self, pair: str, fmt: str, *args: object) -> None:
-        if pair not in self._contact_logged:
-            self._contact_logged.add(pair)
-            log.warning(fmt, *args)
+        try:
+            return self.commands.next(self.planner.q, stamp_ns, self.planner)
+        except LimiterError as exc:
+            raise PlannerServiceError(f"the command limiter failed: {exc}") from None
 
     def poll_control(self) -> None:
         sample = self.sub_control.try_recv()
@@ -880,13 +748,13 @@ def warm_up(argv: list[str]) -> None:
     cell, planner = svc.cell, svc.planner
     q = planner.start(payload=cell.home, q_seed=cell.rest_q)
     if svc.limiter is not None:
-        svc.limiter.reset(q[svc._limited_q])
+        svc.limiter.reset(q[svc.commands.limited_q])
     nudged = cell.home.copy()
     nudged.translation = nudged.translation + 1e-3
     for payload in (cell.home, nudged):
         planner.step(payload)
         if svc.limiter is not None and planner.q is not None:
-            svc.limiter(planner.q[svc._limited_q], svc._frame_s)
+            svc.limiter(planner.q[svc.commands.limited_q], svc.commands.frame_s)
 
 
 def _parse_args(argv=None) -> tuple[PlannerServiceConfig, argparse.Namespace]:
