@@ -306,6 +306,8 @@ def test_the_recorder_writes_the_3d_channels_of_what_crosses_the_bus(tmp_path, l
 
 @needs_node
 def test_the_live_view_serves_foxglove_messages_a_late_client_can_draw(tmp_path, logs):
+    from test_recorder import NO_DROP
+
     from services.foxglove_view.service import FoxgloveView, FoxgloveViewConfig
 
     source = read_log(logs["old"])
@@ -315,9 +317,11 @@ def test_the_live_view_serves_foxglove_messages_a_late_client_can_draw(tmp_path,
         messages = list(source.messages())
 
         def publish(part):
+            # a burst the exact frame count below needs whole: zenoh's default drops under load (40 of 43 once,
+            # beside a full make test's other work)
             for m in part:
                 pub = pubs.get(m.key) or pubs.setdefault(
-                    m.key, TypedPublisher(session, m.topic_name, "ur5_trio", m.arm)
+                    m.key, TypedPublisher(session, m.topic_name, "ur5_trio", m.arm, **NO_DROP)
                 )
                 pub.put(m.msg)
 
