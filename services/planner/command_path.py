@@ -1,7 +1,7 @@
 """The way from the planner's solution to the joint commands, with no bus: the acceleration- and jerk-limiter
-(``core/limiter.py``), then the velocity guard, then the arm-against-arm check (kinematics/arm_contact.py), the
-last but one, then an arm against its own links (kinematics/self_contact.py). The planner service
-(service.py) is its shell: it stamps, publishes and says why it is walking.
+(``core/limiter.py``), then the velocity guard, then the arm-against-arm check (kinematics/arm_contact.py), and
+last an arm against its own links (kinematics/self_contact.py). The planner service (service.py) is its shell:
+it stamps, publishes and says why it is walking.
 
 What it keeps from one command to the next is the last command (``q``) and when it was made, the limiter's and
 the guard's state, and whether the arms still lag the solution (``behind``: the service then sends catch-up
@@ -155,7 +155,7 @@ class CommandPath:
         return q, dq, g
 
     def _hold_if_too_close(self, last: np.ndarray, q: np.ndarray, dt_s: float, planner: Bases) -> np.ndarray | None:
-        """The last check: ``q`` would bring two arms too close (and closer). Then every arm moves together on a
+        """Two arms: ``q`` would bring two arms too close (and closer). Then every arm moves together on a
         step steered off the pair (``ArmContact.steer``, within the guard's bound: they slide along it or
         apart), or, where none passes, holds ``last``; the guard, the limiter and the heading planner go on from
         there, at rest; counted and the pair logged once. None: ``q`` passes as it is."""
