@@ -219,3 +219,29 @@ def test_the_twins_angles_and_weighing_are_the_pythons_on_random_states():
             assert _bits_equal(getattr(compiled, f), getattr(python, f)), f
         starts += int(started.sum())
     assert starts > 100  # switches did start
+
+
+def test_a_nan_slope_asks_no_rate_and_the_reference_stays_finite():
+    """An arm at an exact singularity (ur5_trio's held D on square2m, the payload 1-2 m out of a fixed arm's reach,
+    frame 4916: its sixth singular value 3e-12) has no gradient of log m: its slope is NaN. Its wanted rate is 0
+    in the Python and the compiled kernel alike, the controller brakes it and its reference stays finite (the
+    NaN reached ruckig, which raised, and the replay stopped)."""
+    cell = CellModel.load("ur5_trio")
+    ik, mp = IKParams.from_cell(cell), cell.config.manipulability
+    fa = FreeAngleParams.from_config(cell.config.free_angle, ik.free_bound, ik.w_reg, mp.damping)
+    c = FreeAngleController(fa, 3)
+    phi = np.array([0.0, 0.2 * fa.bound, -0.2 * fa.bound])
+    slope = np.array([np.nan, 0.5, -0.5])
+    c.omega = np.array([0.5 * fa.max_rate, 0.0, 0.0])
+    rates = np.empty(3)
+    steer_kernels.wanted_rates(phi, c.omega, slope, fa.gain, fa.max_rate, fa.max_accel, fa.max_jerk, fa.taper,
+                               fa.bound, rates)  # fmt: skip
+    assert rates[0] == 0.0 and c.wanted_rates(phi, slope)[0] == 0.0
+    assert rates[1] > 0.0 > rates[2]
+    for given in (None, rates):
+        c2 = FreeAngleController(fa, 3)
+        c2.omega = np.array([0.5 * fa.max_rate, 0.0, 0.0])
+        for _ in range(200):
+            ref = c2.update(phi, slope, DT, None if given is None else given.copy())
+            assert np.all(np.isfinite(ref))
+        assert abs(c2.omega[0]) < 1e-9  # braked to rest

@@ -396,6 +396,8 @@ class FreeAngleController:
         for a in range(self.n):
             phi_a = phis[a]
             want = rate_max * math.tanh(p.gain * slopes[a] / rate_max)
+            if want != want:  # NaN: log m has no gradient at an exact singularity (a fixed arm pulled straight)
+                want = 0.0
             room = bound - phi_a if want > 0 else bound + phi_a
             x = min(max(room / taper, 0.0), 1.0)
             want *= x * x * (3.0 - 2.0 * x)

@@ -73,6 +73,8 @@ def wanted_rates(phi, omega, slope, gain, rate_max, acc_max, jerk_max, taper, bo
     for a in range(phi.shape[0]):
         phi_a = phi[a]
         want = rate_max * math.tanh(gain * slope[a] / rate_max)
+        if want != want:  # NaN slope (an exact singularity): no rate, as the controller's
+            want = 0.0
         room = bound - phi_a if want > 0 else bound + phi_a
         x = room / taper
         if x < 0.0:
