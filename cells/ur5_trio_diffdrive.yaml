@@ -67,7 +67,8 @@ ik: {w_err: 1000.0, w_reg: 0.01, w_lim: 10000.0, max_iterations: 10, residual: 1
 manipulability: {dt: 0.007, theta_m: 0.0001, damping: 1.0e-4}
 # Scenario D: ur5_trio's (its cell file says why the state formulation), held to B's side of the grasp, [-45,
 # -40] deg: the + side brings a UR5's forearm into its wrist_2 under a tilting payload. Held, D keeps B's m and
-# clearance with D's tracking (docs/mobile_bases.md, "D held to B's side").
+# clearance with D's tracking (docs/mobile_bases.md, "D held to B's side"). ur5_trio's narrower [-45, -44] gave
+# the same figures to 4-5 digits here (D stays near -45 anyway): not taken.
 free_angle: {formulation: state, objective_gain: 0.01, max_rate_deg_s: 60.0, max_accel_deg_s2: 120.0,
              max_jerk_deg_s3: 300.0, bound_margin_deg: 0.1, switching: false, range_deg: [-45.0, -40.0]}
 # The bases carry the reach along (travel 10 m).
