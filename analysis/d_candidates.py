@@ -119,11 +119,17 @@ def solve(cell: CellModel, scenario: Scenario, poses: list[pin.SE3]) -> Solved:
     return Solved(np.array(q), np.array(m), np.array(m_arm), np.array(err), np.array(ft), switches)
 
 
-def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict, *, whole_bound: bool = True) -> dict:
-    cfg = load_cell_file(cell_name)
+def cell_with_free_angle(name: str, changes: dict, *, whole_bound: bool = False) -> CellModel:
+    """The cell with fields of its free_angle section changed (over the whole bound first, if ``whole_bound``),
+    the section validated again as the cell file's would be."""
+    cfg = load_cell_file(name)
     fa = cfg.free_angle.over_whole_bound() if whole_bound else cfg.free_angle
-    cfg = cfg.model_copy(update={"free_angle": fa.model_copy(update=changes)})
-    cell = CellModel(cfg)
+    fa = type(fa).model_validate(fa.model_copy(update=changes).model_dump())
+    return CellModel(cfg.model_copy(update={"free_angle": fa}))
+
+
+def run(cell_name: str, trajectory: str, scenario: Scenario, changes: dict, *, whole_bound: bool = True) -> dict:
+    cell = cell_with_free_angle(cell_name, changes, whole_bound=whole_bound)
     solved = solve(cell, scenario, payload_poses(cell, trajectory))
     return solved.figures(cell, solved.m)
 

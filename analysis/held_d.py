@@ -23,10 +23,9 @@ import numpy as np
 
 from kinematics.cell_model import CellModel
 from kinematics.self_contact import SelfContact
-from schemas.cell import load_cell_file
 
 from .clearance import along
-from .d_candidates import payload_poses, solve
+from .d_candidates import cell_with_free_angle, payload_poses, solve
 from .self_contact_margin import service_run
 
 CELLS = ("ur5_ring8", "ur5_trio_omni", "ur5_trio_diffdrive")
@@ -46,12 +45,6 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "state_unheld": ("D", {**HELD, "switching": True, "range_deg": None}),  # ur5_trio's D before its range
     "B": ("B", {}),
 }
-
-
-def variant_cell(name: str, changes: dict) -> CellModel:
-    cfg = load_cell_file(name)
-    fa = cfg.free_angle.model_copy(update=changes)
-    return CellModel(cfg.model_copy(update={"free_angle": type(fa).model_validate(fa.model_dump())}))
 
 
 def core_run(cell: CellModel, scenario: str, trajectory: str, every: int) -> dict:
@@ -82,7 +75,7 @@ def bench(names: list[str], variants: list[str], trajectory: str, frames: int, r
     from bench.planner_step import run_planner
 
     for name in names:
-        cells = {v: variant_cell(name, VARIANTS[v][1]) for v in variants}
+        cells = {v: cell_with_free_angle(name, VARIANTS[v][1]) for v in variants}
         poses = bench_poses(cells[variants[0]], trajectory, frames)
         p50: dict[str, list[float]] = {v: [] for v in variants}
         load = [os.getloadavg()[0]]
@@ -110,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.cells:
         for variant in args.variants:
             scenario, changes = VARIANTS[variant]
-            cell = variant_cell(name, changes)
+            cell = cell_with_free_angle(name, changes)
             for trajectory in args.trajectories:
                 t0 = time.perf_counter()
                 row: dict = {"cell": name, "variant": variant, "trajectory": trajectory}

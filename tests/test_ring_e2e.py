@@ -29,8 +29,8 @@ def test_the_eight_arm_cell_runs_end_to_end(tmp_path):
     cut = save_trajectory(Trajectory("teleop_cut", t, position, quat), tmp_path / "teleop_cut.csv")
     argv = launch_argv(tmp_path, "--trajectory", str(cut))
     argv[argv.index("--cell") + 1] = CELL
-    # D, the live default, held to B's side of the grasp (cells/ur5_ring8.yaml's range_deg): unheld, D's solutions
-    # took ur5_6's forearm into its wrist_2 on this cut and the self-contact check kept it 24-51 mm short
+    # D, the live default, kept on B's side of the grasp (cells/ur5_ring8.yaml: no side switches): switching sides,
+    # its solutions took ur5_6's forearm into its wrist_2 on this cut and the self-contact check kept it 24-51 mm short
     argv[argv.index("--scenario") + 1] = "D"
     proc = subprocess.run(argv, cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, f"launcher exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"

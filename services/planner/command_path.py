@@ -171,11 +171,7 @@ class CommandPath:
             out[self.diff_q] = last[self.diff_q]  # a diff-drive base's step off its arc: no; it holds
             if steered is not None and self.contact.too_close(last, out) is not None:
                 out = last.copy()
-        self.guard.moved_to(out[self.guard_idx])
-        if self.limiter is not None:
-            self.limiter.hold(out[self.limited_q])
-        if len(self.diff_q):
-            planner.bases_at(out)
+        self._go_on_from(out, planner)
         self._log_once(
             hit.pair,
             "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
@@ -203,15 +199,11 @@ class CommandPath:
         if steered is not None and self.contact is not None and self.contact.too_close(last, steered) is not None:
             steered = None
         out = last.copy() if steered is None else steered
-        self.guard.moved_to(out[self.guard_idx])
-        if self.limiter is not None:
-            # after a steered step only the joints it changed go on from rest: restarting every joint at rest after
-            # each one made every arm crawl (jerk-limited from rest, ~0.02 rad in the 0.1 s to the next one) and
-            # lag D's teleop solution by up to 2 rad
-            lim = self.limited_q
-            self.limiter.hold(out[lim], None if steered is None else out[lim] != q[lim])
-        if len(self.diff_q):
-            planner.bases_at(out)
+        # after a steered step only the joints it changed go on from rest: restarting every joint at rest after
+        # each one made every arm crawl (jerk-limited from rest, ~0.02 rad in the 0.1 s to the next one) and lag
+        # D's teleop solution by up to 2 rad
+        lim = self.limited_q
+        self._go_on_from(out, planner, None if steered is None else out[lim] != q[lim])
         self._log_once(
             f"{hit.arm}/{hit.pair}",
             "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
@@ -219,6 +211,15 @@ class CommandPath:
             hit,
         )
         return out
+
+    def _go_on_from(self, out: np.ndarray, planner: Bases, moved: np.ndarray | None = None) -> None:
+        """A held or steered command ``out``: the guard, the limiter (at rest, or only the ``moved`` limited
+        joints) and the heading planner go on from it."""
+        self.guard.moved_to(out[self.guard_idx])
+        if self.limiter is not None:
+            self.limiter.hold(out[self.limited_q], moved)
+        if len(self.diff_q):
+            planner.bases_at(out)
 
     def _step_bound(self, dt_s: float) -> np.ndarray:
         """The velocity guard's bound on a step of ``dt_s``, per joint of the cell (joints the guard does not see,
