@@ -751,3 +751,42 @@ def test_a_busy_planner_steps_the_newest_target_only_and_stops_cleanly(ur5):
         assert until(lambda: not svc.behind, timeout=30)  # caught up without targets, as before
     assert not planner.thread.is_alive() and "error" not in planner.state
     assert svc.sub_target._pump is not None and not svc.sub_target._pump.is_alive()
+
+
+def test_a_steps_handle_targets_and_diagnostics_follow_its_commands_and_none_is_lost_at_stop(ur5):
+    """(after_commands.py) A step's handle targets and diagnostics go out after its commands, from a thread of
+    their own; they carry the step's stamp and figures, and a stop that comes while some still wait (a delay of
+    20 ms here, three steps' worth at 144 Hz) sends them before the planner's session closes."""
+    with planner_with_driver(ur5, after_commands_delay_s=0.02) as (planner, obs, targets, driver):
+        svc = planner.svc
+        assert svc.started.wait(30) and until(lambda: not svc.behind, timeout=30)
+        arrivals: list[tuple[str, str, int]] = []  # (kind, arm, step) in the order one subscriber received them
+
+        def arrived(sample) -> None:
+            parts = str(sample.key_expr).split("/")
+            kind = parts[-1] if parts[-2] != "planner" else "planner_" + parts[-1]
+            if kind in ("command", "handle_target", "planner_diagnostics"):
+                msg = json.loads(sample.payload.to_bytes())
+                arrivals.append((kind, msg.get("arm", ""), msg["step"]))
+
+        watch = driver.session.declare_subscriber(f"teleop/{CELL}/**", arrived)
+        first = svc.step_index + 1
+        stream(targets, ur5, 0.0, 0.3)
+        assert until(lambda: svc.target_seq == targets._seq - 1, timeout=10)
+        planner.stop()
+        last = svc.step_index
+        assert last - first >= 10
+        everything = lambda: len([a for a in arrivals if a[0] == "planner_diagnostics" and a[2] >= first])  # noqa: E731
+        assert until(lambda: everything() == last - first + 1, timeout=5), (everything(), last - first + 1)
+        watch.undeclare()
+    stamps = {}
+    for c in obs.commands:
+        stamps.setdefault(c.step, c.header.stamp_ns)  # a step's own commands come before its catch-up ones
+    for k in range(first, last + 1):
+        at = {(kind, arm): i for i, (kind, arm, step) in reversed(list(enumerate(arrivals))) if step == k}
+        commands = [at[("command", a.name)] for a in ur5.arms]
+        assert all(at[("handle_target", a.name)] > max(commands) for a in ur5.arms), k
+        assert at[("planner_diagnostics", "")] > max(commands), k
+        (diag,) = [d for d in obs.diagnostics if d.step == k]
+        assert diag.header.stamp_ns == stamps[k] and diag.frame_time_us > 0 and len(diag.arms) == len(ur5.arms)
+        assert sorted(h.arm for h in obs.handles if h.step == k) == sorted(a.name for a in ur5.arms)

@@ -92,6 +92,7 @@ from services.runtime.bus import (
 )
 from services.runtime.lifecycle import Lifecycle, add_run_arguments, config_from_args, freeze_heap, setup_logging
 
+from .after_commands import AfterCommands
 from .catch_up import catch_up_in
 from .command_path import CommandPath, LimitsMissing
 from .core.limiter import JointLimiter, LimiterError
@@ -122,6 +123,11 @@ def control_key(cell: str) -> str:
 # the newest target, the command that follows a target is as fresh (the newest is at most one input period old
 # when the step starts) for half the work. A 144 Hz stream (6.9 ms apart) never waits.
 MAX_STEP_RATE_HZ = 250.0
+# A step's handle targets and diagnostics go out this long after its commands, from a thread of their own
+# (after_commands.py): 144 Hz packet -> command p50 -0.36 ms (median of 10 alternating rounds with the recorder's
+# 0.5 ms linger, docs/results.md), nothing lost or reordered. Short against a frame (6.9 ms at 144 Hz), so the
+# recorder's view of a step lags its commands by no more than a thread's wake-up.
+AFTER_COMMANDS_DELAY_S = 0.001
 
 
 class PlannerServiceConfig(BaseModel):
@@ -155,6 +161,13 @@ class PlannerServiceConfig(BaseModel):
         ge=0,
         le=10_000,
         description="an arm off its grasp this many frames is reseeded (core/planner.py); 0: never",
+    )
+    after_commands_delay_s: float = Field(
+        AFTER_COMMANDS_DELAY_S,
+        ge=0,
+        le=0.05,
+        description="a step's handle targets and diagnostics go out this long after its commands, from a thread "
+        "of their own (after_commands.py); 0: at once, on the step's thread",
     )
     bus: BusConfig = BusConfig()
 
@@ -254,6 +267,7 @@ class PlannerService:
         self._stepping = False  # the serving loop runs and no resync is under way: a target is stepped at once
         self._pending: PayloadTarget | None = None  # the newest target that came while not stepping
         self._failure: BaseException | None = None  # what a step raised, for the serving loop to raise
+        self._after: AfterCommands | None = None  # sends a step's other messages after its commands (__enter__)
         self._stepped = threading.Event()
         self.targets_taken = 0
         self._step_rate = StepRate(config.max_step_rate_hz)  # when a target may be stepped (step_rate.py)
@@ -302,6 +316,7 @@ class PlannerService:
             }
             self.pub_diagnostics: TypedPublisher[PlannerDiagnostics] = TypedPublisher(s, "planner_diagnostics", n)
             self.pub_status: TypedPublisher[PlannerStatus] = TypedPublisher(s, "planner_status", n)
+            self._after = AfterCommands(self.config.after_commands_delay_s)
             self.sub_target: LatestSubscriber[PayloadTarget] = LatestSubscriber(
                 s, "payload_target", n, on_message=self._on_target_message
             )
@@ -331,6 +346,8 @@ class PlannerService:
                 self.sub_target.undeclare()
                 self.sub_control.undeclare()
                 self.sub_driver.undeclare()
+                with self._step_lock:  # a step under way when the target subscriber went has ended
+                    self._close_after()
         finally:
             self._close()
         g = self.guard
@@ -345,6 +362,14 @@ class PlannerService:
             self.self_contact_holds,
             len(self.switches),
         )
+
+    def _close_after(self) -> None:
+        """Send the steps' messages still waiting (before the session closes), then stop their thread."""
+        after, self._after = self._after, None
+        if after is not None:
+            after.close()
+            if after.failure is not None and self._failure is None:
+                log.error("sending a step's handle targets and diagnostics failed: %s", after.failure)
 
     def _close(self) -> None:
         if self._own_session and self.session is not None:
@@ -608,6 +633,8 @@ class PlannerService:
     def _raise_failure(self) -> None:
         if self._failure is not None:
             raise self._failure
+        if self._after is not None and self._after.failure is not None:
+            raise self._after.failure
 
     def on_target(self, target: PayloadTarget) -> StepOutput | None:
         """One planner step for ``target``, clamped into the workspace box; None for a target it refuses."""
@@ -639,6 +666,23 @@ class PlannerService:
         k, scenario = self.step_index, self.planner.scenario
         self.target_seq, self.origin_stamp_ns = target.header.seq, target.origin_stamp_ns
         g = self.publish_commands(stamp)  # first: the robots wait for these, the recorder for the rest
+        # the step's figures now; the messages built and sent after the commands' hand-over (after_commands.py)
+        totals = dict(
+            guard_scale=g.scale,
+            guard_limited_total=self.guard.limited_steps,
+            contact_holds_total=self.contact_holds,
+            self_contact_holds_total=self.self_contact_holds,
+            targets_clamped=self.targets_clamped,
+            targets_refused=sum(self.targets_refused.values()),
+            reseeds=self.planner.reseeds,
+            limiter_lag_rad=self.commands.lag,
+        )
+        if self._after is not None:
+            self._after.submit(lambda: self._publish_step(stamp, k, scenario, out, totals))
+        return out
+
+    def _publish_step(self, stamp: int, k: int, scenario: Scenario, out: StepOutput, totals: dict) -> None:
+        """Step ``k``'s handle targets and diagnostics (its figures taken when it ran)."""
         for i, a in enumerate(self.cell.arms):
             pub = self.pub_handle[a.name]
             pub.put(HandleTarget(header=_header(pub, stamp), arm=a.name, pose=pose_of(out.targets[i]), step=k))
@@ -649,17 +693,9 @@ class PlannerService:
                 scenario=scenario,
                 frame_time_us=out.frame_time_s * 1e6,
                 arms=arm_diagnostics(self.cell, out),
-                guard_scale=g.scale,
-                guard_limited_total=self.guard.limited_steps,
-                contact_holds_total=self.contact_holds,
-                self_contact_holds_total=self.self_contact_holds,
-                targets_clamped=self.targets_clamped,
-                targets_refused=sum(self.targets_refused.values()),
-                reseeds=self.planner.reseeds,
-                limiter_lag_rad=self.commands.lag,
+                **totals,
             )
         )
-        return out
 
     def _base_dt(self, stamp_ns: int) -> float:
         """The time the differential-drive bases drive before a command at ``stamp_ns``: since the last command,

@@ -3,11 +3,11 @@
     python -m services.recorder.service --cell ur5_trio --out logs/run.mcap   (or --out logs/ for a dated name)
 
 One wildcard subscriber takes ``teleop/<cell>/**`` into a zenoh FIFO channel (in zenoh, no Python per sample):
-a receive thread wakes when a sample is there, lets the burst it starts come in (``receive_linger_s``, 0: off), stamps
-each with the time it takes it (the receive time: the first sample's exactly, the others' at most the linger
-late) and hands them over in one batch, however many came (so the GIL changes hands once a batch, not once a
-message, and the writer works on a burst after it, not amid it); one writer thread checks
-each against the topic registry's model and writes the bytes as received (log time = receive time). Keys outside
+a receive thread wakes when a sample is there, lets the burst it starts come in (``receive_linger_s``, 0.5 ms;
+0: off), stamps each with the time it takes it (the receive time: the first sample's exactly, the others' at
+most the linger late) and hands them over in one batch, however many came (so the GIL changes hands once a
+batch, not once a message, and the writer works on a burst after it, not amid it); one writer thread checks each
+against the topic registry's model and writes the bytes as received (log time = receive time). Keys outside
 the registry and payloads that do not decode into their model are counted and skipped. Chunks are flushed at
 least every ``flush_period_s``, so a killed recorder leaves a file whose flushed chunks ``read_log`` recovers;
 SIGINT/SIGTERM closes the file properly, with the recorder's counts and its lag (receive to write) as a
@@ -65,14 +65,14 @@ CHANNEL_CAPACITY = 65536
 # The 3D channels draw at most one planner step and one payload target in this much of their stamps' time.
 FOXGLOVE_PERIOD_NS = 5_000_000
 # After a batch's first sample the receive thread waits this long before it takes what else came. A burst (a
-# planner step's seven messages, a state tick's three, a headset packet's two) is then one batch and one writer
-# wake-up, written after the burst instead of amid it, while the control path's processes (bridge, router,
-# planner) want the cores for the same burst: on the 2-core bench machine the recorder woke about 9 times per
-# 144 Hz packet. The later samples' receive stamps are up to this much late, which is why it is off by default: a
-# log's times must say when each message came (tests/test_e2e.py's tracking check compares the arms' states with
-# the newest handle target by log time, and failed on a fresh clone with 3 ms: 0.58 mm median for 0.5); with
-# --receive-linger 0.003 the recorder's CPU a packet is 18-30 % lower (README).
-RECEIVE_LINGER_S = 0.0
+# planner step's commands, a state tick's three states, a headset packet's two messages) is then one batch and
+# one writer wake-up, written after the burst instead of amid it, while the control path's processes (bridge,
+# router, planner) want the cores for the same burst: on the 2-core bench machine the recorder woke about 9
+# times per 144 Hz packet. The later samples' receive stamps are up to this much late: 0.5 ms is within one
+# wake-up of this thread on a loaded core. 3 ms had cut the recorder's CPU a packet by 18-30 % (README) but made
+# the log's times say too little of when each message came; with 0.5 ms and the planner's after-commands delay
+# the 144 Hz packet -> command p50 fell by 0.25 ms (paired median of 7 alternating rounds, docs/results.md).
+RECEIVE_LINGER_S = 0.0005
 # Messages of a batch whose receive-to-write lag is taken with one write time (the slice's end).
 LAG_SLICE = 64
 # Receive-to-write lag histogram: 0.1 ms bins up to 10 s (one more for anything later).
