@@ -7,7 +7,8 @@ token went and came back: a restarted simulator, whose arms the commands go on f
 wins: each target is stepped on the subscriber's own thread as it arrives, the newest one after a step, so no
 hand-over between threads delays it; the serving loop sends the catch-up commands while no target comes) and
 ``planner/control`` (JSON ``{"scenario": "B"}``, switches the scenario while running); it writes per arm
-``arm/<arm>/command`` and ``arm/<arm>/handle_target``, ``planner/diagnostics``, and ``planner/status`` when its
+``arm/<arm>/command`` and ``arm/<arm>/handle_target``, ``planner/diagnostics`` (these two 1 ms after the step's
+commands, from a thread of their own: after_commands.py), and ``planner/status`` when its
 phase changes (``walking`` after its start or a driver's restart, ``following`` once the arms are where it wants
 them), and holds the liveliness token ``health/planner``.
 
