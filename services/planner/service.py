@@ -125,9 +125,9 @@ def control_key(cell: str) -> str:
 # when the step starts) for half the work. A 144 Hz stream (6.9 ms apart) never waits.
 MAX_STEP_RATE_HZ = 250.0
 # A step's handle targets and diagnostics go out this long after its commands, from a thread of their own
-# (after_commands.py): 144 Hz packet -> command p50 -0.36 ms (median of 10 alternating rounds with the recorder's
-# 0.5 ms linger, docs/results.md), nothing lost or reordered. Short against a frame (6.9 ms at 144 Hz), so the
-# recorder's view of a step lags its commands by no more than a thread's wake-up.
+# (after_commands.py): with the recorder's 0.5 ms linger, the 144 Hz packet -> command p50 fell by 0.25 ms (paired
+# median of 12 alternating rounds, 9 lower; docs/results.md, "sixteenth session"), nothing lost or reordered.
+# Short against a frame (6.9 ms at 144 Hz), so a step's other messages trail its commands by about a wake-up.
 AFTER_COMMANDS_DELAY_S = 0.001
 
 

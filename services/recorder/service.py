@@ -71,7 +71,7 @@ FOXGLOVE_PERIOD_NS = 5_000_000
 # times per 144 Hz packet. The later samples' receive stamps are up to this much late: 0.5 ms is within one
 # wake-up of this thread on a loaded core. 3 ms had cut the recorder's CPU a packet by 18-30 % (README) but made
 # the log's times say too little of when each message came; with 0.5 ms and the planner's after-commands delay
-# the 144 Hz packet -> command p50 fell by 0.25 ms (paired median of 7 alternating rounds, docs/results.md).
+# the 144 Hz packet -> command p50 fell by 0.25 ms (paired median of 12 alternating rounds, docs/results.md).
 RECEIVE_LINGER_S = 0.0005
 # Messages of a batch whose receive-to-write lag is taken with one write time (the slice's end).
 LAG_SLICE = 64
