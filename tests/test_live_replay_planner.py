@@ -57,6 +57,6 @@ def test_a_live_replay_waits_for_the_planner_to_follow(short_log):
             assert any(s.repeat and s.phase == "following" for s in statuses)
         finally:
             planner.stop()
-            driver.stop()
+            driver.close()  # its thread joined before the session closes: a put in flight then raised in it
             for s in subs:
                 s.undeclare()
