@@ -2,8 +2,9 @@
 after them from a thread of its own.
 
 Why: on the 2-core bench machine a step's commands go out while the router fans them out to the simulator, the
-recorder and the robots' side, all waking at once; building and putting the step's four other messages (none
-of which a robot waits for) on the step's own thread right then kept a core from that hand-over. Sent
+recorder and the robots' side, all waking at once; building and putting the step's other messages (a handle
+target per arm and the diagnostics, none of which a robot waits for) on the step's own thread right then kept a
+core from that hand-over. Sent
 ``delay_s`` later instead, the commands reach their subscribers first (docs/results.md, "Latency, sixteenth
 session"). The messages are built from values the step took, so what they say is the step's, whenever they go.
 
