@@ -17,14 +17,14 @@ def test_sends_in_order_on_its_own_thread_and_close_sends_what_waits():
     after.close()  # most of the 50 still wait for their delay when it is called
     assert [k for k, _ in sent] == list(range(50))
     assert {name for _, name in sent} == {"planner-after-commands"}
-    assert after.sent == 50 and after.failure is None
+    assert after.failure is None
 
 
 def test_no_delay_sends_at_once_on_the_callers_thread():
     after = AfterCommands(0.0)
     sent: list[str] = []
     after.submit(lambda: sent.append(threading.current_thread().name))
-    assert sent == [threading.current_thread().name] and after.sent == 1
+    assert sent == [threading.current_thread().name]
     after.close()
 
 

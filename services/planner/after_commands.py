@@ -31,7 +31,6 @@ class AfterCommands:
             raise ValueError(f"delay_s must be >= 0, got {delay_s}")
         self.delay_s = delay_s
         self.failure: BaseException | None = None
-        self.sent = 0
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         if delay_s > 0:
@@ -41,7 +40,6 @@ class AfterCommands:
     def submit(self, send: Callable[[], None]) -> None:
         if self._thread is None:
             send()
-            self.sent += 1
         else:
             self._queue.put((time.monotonic() + self.delay_s, send))
 
@@ -61,7 +59,6 @@ class AfterCommands:
             return  # the first failure stops the service; later sends would only repeat it
         try:
             send()
-            self.sent += 1
         except BaseException as exc:
             self.failure = exc
 
