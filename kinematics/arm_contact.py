@@ -127,6 +127,12 @@ class ArmContact:
         self.model.fill_pairs(q, pairs, np.inf, out)
         return out
 
+    def clear(self, q: np.ndarray) -> bool:
+        """No watched pair under the minimum at ``q``."""
+        d = self._next[: len(self._all)]
+        self.model.fill_pairs(q, self._all, self.min_distance, d)
+        return bool(np.all(d >= self.min_distance))
+
     def too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None = None) -> TooClose | None:
         """``arm``: that arm's command against the others' (a consumer's check). None: every arm's together, and
         (what a consumer applying them one at a time, in any order, would see) each arm's alone against the

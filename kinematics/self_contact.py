@@ -322,6 +322,10 @@ class SelfContact:
                 dq = dq / over
         return None
 
+    def clear(self, q: np.ndarray) -> bool:
+        """No pair under its minimum at ``q``."""
+        return bool(np.all(self.distances(q) >= self.min_distance))
+
     def too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None = None) -> SelfTooClose | None:
         self.checks += 1
         qa, qb, table, mins, idx = self._subsets[arm]

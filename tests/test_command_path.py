@@ -111,3 +111,63 @@ def test_the_service_sends_what_its_command_path_makes():
         theirs, _, _ = path.next(solution, stamp, NoBases())
         assert np.array_equal(ours, theirs), k
     assert np.array_equal(svc.q_command, path.q) and svc.behind == path.behind
+
+
+def test_an_arm_whose_way_back_closes_its_own_links_slides_off_them_at_pace_and_gets_there():
+    """ur5_2 left turned and flipped (the upside-down target's aftermath, tests/test_arm_contact_live.py: pan -3.614,
+    lift 2.565 rad): its straight way back takes its upper arm under the 3 mm minimum to its base. The steered steps
+    slide it off the pair and it gets back in seconds; every command keeps every pair under the minimum no closer,
+    within the joint limits and the guard's bound. Going on from rest after each steered step (as it did), the
+    whole cell crawled (one synchronised limiter problem): 220 holds and still 4.1 rad off after 20 s."""
+    cell = CellModel.load("ur5_trio")
+    path = _path(cell)
+    solution = cell.rest_q.copy()
+    start = solution.copy()
+    arm = cell.arms[2]
+    start[arm.q_idx[:2]] = -3.614, 2.565
+    own = path.self_contact
+    assert own is not None and own.too_close(start, start + 0.01 * (solution - start)) is not None
+    path.reset(start, 0)
+    v_max, _, _ = cell.joint_limits()
+    last = start
+    for k in range(144 * 20):
+        q, _, _ = path.next(solution, (k + 1) * STEP_NS, NoBases())
+        assert own.too_close(last, q) is None
+        assert (q >= cell.lower).all() and (q <= cell.upper).all()
+        assert (np.abs(q - last) <= v_max * DT * (1 + 1e-9)).all()
+        last = q
+        if not path.behind:
+            break
+    np.testing.assert_allclose(q, solution, atol=1e-9)
+    assert k < 144 * 5, f"back after {k / 144:.1f} s"
+    assert 0 < path.self_contact_holds < 20
+
+
+def test_where_the_solution_itself_is_under_the_minimum_a_steered_arm_goes_on_from_rest_at_the_pair():
+    """ur5_2 sent into its own base (lift 2.0 rad at pan -3.614: the pair 96-144 degrees of lift is under 3 mm
+    there, A's and D's teleop solutions are such): the steered steps keep the pair at the minimum, no closer, and
+    the steered joints go on from rest (at a steered step's pace they slid along the pair, away from the point
+    nearest the solution); the arm waits there, steered again and again, not held for good."""
+    cell = CellModel.load("ur5_trio")
+    path = _path(cell)
+    start = cell.rest_q.copy()
+    arm = cell.arms[2]
+    start[arm.q_idx[:2]] = -3.614, 2.565
+    solution = start.copy()
+    solution[arm.q_idx[1]] = 2.0
+    own = path.self_contact
+    assert own is not None and not own.clear(solution) and own.clear(start)
+    path.reset(start, 0)
+    last, steers = start, 0
+    for k in range(144 * 3):
+        q, _, _ = path.next(solution, (k + 1) * STEP_NS, NoBases())
+        assert own.too_close(last, q) is None
+        if path.self_contact_holds > steers:
+            steers = path.self_contact_holds
+            assert path.limiter is not None
+            np.testing.assert_array_equal(path.limiter.v[arm.q_idx[:2]], 0.0)
+        last = q
+    assert steers > 10
+    d = own.distances(q)[own.names.index("ur5_2/base_link-upper_arm_link")]
+    assert own.min_distance[0] - 1e-4 <= d < own.min_distance[0] + 2e-3, d
+    assert abs(q[arm.q_idx[0]] - start[arm.q_idx[0]]) < 0.05

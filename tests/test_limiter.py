@@ -96,6 +96,26 @@ def test_variable_frame_times_and_a_hold_then_resume():
     assert np.array_equal(lim.v, np.zeros(3)) and np.array_equal(lim.q, step.q)
 
 
+def test_a_hold_at_a_velocity_goes_on_from_it_in_the_named_joints_only():
+    """``hold(q, joints, v)``: the named joints go on from ``q`` at ``v`` (clipped into the velocity limits), not at
+    rest; the others keep their state; a non-finite velocity is refused."""
+    v_max, a, j = _limits(3)
+    lim = JointLimiter(v_max, a, j)
+    lim.reset(np.zeros(3))
+    for _ in range(20):
+        lim(np.full(3, 1.0), DT)
+    before_q, before_v = lim.q.copy(), lim.v.copy()
+    joints = np.array([True, True, False])
+    lim.hold(np.array([0.1, 0.2, 9.0]), joints, np.array([0.5, -7.0, 4.0]))
+    np.testing.assert_array_equal(lim.q, [0.1, 0.2, before_q[2]])
+    np.testing.assert_array_equal(lim.v, [0.5, -3.0, before_v[2]])
+    assert lim.a[0] == lim.a[1] == 0.0
+    step = lim(np.array([0.1, 0.2, 1.0]), DT)  # the first joint moving on, not starting from rest
+    assert step.q[0] > 0.1 + 0.4 * DT
+    with pytest.raises(ValueError, match="finite"):
+        lim.hold(np.zeros(3), joints, np.array([0.0, np.nan, 0.0]))
+
+
 def test_bad_input_is_refused():
     v, a, j = _limits(2)
     with pytest.raises(ValueError, match="acceleration limits"):

@@ -142,11 +142,11 @@ class CommandPath:
                 planner.bases_at(q)
             if self.limiter is not None:
                 self.limiter.hold(q[self.limited_q])
-        held = self._hold_if_too_close(last, q, g.dt_s, planner)
+        held = self._hold_if_too_close(last, q, g.dt_s, planner, solution)
         if held is not None:
             q = held
         # after: a step steered off two arms' pair too
-        held_self = self._hold_if_self_contact(last, q, g.dt_s, planner)
+        held_self = self._hold_if_self_contact(last, q, g.dt_s, planner, solution)
         if held_self is not None:
             q = held_self
         dq = (q - last) / g.dt_s if g.dt_s > 0 else np.zeros_like(q)
@@ -154,7 +154,9 @@ class CommandPath:
         self.behind = g.limited or limited or held is not None or held_self is not None
         return q, dq, g
 
-    def _hold_if_too_close(self, last: np.ndarray, q: np.ndarray, dt_s: float, planner: Bases) -> np.ndarray | None:
+    def _hold_if_too_close(
+        self, last: np.ndarray, q: np.ndarray, dt_s: float, planner: Bases, solution: np.ndarray
+    ) -> np.ndarray | None:
         """Two arms: ``q`` would bring two arms too close (and closer). Then every arm moves together on a
         step steered off the pair (``ArmContact.steer``, within the guard's bound: they slide along it or
         apart), or, where none passes, holds ``last``; the guard, the limiter and the heading planner go on from
@@ -171,7 +173,8 @@ class CommandPath:
             out[self.diff_q] = last[self.diff_q]  # a diff-drive base's step off its arc: no; it holds
             if steered is not None and self.contact.too_close(last, out) is not None:
                 out = last.copy()
-        self._go_on_from(out, planner)
+        pace = steered is not None and self.contact.clear(solution)
+        self._go_on_from(out, planner, None, self._pace(out - last, dt_s) if pace else None)
         self._log_once(
             hit.pair,
             "arms too close: every arm %s: %s (this pair is logged once; holds counted)",
@@ -180,7 +183,9 @@ class CommandPath:
         )
         return out
 
-    def _hold_if_self_contact(self, last: np.ndarray, q: np.ndarray, dt_s: float, planner: Bases) -> np.ndarray | None:
+    def _hold_if_self_contact(
+        self, last: np.ndarray, q: np.ndarray, dt_s: float, planner: Bases, solution: np.ndarray
+    ) -> np.ndarray | None:
         """With the arm-contact check: ``q`` would bring a tabulated pair of an arm's own links under the minimum
         and closer. Then the step goes on steered off the pair in its two joints (``SelfContact.steer``, within
         the guard's bound: the pair slides along or apart, the other joints as commanded) if that passes both
@@ -203,7 +208,9 @@ class CommandPath:
         # each one made every arm crawl (jerk-limited from rest, ~0.02 rad in the 0.1 s to the next one) and lag
         # D's teleop solution by up to 2 rad
         lim = self.limited_q
-        self._go_on_from(out, planner, None if steered is None else out[lim] != q[lim])
+        moved = None if steered is None else out[lim] != q[lim]
+        pace = steered is not None and self.self_contact.clear(solution)
+        self._go_on_from(out, planner, moved, self._pace(out - last, dt_s) if pace else None)
         self._log_once(
             f"{hit.arm}/{hit.pair}",
             "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
@@ -212,14 +219,26 @@ class CommandPath:
         )
         return out
 
-    def _go_on_from(self, out: np.ndarray, planner: Bases, moved: np.ndarray | None = None) -> None:
-        """A held or steered command ``out``: the guard, the limiter (at rest, or only the ``moved`` limited
-        joints) and the heading planner go on from it."""
+    def _go_on_from(
+        self, out: np.ndarray, planner: Bases, moved: np.ndarray | None = None, v: np.ndarray | None = None
+    ) -> None:
+        """A held or steered command ``out``: the guard, the limiter (every limited joint, or only the ``moved``
+        ones; at rest, or at the steered step's velocity ``v``) and the heading planner go on from it."""
         self.guard.moved_to(out[self.guard_idx])
         if self.limiter is not None:
-            self.limiter.hold(out[self.limited_q], moved)
+            self.limiter.hold(out[self.limited_q], moved, v)
         if len(self.diff_q):
             planner.bases_at(out)
+
+    def _pace(self, step: np.ndarray, dt_s: float) -> np.ndarray:
+        """The limited joints' velocity over a steered ``step`` (the cell's q) of ``dt_s``: they go on at it where
+        the solution lies clear of the check's pairs. The pair is then in the way, not where the arms are sent:
+        from rest after each steered step, they crawled along it (one synchronised limiter problem: the jerk
+        limit let them move microradians before the next steer) and a cell could stay held for ever (an arm
+        turned and flipped by the upside-down attack, sent home). Where the solution itself is under the minimum
+        (A and D on the trios' teleop), from rest keeps the arms at the pair nearest it; at the step's pace they
+        slid along it past that point (ur5_trio A teleop: the tools 138 mm off the solution's, 83 from rest)."""
+        return step[self.limited_q] / dt_s
 
     def _step_bound(self, dt_s: float) -> np.ndarray:
         """The velocity guard's bound on a step of ``dt_s``, per joint of the cell (joints the guard does not see,

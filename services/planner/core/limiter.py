@@ -329,16 +329,23 @@ class JointLimiter:
             return True
         return self._plan_brake(p, v, a)
 
-    def hold(self, q: np.ndarray, joints: np.ndarray | None = None) -> None:
+    def hold(self, q: np.ndarray, joints: np.ndarray | None = None, v: np.ndarray | None = None) -> None:
         """Go on from ``q`` at rest (something after the limiter, the velocity guard, cut the command). ``joints``
-        (bool, n): only those go on from ``q`` at rest, the others keep their state and history (a step steered in
+        (bool, n): only those go on from ``q``, the others keep their state and history (a step steered in
         a few joints: restarting every joint from rest after each one made every arm crawl); before a first step,
-        or without ``joints``, every joint does."""
+        or without ``joints``, every joint does. ``v`` (n): they go on at that velocity (clipped into the
+        velocity limits), not at rest (command_path.py: a step steered off a pair that lies in the way)."""
+        if v is not None and (np.shape(v) != (self.n,) or not np.all(np.isfinite(v))):
+            raise ValueError(f"v must be {self.n} finite numbers")
         if joints is None or self.q is None:
             self.reset(q)
-            return
-        self.q, self.v, self.a = self.q.copy(), self.v.copy(), self.a.copy()
-        self.q[joints], self.v[joints], self.a[joints] = np.asarray(q, dtype=float)[joints], 0.0, 0.0
+            if v is None:
+                return
+            joints = np.ones(self.n, dtype=bool)
+        self.q, self.v, self.a = np.array(self.q, dtype=float), self.v.copy(), self.a.copy()
+        self.q[joints], self.a[joints] = np.asarray(q, dtype=float)[joints], 0.0
+        lim = self.v_max[joints]
+        self.v[joints] = 0.0 if v is None else np.clip(np.asarray(v, dtype=float)[joints], -lim, lim)
 
     def target_derivatives(
         self, q_target: np.ndarray, dt: float, window: int | None = None
