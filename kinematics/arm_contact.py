@@ -107,6 +107,7 @@ class ArmContact:
         self._of_arm = {arm.name: self._all[moved[a][ends[0]] | moved[a][ends[1]]] for a, arm in enumerate(cell.arms)}
         self._now = np.empty(len(self._all))
         self._next = np.empty(len(self._all))
+        self._way = np.empty(len(self._all))
         self.names = [f"{self.caps.names[i]}-{self.caps.names[j]}" for i, j in self._all]
         # Compiled (or loaded from numba's cache) here, not at the first command: a simulator whose first check
         # took a second then found every arm's newest command a second's motion from its start and refused it.
@@ -141,16 +142,15 @@ class ArmContact:
         if arm is not None:
             return self._closer(q_now, q_next, self._of_arm[arm])
         # A pair at (one arm's next, the other's now) is no nearer than at both next less how far the other's
-        # capsules moved (a segment's points move no further than its ends): only where some pair is that near
-        # can an order of the commands bring it under the minimum.
-        self.model.fill_pairs(q_now, self._all[:1], np.inf, self._now[:1])
-        w_now = self.model.world.copy()
-        self.model.fill_pairs(q_next, self._all[:1], np.inf, self._now[:1])
-        moved = float(np.sqrt(np.max(((self.model.world - w_now).reshape(-1, 3) ** 2).sum(axis=1))))
-        hit = self._closer(q_now, q_next, self._all, self.min_distance + moved)
+        # capsules moved (a segment's points move no further than its ends), and on one arm's way there no nearer
+        # than that less how far its own moved: only where some pair is within twice the furthest move can an
+        # order of the commands bring it under the minimum.
+        moved = self._moved(q_now, q_next)
+        near_m = self.min_distance + 2.0 * moved
+        hit = self._closer(q_now, q_next, self._all, near_m, moved)
         if hit is not None or moved == 0.0:
             return hit
-        near = self._next[: len(self._all)] < self.min_distance + moved
+        near = self._next[: len(self._all)] < near_m
         if not near.any():
             return None
         caps = np.unique(self._all[near])
@@ -169,27 +169,69 @@ class ArmContact:
                 return hit
         return None
 
+    def _moved(self, q_a: np.ndarray, q_b: np.ndarray) -> float:
+        """How far the furthest capsule end moves from ``q_a`` to ``q_b`` [m] (one pair's distance: its kinematics)."""
+        self.model.fill_pairs(q_a, self._all[:1], np.inf, self._now[:1])
+        w_a = self.model.world.copy()
+        self.model.fill_pairs(q_b, self._all[:1], np.inf, self._now[:1])
+        return _furthest(w_a, self.model.world)
+
     def _closer(
-        self, q_now: np.ndarray, q_next: np.ndarray, pairs: np.ndarray, far: float | None = None
+        self,
+        q_now: np.ndarray,
+        q_next: np.ndarray,
+        pairs: np.ndarray,
+        far: float | None = None,
+        moved: float | None = None,
     ) -> TooClose | None:
-        """The pair of ``pairs`` under the minimum at ``q_next`` and closer than at ``q_now`` (the nearest), or
-        None; ``self._next`` keeps the distances at ``q_next`` (bounds past ``far``, default the minimum)."""
+        """The pair of ``pairs`` under the minimum and closer than at ``q_now`` at ``q_next`` or on the way there
+        (the nearest at the first configuration where one is), or None; ``self._next`` keeps the distances at
+        ``q_next`` (bounds past ``far``, default the minimum). ``moved``: ``_moved(q_now, q_next)`` if known."""
         d_next = self._next[: len(pairs)]
         self.model.fill_pairs(q_next, pairs, self.min_distance if far is None else far, d_next)
+        if moved is None:  # the kinematics at q_next are the fill's: one more pass, at q_now
+            w_next = self.model.world.copy()
+            self.model.fill_pairs(q_now, self._all[:1], np.inf, self._way[:1])
+            moved = _furthest(w_next, self.model.world)
+        # Two capsules close by at most twice the furthest move. Checked at points along the joints' straight way
+        # no more than the minimum's worth of closing apart, a pair cannot pass under it (or through the other)
+        # between two of them: at the ends alone, a command after a 50 ms pause, 0.3 m of capsule motion at the
+        # velocity bound, could take a link through another arm's. (The ends' move bounds the way's to second
+        # order in the step: a few mm at the guard's 50 ms.)
+        n = int(np.ceil(2.0 * moved / self.min_distance))
+        d_now: np.ndarray | None = None
+        if n > 1:
+            d_way = self._way[: len(pairs)]
+            for k in range(1, n):
+                self.model.fill_pairs(q_now + (q_next - q_now) * (k / n), pairs, self.min_distance, d_way)
+                under = np.flatnonzero(d_way < self.min_distance)
+                if not len(under):
+                    continue
+                if d_now is None:
+                    d_now = self._now[: len(pairs)]
+                    self.model.fill_pairs(q_now, pairs, np.inf, d_now)
+                hit = self._hit(pairs, under, d_now, d_way)
+                if hit is not None:
+                    return hit
         under = np.flatnonzero(d_next < self.min_distance)
         if not len(under):
             return None
-        d_now = self._now[: len(pairs)]
-        self.model.fill_pairs(q_now, pairs, np.inf, d_now)  # exact: the refusal says how far apart they are
-        closer = under[d_next[under] < d_now[under]]
+        if d_now is None:
+            d_now = self._now[: len(pairs)]
+            self.model.fill_pairs(q_now, pairs, np.inf, d_now)  # exact: the refusal says how far apart they are
+        return self._hit(pairs, under, d_now, d_next)
+
+    def _hit(self, pairs: np.ndarray, under: np.ndarray, d_now: np.ndarray, d_then: np.ndarray) -> TooClose | None:
+        """Of the ``under`` pairs, the nearest at ``d_then`` of those closer than at ``d_now``, or None."""
+        closer = under[d_then[under] < d_now[under]]
         if not len(closer):
             return None
-        k = int(closer[np.argmin(d_next[closer])])
+        k = int(closer[np.argmin(d_then[closer])])
         i, j = pairs[k]
         arms = tuple(self._owner(int(c)) for c in (i, j))
         name = f"{self.caps.names[i]}-{self.caps.names[j]}"
         return TooClose(
-            name, (arms[0], arms[1]), float(d_now[k]), float(d_next[k]), self.min_distance, (int(i), int(j))
+            name, (arms[0], arms[1]), float(d_now[k]), float(d_then[k]), self.min_distance, (int(i), int(j))
         )
 
     def steer(self, q_now: np.ndarray, q_next: np.ndarray, bound: np.ndarray, tries: int = 4) -> np.ndarray | None:
@@ -227,6 +269,11 @@ class ArmContact:
     def _owner(self, c: int) -> str:
         a = int(self.caps.arm[c])
         return self.cell.arms[a].name if a >= 0 else self.caps.names[c].split("/", 1)[0] + " base"
+
+
+def _furthest(w_a: np.ndarray, w_b: np.ndarray) -> float:
+    """The furthest any capsule end moved between two of the model's world arrays [m]."""
+    return float(np.sqrt(np.max(((w_b - w_a).reshape(-1, 3) ** 2).sum(axis=1))))
 
 
 __all__ = ["ArmContact", "TooClose", "inter_arm_capsules"]

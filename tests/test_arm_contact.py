@@ -254,3 +254,69 @@ def test_a_step_blocked_by_a_pair_is_steered_along_or_off_it_within_the_bound():
         assert np.all(np.abs(out - q) <= bound * (1 + 1e-9))
         assert contact.distances(out).min() >= min(contact.distances(q).min(), contact.min_distance)
         assert not np.array_equal(out, q)
+
+
+# ur5_trio: a step of the velocity bound over 50 ms (the guard's longest credit) whose ends keep every pair at or
+# over the minimum, while on the way ur5_0's wrist_3 passes 25.3 mm from ur5_1's wrist_1 (31.8 mm now, 38.7 at the
+# end): found by random search; at its ends alone the check let it through
+# fmt: off
+TUNNEL_NOW = [-0.41169, -0.519036, 0.492587, -1.962201, -2.124564, -0.851916, -0.307673, -1.392228, 2.120718,
+              -1.444114, -2.26937, 0.539829, 1.851309, -1.778602, 2.334422, -3.238925, -2.020158, -0.655805]
+TUNNEL_NEXT = [-0.405282, -0.504163, 0.372037, -1.81164, -1.984487, -0.886137, -0.406826, -1.537296, 1.968495,
+               -1.600955, -2.425174, 0.480168, 1.984146, -1.661997, 2.312276, -3.162462, -2.175384, -0.556105]
+# fmt: on
+
+
+def _way_hits(contact: ArmContact, q_now: np.ndarray, q_next: np.ndarray, points: int = 40) -> list[tuple]:
+    """(t, pair, mm) where a pair is under the minimum and closer than at ``q_now`` on the joints' straight way."""
+    d_now = contact.distances(q_now)
+    hits = []
+    for t in np.linspace(0.0, 1.0, points + 2)[1:-1]:
+        d = contact.distances(q_now + (q_next - q_now) * t)
+        for p in np.flatnonzero((d < contact.min_distance) & (d < d_now)):
+            hits.append((round(float(t), 3), contact.names[p], round(float(d[p]) * 1e3, 1)))
+    return hits
+
+
+def test_a_step_that_passes_a_pair_under_the_minimum_on_the_way_is_refused():
+    """Checked at its ends alone, a long step (a command after a pause) could take a link under the minimum, or
+    through another arm's, between them; the check follows the joints' straight way in moves of at most the
+    minimum's worth of closing, and refuses it, naming the pair."""
+    cell = CellModel.load("ur5_trio")
+    contact = ArmContact(cell)
+    q_now, q_next = np.array(TUNNEL_NOW), np.array(TUNNEL_NEXT)
+    ends = contact.distances(q_now), contact.distances(q_next)
+    assert ((ends[1] >= contact.min_distance) | (ends[1] >= ends[0])).all()  # the ends alone pass
+    assert any(pair == "ur5_0/wrist_3_link_2-ur5_1/wrist_1_link" for _, pair, _ in _way_hits(contact, q_now, q_next))
+    hit = contact.too_close(q_now, q_next)
+    assert hit is not None and hit.then < contact.min_distance <= hit.now, hit
+    assert set(hit.arms) <= {"ur5_0", "ur5_1"}
+    assert contact.steer(q_now, q_next, np.full(cell.nq, 0.2)) is None or not _way_hits(
+        contact, q_now, contact.steer(q_now, q_next, np.full(cell.nq, 0.2))
+    )
+
+
+@pytest.mark.parametrize("name", ["ur5_trio", "yumi_pair"])
+def test_what_the_check_lets_through_keeps_every_pair_out_on_the_way_too(name):
+    """Random steps of the velocity bound over 50 ms from configurations with a pair within 0.25 m: every one the
+    check lets through keeps every pair at or over the minimum, or no closer than now, at 40 points on its way
+    (checked at the ends alone, 2 of 1204 such ur5_trio steps and 5 of 1321 yumi_pair ones did not)."""
+    cell = CellModel.load(name)
+    contact = ArmContact(cell)
+    v = np.empty(cell.nq)
+    for a in cell.arms:
+        v[a.q_idx] = a.velocity
+    rng = np.random.default_rng(7)
+    checked = refused = 0
+    while checked < 800:
+        q = np.clip(cell.rest_q + rng.normal(0.0, 0.8, cell.nq), cell.lower, cell.upper)
+        d = contact.distances(q)
+        if d.min() < contact.min_distance or d.min() > 0.25:
+            continue
+        nxt = np.clip(q + rng.uniform(-1.0, 1.0, cell.nq) * v * 0.05, cell.lower, cell.upper)
+        checked += 1
+        if contact.too_close(q, nxt) is not None:
+            refused += 1
+            continue
+        assert not _way_hits(contact, q, nxt), (q.tolist(), nxt.tolist())
+    assert 0 < refused < checked
