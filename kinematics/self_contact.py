@@ -221,6 +221,38 @@ def closer_pair(
     return best
 
 
+@nb.njit(cache=True)
+def closer_pair_on_way(
+    q_now: np.ndarray,
+    q_next: np.ndarray,
+    qa: np.ndarray,
+    qb: np.ndarray,
+    table: np.ndarray,
+    tables: np.ndarray,
+    start: float,
+    step: float,
+    min_distance: np.ndarray,
+    d_now: np.ndarray,
+    d_next: np.ndarray,
+    slope: float,
+    closest: float,
+) -> int:
+    """``closer_pair`` at ``q_next`` and at points on the joints' straight way there, no further apart than
+    ``closest`` [m] of distance change at ``slope`` [m/rad]: the first pair found, ``d_next`` at its point."""
+    turn = 0.0
+    for p in range(qa.shape[0]):
+        turn = max(turn, abs(q_next[qa[p]] - q_now[qa[p]]), abs(q_next[qb[p]] - q_now[qb[p]]))
+    n = max(int(np.ceil(slope * turn / closest)), 1)
+    q = q_next.copy()
+    for i in range(1, n):
+        for j in range(q.shape[0]):
+            q[j] = q_now[j] + (q_next[j] - q_now[j]) * (i / n)
+        k = closer_pair(q_now, q, qa, qb, table, tables, start, step, min_distance, d_now, d_next)
+        if k >= 0:
+            return k
+    return closer_pair(q_now, q_next, qa, qb, table, tables, start, step, min_distance, d_now, d_next)
+
+
 def distances(pairs: CellSelfPairs, q: np.ndarray) -> np.ndarray:
     """Every pair's distance [m] at the cell's configuration ``q`` (nq,)."""
     d, ga, gb = np.empty(pairs.n_pairs), np.empty(pairs.n_pairs), np.empty(pairs.n_pairs)
@@ -270,6 +302,14 @@ class SelfContact:
             self._subsets[arm.name] = self._subset(np.flatnonzero(pairs.arm == a))
         self._now = np.empty(pairs.n_pairs)
         self._next = np.empty(pairs.n_pairs)
+        # How fast a pair's distance can change with its joints [m/rad, both joints' shares]: the table's
+        # steepest node-to-node slope along each angle, times 1.25 for the splines' overshoot between nodes.
+        slope = 0.0
+        for t in pairs.tables:
+            slope = max(slope, float(np.max(np.abs(np.diff(t, axis=0, append=t[:1]))) / pairs.step) +
+                        float(np.max(np.abs(np.diff(t, axis=1, append=t[:, :1]))) / pairs.step))  # fmt: skip
+        self._slope = 1.25 * slope
+        self._closest = float(self.min_distance.min()) if pairs.n_pairs else 1.0
         # Compiled (or loaded from numba's cache) here, not at the first command (kinematics/arm_contact.py: a
         # consumer whose first check took a second refused the commands that came meanwhile).
         self.checks = 0
@@ -332,9 +372,11 @@ class SelfContact:
         if not len(idx):
             return None
         p = self.pairs
-        k = closer_pair(
+        # on the way too, at points apart by at most the minimum's worth of the distance's change: a long step
+        # (after a pause) could pass a pair under it between its ends
+        k = closer_pair_on_way(
             np.asarray(q_now, dtype=np.float64), np.asarray(q_next, dtype=np.float64), qa, qb, table, p.tables,
-            p.start, p.step, mins, self._now, self._next,
+            p.start, p.step, mins, self._now, self._next, self._slope, self._closest,
         )  # fmt: skip
         if k < 0:
             return None
@@ -350,6 +392,7 @@ __all__ = [
     "SelfTooClose",
     "cell_self_pairs",
     "closer_pair",
+    "closer_pair_on_way",
     "distances",
     "pair_distances",
     "robot_table",

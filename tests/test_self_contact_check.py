@@ -200,10 +200,15 @@ def test_the_simulators_inbox_refuses_an_arm_driven_into_its_own_links(tmp_path,
         q0 = obs.measured()
         near = _at(ur5, -60.0, q0)[arm.q_idx]
         start = q0[arm.q_idx]
-        n = int(np.ceil(np.max(np.abs(near - start)) / 0.02))  # 0.02 rad a command: an eighth of the bound
-        for k in range(1, n + 1):
-            pub.put(command(pub, arm, start + (near - start) * k / n))
-            until(lambda: False, timeout=0.01)
+        turned = start.copy()
+        turned[3] = near[3]
+        # wrist_1 first, then wrist_2: 5.7 mm apart at the closest (the straight way dips to 0.3 mm, under the
+        # minimum: the check, which follows each command's way since session 17, refuses it)
+        for a, b in ((start, turned), (turned, near)):
+            n = int(np.ceil(np.max(np.abs(b - a)) / 0.02))  # 0.02 rad a command: an eighth of the bound
+            for k in range(1, n + 1):
+                pub.put(command(pub, arm, a + (b - a) * k / n))
+                until(lambda: False, timeout=0.01)
         assert until(lambda: np.abs(obs.measured()[arm.q_idx] - near).max() < 2e-3, timeout=30), obs.measured()
         assert obs.simulator and not obs.simulator[-1].refused
         into = _at(ur5, -55.0, q0)[arm.q_idx]
@@ -228,3 +233,17 @@ def test_the_simulators_inbox_refuses_an_arm_driven_into_its_own_links(tmp_path,
     assert set(diag.refused) == {"self_contact"}, diag.refused
     assert "self_contact" in err and PAIR in err and "ur5_0" in err
     print(f"\nrefused {diag.refused}, largest joint motion while refused {moved:.2e} rad; {diag.last_refusal}")
+
+
+def test_a_step_whose_way_passes_the_pair_under_the_minimum_is_refused_though_its_ends_are_clear(ur5):
+    """ur5_0's straight way from rest to wrist_1 -270 deg, wrist_2 -60 deg takes its wrist_2 0.3 mm from its
+    forearm: a step over that dip whose ends are both over the 3 mm minimum is refused (checked at its ends alone
+    it passed)."""
+    check = SelfContact(ur5)
+    k = check.names.index("ur5_0/" + PAIR)
+    rest, near = ur5.rest_q.copy(), _at(ur5, -60.0)
+    a, b = rest + (near - rest) * 0.84, rest + (near - rest) * 0.99
+    way = [check.distances(a + (b - a) * t)[k] for t in np.linspace(0.0, 1.0, 201)]
+    assert min(check.distances(a)[k], check.distances(b)[k]) > 3e-3 > min(way)
+    hit = check.too_close(a, b)
+    assert hit is not None and hit.pair == PAIR and hit.then < 3e-3, hit
