@@ -162,6 +162,9 @@ def test_the_newest_command_may_span_the_superseded_ones_but_no_more_than_the_ti
     arm = cell.arms[0]
     bound = arm.velocity * inbox.max_step_s
     direction = np.where(arm.rest_q < (arm.lower + arm.upper) / 2, 1.0, -1.0)  # towards the middle: room to move
+    # not turning about the first joint: on the ring that takes ur5_0's wrist_1 through ur5_1's wrist_3 on the way
+    # (capsules 51 mm deep; 319 mm apart before, 38 after), which the contact check refuses
+    direction[0] = 0.0
 
     def cmd(seq: int, q: np.ndarray) -> JointCommand:
         names = list(arm.joint_names)
