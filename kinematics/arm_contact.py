@@ -1,7 +1,8 @@
 """Arm against arm: the capsules (kinematics/capsules.py) of different arms, and of an arm and another robot's base,
 kept apart. A move is refused if it brings a watched pair under the cell's minimum (``arm_contact.min_distance_m``,
-else its robot kinds' default, schemas/cell.py) AND closer than the pair is now; a move that takes every pair under
-it no closer always passes, so arms that came close can be led out. The simulator's command inbox checks each
+else its robot kinds' default, schemas/cell.py) AND closer than the pair is now, at its end or anywhere on the
+joints' straight way there; a move that takes every pair under it no closer always passes, so arms that came close
+can be led out. The simulator's command inbox checks each
 arm's command against the others' last applied ones (kinematics/command_check.py); the planner checks every arm's
 next command together before it is published (services/planner/service.py). Distances are
 capsule_kernels.pair_distances', compiled; a pair whose capsules' bounding spheres are further apart than the

@@ -284,10 +284,10 @@ class SelfTooClose:
 class SelfContact:
     """An arm against its own links, the rule of kinematics/arm_contact.py on the tabulated pairs:
     ``check.too_close(q_now, q_next, arm=None)`` is the pair ``q_next`` brings under its arm's minimum (the cell's
-    ``arm_contact.self_min_distance_m``, else its robot kind's, schemas/cell.py) AND closer than at ``q_now``, or
-    None; moving apart, or no closer, always passes. ``arm``: that arm's pairs only (a consumer's check of its
-    command); None: every arm's. A pair reads its own arm's two joints only, so arms' commands cannot interact here
-    and the order a consumer applies them in does not matter."""
+    ``arm_contact.self_min_distance_m``, else its robot kind's, schemas/cell.py) AND closer than at ``q_now``, at
+    ``q_next`` or on the joints' straight way there, or None; moving apart, or no closer, always passes. ``arm``:
+    that arm's pairs only (a consumer's check of its command); None: every arm's. A pair reads its own arm's two
+    joints only, so arms' commands cannot interact here and the order a consumer applies them in does not matter."""
 
     def __init__(self, cell: CellModel):
         self.pairs = pairs = cell_self_pairs(cell)

@@ -236,7 +236,7 @@ class CommandPath:
         from rest after each steered step, they crawled along it (one synchronised limiter problem: the jerk
         limit let them move microradians before the next steer) and a cell could stay held for ever (an arm
         turned and flipped by the upside-down attack, sent home). Where the solution itself is under the minimum
-        (A and D on the trios' teleop), from rest keeps the arms at the pair nearest it; at the step's pace they
+        (A's teleop on the trios), from rest keeps the arms at the pair nearest it; at the step's pace they
         slid along it past that point (ur5_trio A teleop: the tools 138 mm off the solution's, 83 from rest)."""
         return step[self.limited_q] / dt_s
 
