@@ -340,7 +340,9 @@ def test_the_live_view_serves_foxglove_messages_a_late_client_can_draw(tmp_path,
 
 async def _foxglove_client(url: str, want: tuple[str, ...], then) -> list[tuple[str, str]]:
     """Foxglove's WebSocket protocol by hand: read the advertisement, subscribe to the channels whose topics
-    start with ``want``, call ``then()``, collect (schema name, JSON text) until every channel has sent."""
+    start with ``want``, call ``then()``, collect (schema name, JSON text) until every channel has sent and then
+    none for a second (stopping at the first of each, the check once saw 40 of the 43 frames: the handle targets'
+    had not come yet)."""
     import websockets
 
     out: list[tuple[str, str]] = []
@@ -355,8 +357,14 @@ async def _foxglove_client(url: str, want: tuple[str, ...], then) -> list[tuple[
         by_sub = {s["id"]: channels[s["channelId"]] for s in subs}
         then()
         topics_seen: set[str] = set()
-        while len(topics_seen) < len(channels):
-            msg = await asyncio.wait_for(ws.recv(), 10)
+        while True:
+            every = len(topics_seen) == len(channels)
+            try:
+                msg = await asyncio.wait_for(ws.recv(), 1.0 if every else 10)
+            except TimeoutError:
+                if every:
+                    break
+                raise
             if isinstance(msg, bytes) and msg[0] == 0x01:
                 (sub,) = struct.unpack_from("<I", msg, 1)
                 ch = by_sub[sub]
