@@ -40,6 +40,7 @@ class Recovery:
 
 
 def upside_down(cell: CellModel) -> pin.SE3:
+    """The consumer attacks' payload target: the home grasp turned half a turn about y."""
     home = cell.home
     return pin.SE3(home.rotation @ pin.AngleAxis(np.pi, np.array([0.0, 1.0, 0.0])).matrix(), home.translation)
 
@@ -50,16 +51,17 @@ def run(
     svc = PlannerService(PlannerServiceConfig(cell=cell.config.name), cell=cell)
     svc.settle(cell.rest_q, payload=cell.home, stamp_ns=0)
     rng = np.random.default_rng(seed)
-    clock = {"ns": 0}
+    now_ns = 0
 
     def step(pose: pin.SE3) -> np.ndarray:
+        nonlocal now_ns
         dt = (1.0 + jitter * abs(rng.standard_normal())) / rate_hz
-        clock["ns"] += round(dt * 1e9)
-        svc.planner.step(pose, dt, svc._base_dt(clock["ns"]))
-        return svc.next_command(clock["ns"])[0]
+        now_ns += round(dt * 1e9)
+        svc.planner.step(pose, dt, svc._base_dt(now_ns))
+        return svc.next_command(now_ns)[0]
 
     bad, home = upside_down(cell), cell.home
-    while svc.behind and clock["ns"] < limit_s * 1e9:  # the start walk from rest onto the grasp, as live
+    while svc.behind and now_ns < limit_s * 1e9:  # the start walk from rest onto the grasp, as live
         step(home)
     frames = 0
     while svc.contact_holds == 0 and frames < rate_hz * limit_s:
@@ -68,12 +70,12 @@ def run(
     attack_s = frames / rate_hz
     for _ in range(round(rate_hz * extra_s)):
         step(bad)
-    t0, back = clock["ns"], None
+    t0, back = now_ns, None
     q = np.asarray(svc.q_command)
-    while clock["ns"] - t0 < limit_s * 1e9:
+    while now_ns - t0 < limit_s * 1e9:
         q = step(home)
         if not svc.behind:
-            back = (clock["ns"] - t0) * 1e-9
+            back = (now_ns - t0) * 1e-9
             break
     solution = svc.planner.q
     assert solution is not None

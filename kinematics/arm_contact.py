@@ -172,10 +172,13 @@ class ArmContact:
 
     def _moved(self, q_a: np.ndarray, q_b: np.ndarray) -> float:
         """How far the furthest capsule end moves from ``q_a`` to ``q_b`` [m] (one pair's distance: its kinematics)."""
-        self.model.fill_pairs(q_a, self._all[:1], np.inf, self._now[:1])
-        w_a = self.model.world.copy()
-        self.model.fill_pairs(q_b, self._all[:1], np.inf, self._now[:1])
-        return _furthest(w_a, self.model.world)
+        self.model.fill_pairs(q_a, self._all[:1], np.inf, self._way[:1])
+        return self._moved_from(self.model.world.copy(), q_b)
+
+    def _moved_from(self, world: np.ndarray, q: np.ndarray) -> float:
+        """How far the furthest capsule end is at ``q`` from where it is in ``world`` (the model's, copied) [m]."""
+        self.model.fill_pairs(q, self._all[:1], np.inf, self._way[:1])
+        return float(np.sqrt(np.max(((self.model.world - world).reshape(-1, 3) ** 2).sum(axis=1))))
 
     def _closer(
         self,
@@ -191,9 +194,7 @@ class ArmContact:
         d_next = self._next[: len(pairs)]
         self.model.fill_pairs(q_next, pairs, self.min_distance if far is None else far, d_next)
         if moved is None:  # the kinematics at q_next are the fill's: one more pass, at q_now
-            w_next = self.model.world.copy()
-            self.model.fill_pairs(q_now, self._all[:1], np.inf, self._way[:1])
-            moved = _furthest(w_next, self.model.world)
+            moved = self._moved_from(self.model.world.copy(), q_now)
         # Two capsules close by at most twice the furthest move. Checked at points along the joints' straight way
         # no more than the minimum's worth of closing apart, a pair cannot pass under it (or through the other)
         # between two of them: at the ends alone, a command after a 50 ms pause, 0.3 m of capsule motion at the
@@ -270,11 +271,6 @@ class ArmContact:
     def _owner(self, c: int) -> str:
         a = int(self.caps.arm[c])
         return self.cell.arms[a].name if a >= 0 else self.caps.names[c].split("/", 1)[0] + " base"
-
-
-def _furthest(w_a: np.ndarray, w_b: np.ndarray) -> float:
-    """The furthest any capsule end moved between two of the model's world arrays [m]."""
-    return float(np.sqrt(np.max(((w_b - w_a).reshape(-1, 3) ** 2).sum(axis=1))))
 
 
 __all__ = ["ArmContact", "TooClose", "inter_arm_capsules"]

@@ -253,6 +253,16 @@ def closer_pair_on_way(
     return closer_pair(q_now, q_next, qa, qb, table, tables, start, step, min_distance, d_now, d_next)
 
 
+def steepest(pairs: CellSelfPairs) -> float:
+    """How fast a pair's distance can change with its two joints [m/rad, both joints' shares summed]: the tables'
+    steepest node-to-node slope along each angle, times 1.25 for the splines' overshoot between nodes."""
+    slope = 0.0
+    for t in pairs.tables:
+        along = [np.abs(np.diff(t, axis=ax, append=np.take(t, [0], axis=ax))).max() / pairs.step for ax in (0, 1)]
+        slope = max(slope, float(sum(along)))
+    return 1.25 * slope
+
+
 def distances(pairs: CellSelfPairs, q: np.ndarray) -> np.ndarray:
     """Every pair's distance [m] at the cell's configuration ``q`` (nq,)."""
     d, ga, gb = np.empty(pairs.n_pairs), np.empty(pairs.n_pairs), np.empty(pairs.n_pairs)
@@ -302,13 +312,7 @@ class SelfContact:
             self._subsets[arm.name] = self._subset(np.flatnonzero(pairs.arm == a))
         self._now = np.empty(pairs.n_pairs)
         self._next = np.empty(pairs.n_pairs)
-        # How fast a pair's distance can change with its joints [m/rad, both joints' shares]: the table's
-        # steepest node-to-node slope along each angle, times 1.25 for the splines' overshoot between nodes.
-        slope = 0.0
-        for t in pairs.tables:
-            slope = max(slope, float(np.max(np.abs(np.diff(t, axis=0, append=t[:1]))) / pairs.step) +
-                        float(np.max(np.abs(np.diff(t, axis=1, append=t[:, :1]))) / pairs.step))  # fmt: skip
-        self._slope = 1.25 * slope
+        self._slope = steepest(pairs)
         self._closest = float(self.min_distance.min()) if pairs.n_pairs else 1.0
         # Compiled (or loaded from numba's cache) here, not at the first command (kinematics/arm_contact.py: a
         # consumer whose first check took a second refused the commands that came meanwhile).
@@ -396,5 +400,6 @@ __all__ = [
     "distances",
     "pair_distances",
     "robot_table",
+    "steepest",
     "table_distance",
 ]

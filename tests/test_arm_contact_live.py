@@ -7,12 +7,12 @@ pybullet (the simulator's meshes); home targets then bring the arms back onto th
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 import pybullet
 import pytest
 from support import until
 from test_consumer_attacks import CELL, _stream, live_cell, stop
 
+from analysis.contact_recovery import upside_down as attack_pose
 from kinematics.cell_model import CellModel
 from services.simulator.world import World
 
@@ -32,7 +32,7 @@ def _arm_contacts(world: World, q: np.ndarray) -> int:
 def test_an_upside_down_target_holds_the_arms_apart_and_they_come_back(tmp_path):
     cell = CellModel.load(CELL)
     home = cell.home
-    upside_down = pin.SE3(home.rotation @ pin.AngleAxis(np.pi, np.array([0.0, 1.0, 0.0])).matrix(), home.translation)
+    upside_down = attack_pose(cell)
     with live_cell(tmp_path, cell) as (sim, planner, obs, targets), World(cell, gravity=False) as world:
         seen = len(obs.history)
         # until the first hold (a slow core takes longer to get the arms there), then a second more of it held

@@ -29,6 +29,7 @@ import pinocchio as pin
 import pytest
 from support import free_port, until
 
+from analysis.contact_recovery import upside_down
 from kinematics.cell_model import CellModel
 from schemas.geometry import Pose
 from schemas.messages import (
@@ -341,12 +342,7 @@ def test_targets_below_the_box_far_away_or_upside_down_leave_the_arms_bounded_an
         took = {}
         for name, bad in [
             ("far", pin.SE3(home.rotation, np.array([1e6, 1e6, 1e6]))),
-            (
-                "upside down",
-                pin.SE3(
-                    home.rotation @ pin.AngleAxis(np.pi, np.array([0.0, 1.0, 0.0])).matrix(), home.translation.copy()
-                ),
-            ),
+            ("upside down", upside_down(cell)),
         ]:
             _stream(targets, bad, 1.0)
             took[name] = _stream(targets, home, 60.0, stop_when=lambda: obs.tool_error_m(home) < 2e-3)

@@ -341,8 +341,8 @@ def test_the_live_view_serves_foxglove_messages_a_late_client_can_draw(tmp_path,
 async def _foxglove_client(url: str, want: tuple[str, ...], then) -> list[tuple[str, str]]:
     """Foxglove's WebSocket protocol by hand: read the advertisement, subscribe to the channels whose topics
     start with ``want``, call ``then()``, collect (schema name, JSON text) until every channel has sent and then
-    none for a second (stopping at the first of each, the check once saw 40 of the 43 frames: the handle targets'
-    had not come yet)."""
+    none for 3 s (stopping at the first of each, the check once saw 40 of the 43 frames; a wait, not a figure: only a
+    delivery stalled over 3 s could end it early)."""
     import websockets
 
     out: list[tuple[str, str]] = []
@@ -360,7 +360,7 @@ async def _foxglove_client(url: str, want: tuple[str, ...], then) -> list[tuple[
         while True:
             every = len(topics_seen) == len(channels)
             try:
-                msg = await asyncio.wait_for(ws.recv(), 1.0 if every else 10)
+                msg = await asyncio.wait_for(ws.recv(), 3.0 if every else 10)
             except TimeoutError:
                 if every:
                     break
