@@ -2,7 +2,8 @@
 the planner's own solutions along a trajectory (circle, scenario D): the consumer's (one arm's command against the
 others' last applied: that arm's pairs; the whole contract of kinematics/command_check.py beside it) and the
 planner's last check (every arm's next command together: every pair). The same for an arm against its own links
-(kinematics/self_contact.py, the ``self_*`` keys; none on a YuMi cell, which has no table), and the whole contract
+(kinematics/self_contact.py: its tables and its capsule pairs, the ``self_*`` keys; none on a YuMi cell, which has
+neither), and the whole contract
 without it, command by command in turn with the one with it. Per cell, the median round of ``rounds`` alternating
 ones; microseconds, perf_counter around each call. Writes the ``arm_contact_us`` key of bench.json.
 """
@@ -50,7 +51,7 @@ def _round(cell: CellModel, contact: ArmContact, own: SelfContact, qs: list[np.n
         t0 = time.perf_counter()
         contact.too_close(prev, q)
         t["planner"].append(time.perf_counter() - t0)
-        if own.n_pairs:
+        if own.watched:
             t0 = time.perf_counter()
             own.too_close(prev, q)
             t["self_planner"].append(time.perf_counter() - t0)
@@ -60,7 +61,7 @@ def _round(cell: CellModel, contact: ArmContact, own: SelfContact, qs: list[np.n
             t0 = time.perf_counter()
             contact.too_close(prev, nxt, a.name)
             t["consumer"].append(time.perf_counter() - t0)
-            if own.n_pairs:
+            if own.watched:
                 t0 = time.perf_counter()
                 own.too_close(prev, nxt, a.name)
                 t["self_consumer"].append(time.perf_counter() - t0)
@@ -85,7 +86,7 @@ def run(cells: tuple[str, ...] = CELLS, frames: int = FRAMES, rounds: int = ROUN
             r = {kind: float(np.median(t) * 1e6) for kind, t in _round(cell, contact, own, qs).items()}
             by[name].append(r)
             mine = (
-                f", own links consumer {r['self_consumer']:.1f} planner {r['self_planner']:.1f}" if own.n_pairs else ""
+                f", own links consumer {r['self_consumer']:.1f} planner {r['self_planner']:.1f}" if own.watched else ""
             )
             log(
                 f"arm contact {name} [{k + 1}/{rounds}]: consumer p50 {r['consumer']:.1f} us (whole contract "
@@ -105,6 +106,7 @@ def run(cells: tuple[str, ...] = CELLS, frames: int = FRAMES, rounds: int = ROUN
             "consumer_contract_without_self_p50_us": mid["contract_no_self"],
             "planner_p50_us": mid["planner"],
             "self_pairs": own.n_pairs,
+            "self_capsule_pairs": 0 if own.capsules is None else own.capsules.n_pairs,
             "self_consumer_p50_us": mid.get("self_consumer"),
             "self_planner_p50_us": mid.get("self_planner"),
             "rounds": rs,

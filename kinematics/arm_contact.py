@@ -11,6 +11,11 @@ minimum gets that bound (it cannot be under it), so most pairs cost a sphere tes
 Pairs: two capsules on different arms (two arms of one YuMi included), an arm's capsule and another robot's base
 capsules (a YuMi's body; a mobile base's move with its joints), and two robots' bases if either moves. An arm and
 its own robot's body are its self pairs, not watched here. ``arm_contact.exclude`` names pairs in contact by design.
+
+An arm against its own links three or more joints apart, and against its own robot's base (``own_link_capsules``;
+``ArmContact(cell, own=True)``, which kinematics/self_contact.py's check includes): the same rule under the
+own-links minimum, for the robot kinds of schemas/cell.py's ``OWN_CAPSULE_KINDS``. Closer pairs along the chain
+are the tables' (kinematics/self_contact.py): their capsules overlap where the meshes do not.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from schemas.cell import OWN_CAPSULE_KINDS
 
 from .capsule_kernels import CapsuleModel
 from .capsules import CellCapsules, cell_capsules
@@ -40,8 +47,9 @@ class TooClose:
     capsules: tuple[int, int] = (-1, -1)
 
     def __str__(self) -> str:
+        who = f"{self.arms[0]} against {self.arms[1]}" if self.arms[0] != self.arms[1] else f"{self.arms[0]}'s own"
         return (
-            f"{self.pair} ({self.arms[0]} against {self.arms[1]}) would be {self.then * 1e3:.1f} mm apart, closer "
+            f"{self.pair} ({who}) would be {self.then * 1e3:.1f} mm apart, closer "
             f"than now ({self.now * 1e3:.1f} mm) and under the {self.min_distance * 1e3:.0f} mm minimum"
         )
 
@@ -82,15 +90,65 @@ def inter_arm_capsules(cell: CellModel) -> CellCapsules:
     )  # fmt: skip
 
 
+# Links this many joints apart along an arm or more are watched as capsules; closer ones are the tables'.
+OWN_JOINTS_APART = 3
+
+
+def own_link_capsules(cell: CellModel) -> CellCapsules:
+    """The watched capsules of the arms of ``OWN_CAPSULE_KINDS`` and the pairs of one arm's own links
+    ``OWN_JOINTS_APART`` or more joints apart, or of an arm's link that far from its own robot's base (the base
+    counts as no joint)."""
+    cfg = cell.config.arm_contact
+    kinds = {r.kind for r in cell.config.robots} & OWN_CAPSULE_KINDS
+    links = sorted({link for kind in kinds for link in cfg.links.get(kind, [])})
+    caps = cell_capsules(cell, links)
+    robot_kind = {r.name: r.kind for r in cell.config.robots}
+    robot_of = [n.split("/", 1)[0] for n in caps.names]
+    depth = []  # a capsule's joints from its robot's base along its arm
+    for k, j in enumerate(caps.joint.tolist()):
+        a = int(caps.arm[k])
+        if a < 0:
+            depth.append(0)
+            continue
+        arm = cell.arms[a]
+        own = list(arm.joint_names[arm.n_base :])
+        depth.append(own.index(cell.model.names[j].split("/", 1)[1]) + 1)
+    excluded = {frozenset(p) for p in cfg.exclude}
+    pairs: list[tuple[int, int, int]] = []
+    for i in range(len(caps.names)):
+        for j in range(i + 1, len(caps.names)):
+            if robot_of[i] != robot_of[j] or robot_kind[robot_of[i]] not in kinds:
+                continue
+            owners = {int(caps.arm[i]), int(caps.arm[j])} - {-1}
+            if len(owners) != 1 or abs(depth[i] - depth[j]) < OWN_JOINTS_APART:
+                continue
+            if frozenset((caps.names[i], caps.names[j])) in excluded:
+                continue
+            pairs.append((i, j, owners.pop()))
+    t = np.array(pairs, dtype=np.int64).reshape(-1, 3)
+    return CellCapsules(
+        caps.joint, caps.a, caps.b, caps.radius, caps.arm, caps.names,
+        np.ascontiguousarray(t[:, 0]), np.ascontiguousarray(t[:, 1]), np.ascontiguousarray(t[:, 2]),
+        np.ones(len(t), dtype=bool),
+    )  # fmt: skip
+
+
 class ArmContact:
     """``contact.too_close(q_now, q_next, arm=None)``: the watched pair ``q_next`` brings under the minimum and
     closer than at ``q_now``, or None. ``arm``: only the pairs that arm's joints move (the others cannot change
-    between the two, every joint but the arm's being the same); None: every pair."""
+    between the two, every joint but the arm's being the same); None: every pair. ``own``: an arm's own links
+    (``own_link_capsules``) under the own-links minimum, not two arms' (check ``n_pairs``: a cell may have none)."""
 
-    def __init__(self, cell: CellModel):
+    def __init__(self, cell: CellModel, own: bool = False):
         self.cell = cell
-        self.min_distance = cell.config.arm_contact_min_m
-        self.caps = inter_arm_capsules(cell)
+        self.own = own
+        if own:
+            kinds = {r.kind for r in cell.config.robots} & OWN_CAPSULE_KINDS
+            self.min_distance = max((cell.config.self_contact_min_m(k) for k in kinds), default=1.0)
+            self.caps = own_link_capsules(cell)
+        else:
+            self.min_distance = cell.config.arm_contact_min_m
+            self.caps = inter_arm_capsules(cell)
         self.model = CapsuleModel(cell, self.caps)
         self._all = self.model.pairs
         model = cell.model
@@ -112,7 +170,8 @@ class ArmContact:
         self.names = [f"{self.caps.names[i]}-{self.caps.names[j]}" for i, j in self._all]
         # Compiled (or loaded from numba's cache) here, not at the first command: a simulator whose first check
         # took a second then found every arm's newest command a second's motion from its start and refused it.
-        self.model.fill_pairs(cell.rest_q, self._all, self.min_distance, self._next)
+        if len(self._all):
+            self.model.fill_pairs(cell.rest_q, self._all, self.min_distance, self._next)
         self.checks = 0
 
     @property
@@ -131,6 +190,8 @@ class ArmContact:
 
     def clear(self, q: np.ndarray) -> bool:
         """No watched pair under the minimum at ``q``."""
+        if not len(self._all):
+            return True
         d = self._next[: len(self._all)]
         self.model.fill_pairs(q, self._all, self.min_distance, d)
         return bool(np.all(d >= self.min_distance))
@@ -140,8 +201,12 @@ class ArmContact:
         (what a consumer applying them one at a time, in any order, would see) each arm's alone against the
         others at either command: the planner's commands then pass every consumer's check."""
         self.checks += 1
+        if not len(self._all):
+            return None
         if arm is not None:
             return self._closer(q_now, q_next, self._of_arm[arm])
+        if self.own:  # a pair moves with one arm's joints only: no order of the arms' commands matters
+            return self._closer(q_now, q_next, self._all)
         # A pair at (one arm's next, the other's now) is no nearer than at both next less how far the other's
         # capsules moved (a segment's points move no further than its ends), and on one arm's way there no nearer
         # than that less how far its own moved: only where some pair is within twice the furthest move can an
@@ -273,4 +338,4 @@ class ArmContact:
         return self.cell.arms[a].name if a >= 0 else self.caps.names[c].split("/", 1)[0] + " base"
 
 
-__all__ = ["ArmContact", "TooClose", "inter_arm_capsules"]
+__all__ = ["OWN_JOINTS_APART", "ArmContact", "TooClose", "inter_arm_capsules", "own_link_capsules"]

@@ -16,8 +16,9 @@ led out. It is looked at last, after every cheaper check passed.
 An arm against its own links (kinematics/self_contact.py): a command is refused ("self_contact") if it would bring
 one of its arm's tabulated pairs (two links two joints apart, e.g. a UR5's forearm and wrist_2, as exact mesh
 distances from a table) under the cell's ``arm_contact.self_min_distance_m`` (else its robot kind's) AND closer
-than they are now; the same rule, so an arm that got close can be led out. Looked at before arm against arm (it
-costs less).
+than they are now; the same rule, so an arm that got close can be led out; the same for its links three or more
+joints apart and against its own base, as capsules (kinematics/arm_contact.py's ``own_link_capsules``; a UR5's).
+Looked at before arm against arm.
 
 No network here; the consumer calls :meth:`CommandCheck.check` for each command it receives.
 """
@@ -93,7 +94,7 @@ class CommandCheck:
         self._q = q0.copy()  # the cell at every arm's last applied command
         self.contact = ArmContact(cell) if arm_contact and len(cell.arms) > 1 else None
         own = SelfContact(cell) if self_contact else None
-        self.self_contact = own if own is not None and own.n_pairs else None
+        self.self_contact = own if own is not None and own.watched else None
         self.accepted = 0
         self.refused: Counter[str] = Counter()
 

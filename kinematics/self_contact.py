@@ -8,8 +8,11 @@ with periodic Catmull-Rom splines (C1: the IK's Newton steps see a continuous gr
 gives it between meshes. The capsules (kinematics/capsules.py) cannot stand in for these pairs: at the UR5's
 nominal grasp its forearm's and wrist_2's capsules overlap where the meshes are 14 mm apart.
 
-Pairs further apart along the chain depend on three joints or more and are not covered here; neither is a robot
-kind without a table (the YuMi: its two arms share one URDF, whose meshes the table script cannot take apart).
+Pairs further apart along the chain depend on three joints or more: :class:`SelfContact` watches them, and an arm
+against its own robot's base, as capsules (kinematics/arm_contact.py's ``own_link_capsules``: far enough apart
+along the chain, their capsules clear each other) under the same minimum, for the robot kinds that have them. A
+robot kind without a table or such capsules is not covered (the YuMi: its two arms share one URDF, whose meshes
+the table script cannot take apart, and its links' capsules overlap its body's where the arms work).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 
 from kinematics import numba_cache  # noqa: F401  (keys numba's cache by all kernel sources)
 
-from .arm_contact import STEER_APART_M
+from .arm_contact import STEER_APART_M, ArmContact, TooClose
 from .cell_model import CellModel
 
 TABLES_DIR = Path(__file__).resolve().parents[1] / "robots" / "self_contact"
@@ -297,9 +300,13 @@ class SelfContact:
     ``arm_contact.self_min_distance_m``, else its robot kind's, schemas/cell.py) AND closer than at ``q_now``, at
     ``q_next`` or on the joints' straight way there, or None; moving apart, or no closer, always passes. ``arm``:
     that arm's pairs only (a consumer's check of its command); None: every arm's. A pair reads its own arm's two
-    joints only, so arms' commands cannot interact here and the order a consumer applies them in does not matter."""
+    joints only, so arms' commands cannot interact here and the order a consumer applies them in does not matter.
+    ``capsules``: the same for links further apart along the chain (module docstring), looked at after the tables;
+    ``n_pairs`` counts the tabulated pairs, ``watched`` whether there is any pair at all."""
 
     def __init__(self, cell: CellModel):
+        far = ArmContact(cell, own=True)
+        self.capsules: ArmContact | None = far if far.n_pairs else None
         self.pairs = pairs = cell_self_pairs(cell)
         self.names = pairs.names
         self.min_distance = np.array(
@@ -331,6 +338,10 @@ class SelfContact:
     def n_pairs(self) -> int:
         return self.pairs.n_pairs
 
+    @property
+    def watched(self) -> bool:
+        return bool(self.pairs.n_pairs) or self.capsules is not None
+
     def distances(self, q: np.ndarray) -> np.ndarray:
         """Every pair's distance [m] at the cell's ``q`` (as ``distances`` above)."""
         return distances(self.pairs, q)
@@ -339,9 +350,19 @@ class SelfContact:
         """A step from ``q_now`` towards ``q_next`` that ``too_close`` lets through, or None: the step less what takes
         the pairs in the way closer (in each pair's own two joints, projected off its distance's gradient at
         ``q_now``, leaving it moving apart by ``STEER_APART_M``, as kinematics/arm_contact.py steers two arms),
-        scaled into ``bound`` (per joint, the velocity guard's). Only the pairs' joints change. Held instead, an arm
+        scaled into ``bound`` (per joint, the velocity guard's). Only the pairs' joints change; then the capsule
+        pairs' steer (``ArmContact.steer``, the arm's joints), and the result must pass both. Held instead, an arm
         whose straight way to the planner's solution first closes a pair waits for ever (live: the consumer
         attacks' far target left the arms 0.23 m off their grasp after 60 s of home targets)."""
+        q = self._steer_tables(q_now, q_next, bound, tries) if self.pairs.n_pairs else np.array(q_next, dtype=float)
+        if q is None or self.capsules is None:
+            return q
+        q = self.capsules.steer(q_now, q, bound, tries)
+        if q is None or self._table_too_close(q_now, q, None) is not None:
+            return None
+        return q
+
+    def _steer_tables(self, q_now: np.ndarray, q_next: np.ndarray, bound: np.ndarray, tries: int) -> np.ndarray | None:
         p = self.pairs
         dq = np.array(q_next - q_now, dtype=float)
         d, ga, gb = np.empty(p.n_pairs), np.empty(p.n_pairs), np.empty(p.n_pairs)
@@ -349,7 +370,7 @@ class SelfContact:
         blocking: set[int] = set()
         for _ in range(tries):
             q = q_now + dq
-            if self.too_close(q_now, q) is None:
+            if self._table_too_close(q_now, q, None) is None:
                 return q
             blocking |= set(np.flatnonzero(self.distances(q) < self.min_distance).tolist())
             for _pass in range(3):  # a few rounds: two pairs of one arm share a joint
@@ -368,10 +389,27 @@ class SelfContact:
 
     def clear(self, q: np.ndarray) -> bool:
         """No pair under its minimum at ``q``."""
-        return bool(np.all(self.distances(q) >= self.min_distance))
+        tables = bool(np.all(self.distances(q) >= self.min_distance))
+        return tables and (self.capsules is None or self.capsules.clear(q))
 
     def too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None = None) -> SelfTooClose | None:
         self.checks += 1
+        hit = self._table_too_close(q_now, q_next, arm)
+        if hit is not None or self.capsules is None:
+            return hit
+        far = self.capsules.too_close(q_now, q_next, arm)
+        return None if far is None else self._named(far)
+
+    def _named(self, hit: TooClose) -> SelfTooClose:
+        """A capsule pair's refusal as the tables' (its arm; its capsules' names without the robot's)."""
+        assert self.capsules is not None
+        caps = self.capsules.caps
+        i, j = hit.capsules
+        arm = self._arm_names[int(max(caps.arm[i], caps.arm[j]))]
+        links = "-".join(caps.names[c].split("/", 1)[1] for c in (i, j))
+        return SelfTooClose(arm, links, hit.now, hit.then, hit.min_distance)
+
+    def _table_too_close(self, q_now: np.ndarray, q_next: np.ndarray, arm: str | None) -> SelfTooClose | None:
         qa, qb, table, mins, idx = self._subsets[arm]
         if not len(idx):
             return None

@@ -297,6 +297,12 @@ DEFAULT_MIN_DISTANCE_M: dict[str, float] = {"ur5": 0.03, "yumi": 0.01}
 # so the UR5's 3 mm keeps its meshes 1.6 mm apart or more; its pairs are 13-15 mm apart at rest and at the home
 # grasp (tests/test_self_contact_check.py). A YuMi has no table: its own links are not checked (the value is unused).
 DEFAULT_SELF_MIN_DISTANCE_M: dict[str, float] = {"ur5": 0.003, "yumi": 0.003}
+# The robot kinds whose own links three or more joints apart (and against their own base) are watched as capsules
+# (kinematics/arm_contact.py, ``own_link_capsules``), under the same minimum: the capsules hold every mesh vertex,
+# so a capsule gap of it keeps the meshes as far apart. A UR5's such pairs are 11 mm or more apart along every
+# scenario's runs of the paper's trajectories (forearm and wrist_3; 39 mm at rest). Not a YuMi's: its body's and its
+# links' capsules, fitted to big meshes, overlap by up to 133 mm where the arms work in every scenario.
+OWN_CAPSULE_KINDS: frozenset[str] = frozenset({"ur5"})
 
 
 @cache

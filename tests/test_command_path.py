@@ -22,6 +22,9 @@ class NoBases:
     def bases_at(self, q: np.ndarray) -> None:
         raise AssertionError("a fixed cell has no bases to move")
 
+    def turned(self, shift: np.ndarray) -> None:
+        raise AssertionError("no arm here goes round its own links")
+
 
 def _path(cell: CellModel, limit: bool = True, frame_s: float = DT) -> CommandPath:
     return CommandPath(

@@ -9,6 +9,7 @@ commands while no target comes)."""
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from typing import Protocol
@@ -33,9 +34,18 @@ class LimitsMissing(ValueError):
 
 class Bases(Protocol):
     """What the command path tells the planner: where the differential-drive bases are after a cut or a hold
-    (``Planner.bases_at``), so its heading planner drives on from there."""
+    (``Planner.bases_at``), so its heading planner drives on from there; and a solution turned by whole turns of
+    joints (``Planner.turned``), where the commands' straight way to it goes through an arm's own links."""
 
     def bases_at(self, q: np.ndarray) -> None: ...
+
+    def turned(self, shift: np.ndarray) -> None: ...
+
+
+# An arm held off its own links whose straight way to its solution goes through them looks at most this often [s]
+# for the same solution turned by whole turns of up to two of its joints (a UR5's wrist_2 at -4.9 rad is the pose
+# it has at 1.4 rad, and the way round the other side can be clear).
+TURN_RETRY_S = 0.5
 
 
 class CommandPath:
@@ -74,8 +84,12 @@ class CommandPath:
         self.contact_holds = 0
         self._contact_logged: set[str] = set()  # the pairs a hold was logged for
         own = SelfContact(cell)
-        self.self_contact = own if own.n_pairs else None  # a YuMi has no table: its own links are not checked
+        self.self_contact = own if own.watched else None  # a YuMi has neither table nor capsule pairs
         self.self_contact_holds = 0
+        self.turns = 0  # solutions turned to go round an arm's own links
+        self._turn_tried: dict[str, int] = {}  # arm -> the stamp of its last look [ns]
+        span = cell.upper - cell.lower
+        self._turnable = [a.q_idx[span[a.q_idx] > 2 * np.pi + 1e-9] for a in cell.arms]
         self.limiter: JointLimiter | None = None
         self.limited_q = cell.limited_q()
         if limit_commands:
@@ -211,6 +225,8 @@ class CommandPath:
         moved = None if steered is None else out[lim] != q[lim]
         pace = steered is not None and self.self_contact.clear(solution)
         self._go_on_from(out, planner, moved, self._pace(out - last, dt_s) if pace else None)
+        if self.self_contact.clear(solution):
+            self._turn_round(hit.arm, out, solution, planner)
         self._log_once(
             f"{hit.arm}/{hit.pair}",
             "an arm's own links too close: %s: %s (this pair is logged once; holds counted)",
@@ -218,6 +234,48 @@ class CommandPath:
             hit,
         )
         return out
+
+    def _turn_round(self, arm: str, q: np.ndarray, solution: np.ndarray, planner: Bases) -> None:
+        """``arm`` held off its own links with its ``solution`` clear of them: if the straight way there from ``q``
+        goes through them, the nearest of the same solution turned by a whole turn of one or two of its joints
+        whose way is clear becomes the planner's (``Bases.turned``); at most every ``TURN_RETRY_S``. The steer
+        slides an arm along the pair in its way, which cannot take it round to the other side: ur5_0 flipped by
+        the upside-down attack (tests/test_arm_contact_live.py) turned its wrist_2 -2.4 -> -4.9 rad home, its
+        wrist_3 through its forearm (coal's meshes 0 mm apart over half the way), and held there it stayed off
+        its grasp; through 1.4 rad the way is 26 mm clear."""
+        assert self.self_contact is not None
+        stamp = self.stamp_last or 0
+        if stamp - self._turn_tried.get(arm, -(1 << 62)) < TURN_RETRY_S * 1e9:
+            return
+        self._turn_tried[arm] = stamp
+        a = next(x for x in self.cell.arms if x.name == arm)
+        alone = q.copy()
+        alone[a.q_idx] = solution[a.q_idx]
+        if self.self_contact.too_close(q, alone, arm) is None:
+            return  # the way is clear: the steer gets there
+        idx = self._turnable[self.cell.arms.index(a)]
+        lower, upper = self.cell.lower, self.cell.upper
+        ways: list[tuple[float, np.ndarray]] = []
+        for picks in itertools.chain(itertools.combinations(idx, 1), itertools.combinations(idx, 2)):
+            for signs in itertools.product((-1.0, 1.0), repeat=len(picks)):
+                shift = np.zeros(self.cell.nq)
+                shift[list(picks)] = 2 * np.pi * np.array(signs)
+                to = solution + shift
+                if np.any(to[list(picks)] < lower[list(picks)]) or np.any(to[list(picks)] > upper[list(picks)]):
+                    continue
+                ways.append((float(np.abs(to[a.q_idx] - q[a.q_idx]).sum()), shift))
+        for _, shift in sorted(ways, key=lambda w: w[0]):
+            alone[a.q_idx] = solution[a.q_idx] + shift[a.q_idx]
+            if self.self_contact.too_close(q, alone, arm) is None:
+                planner.turned(shift)
+                self.turns += 1
+                log.warning(
+                    "%s: its way to the solution goes through its own links; the solution turned by whole turns "
+                    "of %s, whose way round is clear",
+                    arm,
+                    [a.joint_names[list(a.q_idx).index(i)] for i in np.flatnonzero(shift)],
+                )
+                return
 
     def _go_on_from(
         self, out: np.ndarray, planner: Bases, moved: np.ndarray | None = None, v: np.ndarray | None = None

@@ -473,6 +473,20 @@ class Planner:
                 q = r.q
         self.q = q
 
+    def turned(self, shift: np.ndarray) -> None:
+        """The solution (and the motion it is extrapolated from) turned by ``shift`` over the cell's q, whole turns
+        of joints whose range allows them: the same poses, the commands' way to them another (the command path's
+        way round an arm's own links, command_path.py). Non-finite or other than whole turns: refused."""
+        shift = np.asarray(shift, dtype=float)
+        turns = shift / (2 * np.pi)
+        whole = shift.shape == (self.cell.nq,) and np.all(np.isfinite(shift))
+        if not whole or np.abs(turns - np.round(turns)).max() > 1e-9:
+            raise ValueError("a turn of the solution must be whole turns of its joints")
+        for name in ("q", "q_guess", "q_before", "_q_before2", "q_anchor"):
+            x = getattr(self, name)
+            if x is not None:
+                setattr(self, name, x + shift)
+
     def bases_at(self, q: np.ndarray) -> None:
         """The differential-drive bases stand at ``q``'s base entries (a restarted driver's measured state), not
         where the planner drove them: the heading planner goes on from there at rest, and so does the solution
