@@ -89,7 +89,8 @@ class CommandPath:
         self.turns = 0  # solutions turned to go round an arm's own links
         self._turn_tried: dict[str, int] = {}  # arm -> the stamp of its last look [ns]
         span = cell.upper - cell.lower
-        self._turnable = [a.q_idx[span[a.q_idx] > 2 * np.pi + 1e-9] for a in cell.arms]
+        joints = [a.q_idx[a.n_base :] for a in cell.arms]  # not a mobile base's x, y, yaw
+        self._turnable = [j[np.isfinite(span[j]) & (span[j] > 2 * np.pi + 1e-9)] for j in joints]
         self.limiter: JointLimiter | None = None
         self.limited_q = cell.limited_q()
         if limit_commands:
