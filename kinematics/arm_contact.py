@@ -26,7 +26,7 @@ import numpy as np
 
 from schemas.cell import OWN_CAPSULE_KINDS
 
-from .capsule_kernels import CapsuleModel
+from .capsule_kernels import CapsuleModel, furthest_move
 from .capsules import CellCapsules, cell_capsules
 from .cell_model import CellModel
 
@@ -243,7 +243,7 @@ class ArmContact:
     def _moved_from(self, world: np.ndarray, q: np.ndarray) -> float:
         """How far the furthest capsule end is at ``q`` from where it is in ``world`` (the model's, copied) [m]."""
         self.model.fill_pairs(q, self._all[:1], np.inf, self._way[:1])
-        return float(np.sqrt(np.max(((self.model.world - world).reshape(-1, 3) ** 2).sum(axis=1))))
+        return float(furthest_move(world, self.model.world))
 
     def _closer(
         self,

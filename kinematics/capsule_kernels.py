@@ -175,6 +175,20 @@ def pair_distances(
                 _add_point_velocity(J, parent, idx_q, cap_joint[j], p2, n, -1.0, grad, k)
 
 
+@nb.njit(cache=True)
+def furthest_move(before: np.ndarray, after: np.ndarray) -> float:
+    """How far the furthest segment end moved [m] between two of ``pair_distances``' ``W`` (C, 6): compiled, as
+    numpy's small-array calls cost 9 us here, more than the kinematics."""
+    worst = 0.0
+    for k in range(before.shape[0]):
+        for e in (0, 3):
+            d0 = after[k, e] - before[k, e]
+            d1 = after[k, e + 1] - before[k, e + 1]
+            d2 = after[k, e + 2] - before[k, e + 2]
+            worst = max(worst, d0 * d0 + d1 * d1 + d2 * d2)
+    return np.sqrt(worst)
+
+
 class CapsuleModel:
     """``distances(q, centre)`` -> (dist (P,), grad (P, nq) or None) of the pairs of ``caps`` (capsules.py's
     ``cell_capsules``)."""
@@ -247,4 +261,12 @@ def without_touching_at_rest(cell: CellModel, caps: CellCapsules, margin: float)
     )
 
 
-__all__ = ["SPHERE", "CapsuleModel", "pair_distances", "segment_point", "segment_segment", "without_touching_at_rest"]
+__all__ = [
+    "SPHERE",
+    "CapsuleModel",
+    "furthest_move",
+    "pair_distances",
+    "segment_point",
+    "segment_segment",
+    "without_touching_at_rest",
+]
