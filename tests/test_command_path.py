@@ -26,6 +26,16 @@ class NoBases:
         raise AssertionError("no arm here goes round its own links")
 
 
+class Turns(NoBases):
+    """A fixed cell's planner whose solution the command path may turn by whole turns: ``shift`` so far."""
+
+    def __init__(self, nq: int):
+        self.shift = np.zeros(nq)
+
+    def turned(self, shift: np.ndarray) -> None:
+        self.shift = self.shift + shift
+
+
 def _path(cell: CellModel, limit: bool = True, frame_s: float = DT) -> CommandPath:
     return CommandPath(
         cell, velocity_factor=1.0, guard_mode="limit", guard_max_dt_s=0.05, frame_s=frame_s, limit_commands=limit
@@ -121,20 +131,24 @@ def test_an_arm_whose_way_back_closes_its_own_links_slides_off_them_at_pace_and_
     lift 2.565 rad): its straight way back takes its upper arm under the 3 mm minimum to its base. The steered steps
     slide it off the pair and it gets back in seconds; every command keeps every pair under the minimum no closer,
     within the joint limits and the guard's bound. Going on from rest after each steered step (as it did), the
-    whole cell crawled (one synchronised limiter problem): 220 holds and still 4.1 rad off after 20 s."""
+    whole cell crawled (one synchronised limiter problem): 220 holds and still 4.1 rad off after 20 s. The path
+    may turn the solution by whole turns of joints where the way round is clear (it does: the pan's way to -2 pi is
+    nearer): the same pose."""
     cell = CellModel.load("ur5_trio")
     path = _path(cell)
-    solution = cell.rest_q.copy()
-    start = solution.copy()
+    rest = cell.rest_q.copy()
+    start = rest.copy()
     arm = cell.arms[2]
     start[arm.q_idx[:2]] = -3.614, 2.565
     own = path.self_contact
-    assert own is not None and own.too_close(start, start + 0.01 * (solution - start)) is not None
+    assert own is not None and own.too_close(start, start + 0.01 * (rest - start)) is not None
     path.reset(start, 0)
     v_max, _, _ = cell.joint_limits()
     last = start
+    planner = Turns(cell.nq)
     for k in range(144 * 20):
-        q, _, _ = path.next(solution, (k + 1) * STEP_NS, NoBases())
+        solution = rest + planner.shift
+        q, _, _ = path.next(solution, (k + 1) * STEP_NS, planner)
         assert own.too_close(last, q) is None
         assert (q >= cell.lower).all() and (q <= cell.upper).all()
         assert (np.abs(q - last) <= v_max * DT * (1 + 1e-9)).all()
@@ -143,7 +157,10 @@ def test_an_arm_whose_way_back_closes_its_own_links_slides_off_them_at_pace_and_
             break
     np.testing.assert_allclose(q, solution, atol=1e-9)
     assert k < 144 * 5, f"back after {k / 144:.1f} s"
-    assert 0 < path.self_contact_holds < 20
+    assert 0 < path.self_contact_holds < 20 and path.turns <= 1
+    turns = planner.shift / (2 * np.pi)
+    assert np.array_equal(turns, np.round(turns)) and np.abs(turns).sum() <= 2
+    print(f"\nback after {k / 144:.2f} s, {path.self_contact_holds} steers, turned by {turns[arm.q_idx]}")
 
 
 def test_where_the_solution_itself_is_under_the_minimum_a_steered_arm_goes_on_from_rest_at_the_pair():

@@ -46,6 +46,9 @@ class Bases(Protocol):
 # for the same solution turned by whole turns of up to two of its joints (a UR5's wrist_2 at -4.9 rad is the pose
 # it has at 1.4 rad, and the way round the other side can be clear).
 TURN_RETRY_S = 0.5
+# A turned solution keeps this far inside the joint's limits [rad]: the IK's barrier acts within its margin (0.05),
+# and the arm keeps room to move on after it got there.
+TURN_ROOM_RAD = 0.5
 
 
 class CommandPath:
@@ -261,8 +264,9 @@ class CommandPath:
             for signs in itertools.product((-1.0, 1.0), repeat=len(picks)):
                 shift = np.zeros(self.cell.nq)
                 shift[list(picks)] = 2 * np.pi * np.array(signs)
+                j = list(picks)
                 to = solution + shift
-                if np.any(to[list(picks)] < lower[list(picks)]) or np.any(to[list(picks)] > upper[list(picks)]):
+                if np.any(to[j] < lower[j] + TURN_ROOM_RAD) or np.any(to[j] > upper[j] - TURN_ROOM_RAD):
                     continue
                 ways.append((float(np.abs(to[a.q_idx] - q[a.q_idx]).sum()), shift))
         for _, shift in sorted(ways, key=lambda w: w[0]):
