@@ -82,11 +82,16 @@ def inter_arm_capsules(cell: CellModel) -> CellCapsules:
             if frozenset((caps.names[i], caps.names[j])) in excluded:
                 continue
             pairs.append((i, j, ai if ai >= 0 else aj))
+    return _with_pairs(caps, pairs, own=False)
+
+
+def _with_pairs(caps: CellCapsules, pairs: list[tuple[int, int, int]], own: bool) -> CellCapsules:
+    """``caps`` with ``pairs`` (capsule, capsule, the arm guarded) instead of its own, all own-link pairs or none."""
     t = np.array(pairs, dtype=np.int64).reshape(-1, 3)
     return CellCapsules(
         caps.joint, caps.a, caps.b, caps.radius, caps.arm, caps.names,
         np.ascontiguousarray(t[:, 0]), np.ascontiguousarray(t[:, 1]), np.ascontiguousarray(t[:, 2]),
-        np.zeros(len(t), dtype=bool),
+        np.full(len(t), own, dtype=bool),
     )  # fmt: skip
 
 
@@ -125,12 +130,7 @@ def own_link_capsules(cell: CellModel) -> CellCapsules:
             if frozenset((caps.names[i], caps.names[j])) in excluded:
                 continue
             pairs.append((i, j, owners.pop()))
-    t = np.array(pairs, dtype=np.int64).reshape(-1, 3)
-    return CellCapsules(
-        caps.joint, caps.a, caps.b, caps.radius, caps.arm, caps.names,
-        np.ascontiguousarray(t[:, 0]), np.ascontiguousarray(t[:, 1]), np.ascontiguousarray(t[:, 2]),
-        np.ones(len(t), dtype=bool),
-    )  # fmt: skip
+    return _with_pairs(caps, pairs, own=True)
 
 
 class ArmContact:

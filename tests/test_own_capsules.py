@@ -152,7 +152,11 @@ def test_a_turn_of_the_solution_must_be_whole_turns(ur5):
     for bad in (np.full(ur5.nq, 0.5), np.full(ur5.nq, np.nan), np.zeros(3)):
         with pytest.raises(ValueError, match="whole turns"):
             planner.turned(bad)
+    far = np.zeros(ur5.nq)
+    far[0] = 4 * np.pi  # two turns take the pan past its 2 pi
+    with pytest.raises(ValueError, match="within their limits"):
+        planner.turned(far)
     shift = np.zeros(ur5.nq)
-    shift[4] = -2 * np.pi
+    shift[4] = -2 * np.pi if q[4] > 0 else 2 * np.pi  # within its +-2 pi
     planner.turned(shift)
     np.testing.assert_array_equal(planner.q, q + shift)

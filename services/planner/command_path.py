@@ -227,9 +227,10 @@ class CommandPath:
         # D's teleop solution by up to 2 rad
         lim = self.limited_q
         moved = None if steered is None else out[lim] != q[lim]
-        pace = steered is not None and self.self_contact.clear(solution)
+        clear = self.self_contact.clear(solution)
+        pace = steered is not None and clear
         self._go_on_from(out, planner, moved, self._pace(out - last, dt_s) if pace else None)
-        if self.self_contact.clear(solution):
+        if clear:
             self._turn_round(hit.arm, out, solution, planner)
         self._log_once(
             f"{hit.arm}/{hit.pair}",

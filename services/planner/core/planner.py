@@ -476,12 +476,17 @@ class Planner:
     def turned(self, shift: np.ndarray) -> None:
         """The solution (and the motion it is extrapolated from) turned by ``shift`` over the cell's q, whole turns
         of joints whose range allows them: the same poses, the commands' way to them another (the command path's
-        way round an arm's own links, command_path.py). Non-finite or other than whole turns: refused."""
+        way round an arm's own links, command_path.py). Non-finite, other than whole turns or past a joint's limits:
+        refused."""
         shift = np.asarray(shift, dtype=float)
         turns = shift / (2 * np.pi)
         whole = shift.shape == (self.cell.nq,) and np.all(np.isfinite(shift))
         if not whole or np.abs(turns - np.round(turns)).max() > 1e-9:
             raise ValueError("a turn of the solution must be whole turns of its joints")
+        if self.q is not None:
+            to = self.q + shift
+            if np.any(to < self.cell.lower) or np.any(to > self.cell.upper):
+                raise ValueError("a turn of the solution must keep its joints within their limits")
         for name in ("q", "q_guess", "q_before", "_q_before2", "q_anchor"):
             x = getattr(self, name)
             if x is not None:
