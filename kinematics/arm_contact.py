@@ -102,34 +102,17 @@ OWN_JOINTS_APART = 3
 def own_link_capsules(cell: CellModel) -> CellCapsules:
     """The watched capsules of the arms of ``OWN_CAPSULE_KINDS`` and the pairs of one arm's own links
     ``OWN_JOINTS_APART`` or more joints apart, or of an arm's link that far from its own robot's base (the base
-    counts as no joint)."""
+    counts as no joint): capsules.py's self pairs at that distance, less ``arm_contact.exclude``."""
     cfg = cell.config.arm_contact
     kinds = {r.kind for r in cell.config.robots} & OWN_CAPSULE_KINDS
     links = sorted({link for kind in kinds for link in cfg.links.get(kind, [])})
-    caps = cell_capsules(cell, links)
-    robot_kind = {r.name: r.kind for r in cell.config.robots}
-    robot_of = [n.split("/", 1)[0] for n in caps.names]
-    depth = []  # a capsule's joints from its robot's base along its arm
-    for k, j in enumerate(caps.joint.tolist()):
-        a = int(caps.arm[k])
-        if a < 0:
-            depth.append(0)
-            continue
-        arm = cell.arms[a]
-        own = list(arm.joint_names[arm.n_base :])
-        depth.append(own.index(cell.model.names[j].split("/", 1)[1]) + 1)
+    caps = cell_capsules(cell, links, apart=OWN_JOINTS_APART)
     excluded = {frozenset(p) for p in cfg.exclude}
-    pairs: list[tuple[int, int, int]] = []
-    for i in range(len(caps.names)):
-        for j in range(i + 1, len(caps.names)):
-            if robot_of[i] != robot_of[j] or robot_kind[robot_of[i]] not in kinds:
-                continue
-            owners = {int(caps.arm[i]), int(caps.arm[j])} - {-1}
-            if len(owners) != 1 or abs(depth[i] - depth[j]) < OWN_JOINTS_APART:
-                continue
-            if frozenset((caps.names[i], caps.names[j])) in excluded:
-                continue
-            pairs.append((i, j, owners.pop()))
+    pairs = [
+        (int(i), int(j), int(a))
+        for i, j, a, own in zip(caps.pair_i, caps.pair_j, caps.pair_arm, caps.pair_self)
+        if own and frozenset((caps.names[i], caps.names[j])) not in excluded
+    ]
     return _with_pairs(caps, pairs, own=True)
 
 

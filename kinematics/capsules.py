@@ -45,10 +45,11 @@ class CellCapsules:
         return len(self.pair_i)
 
 
-def cell_capsules(cell: CellModel, links: Sequence[str]) -> CellCapsules:
+def cell_capsules(cell: CellModel, links: Sequence[str], apart: int = 2) -> CellCapsules:
     """The capsules of ``links`` (link names of the arms' robot kinds, e.g. the links past a UR5's elbow) on
-    every arm of the cell, and their pairs (capsule_kernels.without_touching_at_rest leaves out the self pairs
-    that overlap at the rest pose)."""
+    every arm of the cell, and their pairs: each against the payload sphere, and an arm's own ``apart`` or more
+    joints apart along it (its robot's base counting as no joint; capsule_kernels.without_touching_at_rest leaves
+    out the self pairs that overlap at the rest pose)."""
     model = cell.model
     wanted = set(links)
     joint: list[int] = []
@@ -103,7 +104,7 @@ def cell_capsules(cell: CellModel, links: Sequence[str]) -> CellCapsules:
             pairs.append((i, SPHERE, owner, False))
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
-            if robot_of[i] != robot_of[j] or abs(depth[i] - depth[j]) < 2:
+            if robot_of[i] != robot_of[j] or abs(depth[i] - depth[j]) < apart:
                 continue
             owners = {arm_of[i], arm_of[j]} - {-1}
             if len(owners) != 1:  # two arms of one robot: not an arm's own links

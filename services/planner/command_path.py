@@ -253,21 +253,21 @@ class CommandPath:
         if stamp - self._turn_tried.get(arm, -(1 << 62)) < TURN_RETRY_S * 1e9:
             return
         self._turn_tried[arm] = stamp
-        a = next(x for x in self.cell.arms if x.name == arm)
+        k = next(i for i, x in enumerate(self.cell.arms) if x.name == arm)
+        a = self.cell.arms[k]
         alone = q.copy()
         alone[a.q_idx] = solution[a.q_idx]
         if self.self_contact.too_close(q, alone, arm) is None:
             return  # the way is clear: the steer gets there
-        idx = self._turnable[self.cell.arms.index(a)]
-        lower, upper = self.cell.lower, self.cell.upper
+        lower, upper = self.cell.lower + TURN_ROOM_RAD, self.cell.upper - TURN_ROOM_RAD
         ways: list[tuple[float, np.ndarray]] = []
-        for picks in itertools.chain(itertools.combinations(idx, 1), itertools.combinations(idx, 2)):
-            for signs in itertools.product((-1.0, 1.0), repeat=len(picks)):
+        for picks in itertools.chain(*(itertools.combinations(self._turnable[k], n) for n in (1, 2))):
+            j = list(picks)
+            for signs in itertools.product((-1.0, 1.0), repeat=len(j)):
                 shift = np.zeros(self.cell.nq)
-                shift[list(picks)] = 2 * np.pi * np.array(signs)
-                j = list(picks)
+                shift[j] = 2 * np.pi * np.array(signs)
                 to = solution + shift
-                if np.any(to[j] < lower[j] + TURN_ROOM_RAD) or np.any(to[j] > upper[j] - TURN_ROOM_RAD):
+                if np.any(to[j] < lower[j]) or np.any(to[j] > upper[j]):
                     continue
                 ways.append((float(np.abs(to[a.q_idx] - q[a.q_idx]).sum()), shift))
         for _, shift in sorted(ways, key=lambda w: w[0]):
